@@ -1,0 +1,288 @@
+"""Batched closed-loop episodes: many (controller parameters, robot) pairs on one thread pool.
+
+Every episode starts from the same state s0 (the paper's assumption): mid-stance on the right leg,
+hip at 0.90 m, moving forward at 1 m/s, springs preloaded with the stance torques. Each tick the
+numpy controller computes all alive simulations' commands at once; ``mujoco.batch.Batch`` steps
+them on ``nthread`` threads. Fallen or diverged episodes leave the batch and cost nothing more.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from typing import Callable, Iterable
+
+import mujoco
+import numpy as np
+from mujoco.batch import Batch, SimulationError
+
+from dogbo import gait
+from dogbo.sim import perturb
+from dogbo.sim.controllers import legs
+from dogbo.sim.robot import (
+    BOOM_RADIUS_M, GRAVITY_MPS2, PIVOT_HEIGHT_M, SPRING_STIFFNESS_NM_PER_RAD, TORQUE_LIMIT_NM,
+    Robot, build_robot, check_level, motor_torque_limit,
+)
+
+# Start state s0
+START_HIP_HEIGHT_M = 0.90
+START_SPEED_MPS = 1.0
+START_STANCE_FOOT_X_M = 0.05  # stance foot ahead of the hip
+START_SWING_FOOT = (-0.20, 0.05)  # swing foot behind the hip, lifted (x, height), m
+
+# Fall detection (SPEC §4)
+FALL_PITCH_RAD = np.deg2rad(60.0)
+FALL_COM_HEIGHT_M = 0.7
+FALL_COM_HEIGHT_AFTER_S = 0.5
+FALL_SPEED_MPS = 2.0
+FALL_AIRBORNE_S = 1.0
+JOINT_LIMIT_MARGIN_RAD = 0.01
+CONTACT_HEIGHT_M = 0.0  # foot bottom at or below the ground surface: in contact
+
+MAP_EPISODE_S = 5.0
+HARDWARE_EPISODE_S = 30.0
+
+_ROBOTS: dict[str, Robot] = {}
+
+
+def get_robot(level: str) -> Robot:
+    """The compiled robot of a fidelity level (compiled once per process)."""
+    check_level(level)
+    if level not in _ROBOTS:
+        _ROBOTS[level] = build_robot(level)
+    return _ROBOTS[level]
+
+
+def initial_state(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """s0 as ``(qpos, qvel)``, the same for every episode on this level."""
+    m = robot.model
+    qpos, qvel = m.qpos0.copy(), np.zeros(m.nv)
+    z = START_HIP_HEIGHT_M
+    r0, r1, r2 = robot.root
+    if robot.boom:
+        beta = np.arcsin((PIVOT_HEIGHT_M - z) / BOOM_RADIUS_M)
+        qpos[r1] = beta
+        qvel[r0] = START_SPEED_MPS / (BOOM_RADIUS_M * np.cos(beta))
+    else:
+        qpos[r1] = z - PIVOT_HEIGHT_M
+        qvel[r0] = START_SPEED_MPS
+    stance_xz = (START_STANCE_FOOT_X_M, -(z - legs.FOOT_RADIUS_M))
+    swing_xz = (START_SWING_FOOT[0], START_SWING_FOOT[1] + legs.FOOT_RADIUS_M - z)
+    weight = robot.mass_kg * GRAVITY_MPS2
+    for leg, (px, pz), loaded in ((1, stance_xz, True), (0, swing_xz, False)):
+        a_a, a_b = legs.inverse_kinematics(np.array(px), np.array(pz))
+        qpos[robot.thigh[leg]] = a_a
+        qpos[robot.knee[leg]] = a_b - a_a
+        ta, tb = legs.force_to_torque(a_a, a_b, 0.0, weight if loaded else 0.0)
+        qpos[robot.rotor_a[leg]] = a_a + ta / SPRING_STIFFNESS_NM_PER_RAD
+        qpos[robot.rotor_b[leg]] = a_b + tb / SPRING_STIFFNESS_NM_PER_RAD
+        if loaded:  # foot at rest on the ground: J(q) q̇ = -v_hip
+            j = legs.L_SEG * np.array([[-np.cos(a_a), -np.cos(a_b)], [np.sin(a_a), np.sin(a_b)]])
+            ad = np.linalg.solve(j, [-START_SPEED_MPS, 0.0])
+            for idx, rate in ((robot.thigh[leg], ad[0]), (robot.knee[leg], ad[1] - ad[0]),
+                              (robot.rotor_a[leg], ad[0]), (robot.rotor_b[leg], ad[1])):
+                qvel[idx] = rate
+    return qpos, qvel
+
+
+@dataclasses.dataclass
+class Rollout:
+    """Result of :func:`simulate` for ``nsim`` episodes."""
+
+    level: str
+    params: np.ndarray  # nsim x 9, all controller parameters (physical units)
+    factors: np.ndarray  # nsim x nfactor perturbation scale factors
+    signals: gait.GaitSignals
+    outcome: gait.GaitOutcome
+    fall_reason: np.ndarray  # (nsim,) str: '' if none
+    sim_steps: int  # MuJoCo steps actually taken (summed over simulations)
+    wall_s: float
+
+
+def _limited_joints(m: mujoco.MjModel) -> list[str]:
+    return [m.joint(j).name for j in range(m.njnt) if m.jnt_limited[j] and m.joint(j).name.startswith(("thigh", "knee"))]
+
+
+def _sensor_slices(m: mujoco.MjModel) -> dict[str, slice]:
+    out = {}
+    for i in range(m.nsensor):
+        adr, dim = m.sensor_adr[i], m.sensor_dim[i]
+        out[m.sensor(i).name] = slice(adr, adr + dim)
+    return out
+
+
+def _select_state(st, keep: np.ndarray):
+    return type(st)(**{f.name: getattr(st, f.name)[keep] for f in dataclasses.fields(st)})
+
+
+def make_controller(robot: Robot, controller: str, params: np.ndarray):
+    """Controller object for ``controller`` (``5d``/``9d``) on ``robot``; params: nsim x d."""
+    from dogbo.sim.controllers import registry
+
+    return registry.make(controller, robot, params)
+
+
+def simulate(
+    level: str | Robot,
+    controller: str,
+    params: np.ndarray,
+    duration_s: float = MAP_EPISODE_S,
+    perturbation: float = 0.0,
+    seeds: Iterable[int] | None = None,
+    nthread: int = 2,
+    record_every: int = 1,
+    progress: Callable[[int], None] | None = None,
+) -> Rollout:
+    """Simulate ``nsim`` episodes of a controller, one per row of ``params``.
+
+    Args:
+      level: fidelity level name (``hardware``, ``simple_gears``, ``no_boom``) or a Robot.
+      controller: controller name (``5d``, ``9d``).
+      params: ``nsim x d`` free parameters in physical units (validated against the bounds).
+      duration_s: nominal episode length T, s (maps 5 s, hardware trials 30 s).
+      perturbation: p of the per-robot scale factors in [1-p, 1+p].
+      seeds: one seed per simulation for the perturbation draw (default 0..nsim-1).
+      nthread: MuJoCo batch threads.
+      record_every: log gait signals every this many ticks (1 = every 1 ms tick).
+      progress: called with the number of ticks done, every 100 ticks.
+    """
+    import time
+
+    robot = get_robot(level) if isinstance(level, str) else level
+    ctrl_obj = make_controller(robot, controller, params)
+    full = ctrl_obj.params
+    nsim = full.shape[0]
+    duration_s = float(duration_s)
+    if not np.isfinite(duration_s) or duration_s <= 0:
+        raise ValueError(f"duration_s must be positive; got {duration_s}")
+    if record_every < 1:
+        raise ValueError("record_every must be >= 1")
+    seeds = np.arange(nsim) if seeds is None else np.asarray(list(seeds), dtype=np.int64)
+    if seeds.shape != (nsim,):
+        raise ValueError(f"need one seed per simulation ({nsim}); got {seeds.shape}")
+    factors = perturb.draw_factors(perturbation, seeds)
+
+    t0 = time.perf_counter()
+    m = robot.model
+    dt = robot.dt
+    nstep = int(round(duration_s / dt))
+    nrec = nstep // record_every + 1
+    batch = Batch(m, nsim, nthread=nthread)
+    perturb.apply_factors(batch, robot, factors)
+    q0, v0 = initial_state(robot)
+    qpos, qvel, ctrl = batch.bind("qpos"), batch.bind("qvel"), batch.bind("ctrl")
+    qfrc = batch.bind("qfrc_applied")
+    qpos[:] = q0
+    qvel[:] = v0
+    batch.forward()
+    sensordata = batch.bind("sensordata")
+    batch.forward()
+
+    sig = {k: np.full((nsim, nrec), np.nan, np.float32) for k in ("com_x", "com_z", "com_vx", "pitch")}
+    foot_z = np.full((nsim, nrec, 2), np.nan, np.float32)
+    n_valid = np.zeros(nsim, np.int64)
+    fell = np.zeros(nsim, bool)
+    diverged = np.zeros(nsim, bool)
+    reason = np.full(nsim, "", dtype=object)
+    last_contact = np.zeros(nsim)
+    rotor_idx = np.concatenate([robot.rotor_a, robot.rotor_b])
+    act_idx = np.concatenate([robot.act_a, robot.act_b])
+    lo = m.jnt_range[[m.joint(j).id for j in _limited_joints(m)]][:, 0]
+    hi = m.jnt_range[[m.joint(j).id for j in _limited_joints(m)]][:, 1]
+    lim_names = _limited_joints(m)
+    lim_q = np.array([m.joint(j).qposadr[0] for j in lim_names])
+
+    alive = np.arange(nsim)
+    steps_taken = 0
+    sd = _sensor_slices(m)
+    for k in range(nstep + 1):
+        t = k * dt
+        q, v = qpos[alive], qvel[alive]
+        st = robot.planar(q, v)
+        # --- logging and fall checks (on the state before this tick's step)
+        s_now = sensordata[alive]
+        com, comv = s_now[:, sd["com"]], s_now[:, sd["com_vel"]]
+        if robot.boom:
+            # angle of the CoM about the pivot, unwrapped around the boom's yaw
+            yaw = q[:, robot.root[0]]
+            ang = np.arctan2(com[:, 0], BOOM_RADIUS_M - com[:, 1])
+            ang = yaw + (ang - yaw + np.pi) % (2 * np.pi) - np.pi
+            com_x = BOOM_RADIUS_M * ang
+            com_vx = comv[:, 0] * np.cos(ang) + comv[:, 1] * np.sin(ang)
+        else:
+            com_x, com_vx = com[:, 0], comv[:, 0]
+        # foot bottom height: foot-sphere centre minus its radius
+        fz = np.stack([s_now[:, sd["foot_left"]][:, 2], s_now[:, sd["foot_right"]][:, 2]], 1) - legs.FOOT_RADIUS_M
+        if k % record_every == 0:
+            r = k // record_every
+            sig["com_x"][alive, r] = com_x
+            sig["com_z"][alive, r] = com[:, 2]
+            sig["com_vx"][alive, r] = com_vx
+            sig["pitch"][alive, r] = st.pitch
+            foot_z[alive, r] = fz
+            n_valid[alive] = r + 1
+        contact = (fz <= CONTACT_HEIGHT_M).any(1)
+        last_contact[alive[contact]] = t
+        bad = ~np.isfinite(q).all(1) | ~np.isfinite(v).all(1)
+        why = np.full(alive.shape, "", dtype=object)
+        checks = (
+            (np.abs(st.pitch) > FALL_PITCH_RAD, "pitch"),
+            ((com[:, 2] < FALL_COM_HEIGHT_M) & (t > FALL_COM_HEIGHT_AFTER_S), "com_height"),
+            (np.abs(com_vx) > FALL_SPEED_MPS, "speed"),
+            (t - last_contact[alive] > FALL_AIRBORNE_S, "airborne"),
+        )
+        for mask, name in checks:
+            why[(why == "") & mask] = name
+        at_limit = (q[:, lim_q] < lo + JOINT_LIMIT_MARGIN_RAD) | (q[:, lim_q] > hi - JOINT_LIMIT_MARGIN_RAD)
+        if at_limit.any():
+            hit = at_limit.any(1) & (why == "")
+            why[hit] = [f"joint_limit:{lim_names[j]}" for j in at_limit[hit].argmax(1)]
+        if t > 0:
+            fallen = (why != "") & ~bad
+            if fallen.any() or bad.any():
+                fell[alive[fallen]] = True
+                diverged[alive[bad]] = True
+                reason[alive[fallen]] = why[fallen]
+                reason[alive[bad]] = "diverged"
+                keep = ~(fallen | bad)
+                alive = alive[keep]
+                ctrl_obj.select(keep)
+                st = _select_state(st, keep)
+        if k == nstep or alive.size == 0:
+            break
+        # --- control and actuation
+        u = ctrl_obj.control(st)
+        if robot.motor_envelope or robot.breakaway_nm > 0:
+            w = qvel[alive][:, rotor_idx]  # rotor (output-side) speeds, rad/s
+        if robot.motor_envelope:
+            # DC-motor torque-speed envelope while motoring; the current limit while braking
+            lim = np.where(u[:, act_idx] * w > 0, motor_torque_limit(w), TORQUE_LIMIT_NM)
+            u[:, act_idx] = np.clip(u[:, act_idx], -lim, lim)
+        ctrl[alive] = u
+        if robot.breakaway_nm > 0:
+            # frictionloss holds the breakaway value; sliding gets back the part above Coulomb
+            qf = np.zeros((alive.size, m.nv))
+            qf[:, rotor_idx] = robot.breakaway_nm * np.tanh(w / 0.05)
+            qfrc[alive] = qf
+        try:
+            with warnings.catch_warnings():
+                batch.step(ids=alive)
+        except SimulationError as err:
+            failed = np.isin(alive, err.ids)
+            diverged[alive[failed]] = True
+            reason[alive[failed]] = "diverged"
+            keep = ~failed
+            alive = alive[keep]
+            ctrl_obj.select(keep)
+        steps_taken += alive.size
+        if progress is not None and k % 100 == 0:
+            progress(k)
+    wall = time.perf_counter() - t0
+    signals = gait.GaitSignals(
+        dt=dt * record_every, duration_s=duration_s, com_x=sig["com_x"], com_z=sig["com_z"],
+        com_vx=sig["com_vx"], pitch=sig["pitch"], foot_z=foot_z,
+        contact=foot_z <= CONTACT_HEIGHT_M, n_valid=n_valid, fell=fell, diverged=diverged,
+    )
+    outcome = gait.evaluate(signals)
+    return Rollout(level=robot.level, params=full, factors=factors, signals=signals, outcome=outcome,
+                   fall_reason=reason.astype(str), sim_steps=steps_taken, wall_s=wall)
