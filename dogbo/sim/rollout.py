@@ -9,7 +9,6 @@ them on ``nthread`` threads. Fallen or diverged episodes leave the batch and cos
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from typing import Callable, Iterable
 
 import mujoco
@@ -37,7 +36,13 @@ FALL_COM_HEIGHT_AFTER_S = 0.5
 FALL_SPEED_MPS = 2.0
 FALL_AIRBORNE_S = 1.0
 JOINT_LIMIT_MARGIN_RAD = 0.01
+DIVERGED_SPEED = 1e3  # rad/s or m/s in any joint: a numerical blow-up, not a fall
 CONTACT_HEIGHT_M = 0.0  # foot bottom at or below the ground surface: in contact
+
+# warnings after which a simulation's state is not to be trusted (MuJoCo resets it)
+_DIVERGENCE_WARNINGS = np.array([int(getattr(mujoco.mjtWarning, w)) for w in (
+    "mjWARN_CONTACTFULL", "mjWARN_CNSTRFULL", "mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC",
+    "mjWARN_BADCTRL")])
 
 MAP_EPISODE_S = 5.0
 HARDWARE_EPISODE_S = 30.0
@@ -223,7 +228,8 @@ def simulate(
             n_valid[alive] = r + 1
         contact = (fz <= CONTACT_HEIGHT_M).any(1)
         last_contact[alive[contact]] = t
-        bad = ~np.isfinite(q).all(1) | ~np.isfinite(v).all(1)
+        # non-finite or physically impossible speeds: the integrator blew up
+        bad = ~np.isfinite(q).all(1) | ~(np.abs(v) < DIVERGED_SPEED).all(1)
         why = np.full(alive.shape, "", dtype=object)
         checks = (
             (np.abs(st.pitch) > FALL_PITCH_RAD, "pitch"),
@@ -265,8 +271,7 @@ def simulate(
             qf[:, rotor_idx] = robot.breakaway_nm * np.tanh(w / 0.05)
             qfrc[alive] = qf
         try:
-            with warnings.catch_warnings():
-                batch.step(ids=alive)
+            batch.step(ids=alive)
         except SimulationError as err:
             failed = np.isin(alive, err.ids)
             diverged[alive[failed]] = True
@@ -275,6 +280,14 @@ def simulate(
             alive = alive[keep]
             ctrl_obj.select(keep)
         steps_taken += alive.size
+        # MuJoCo resets a simulation after a bad qpos/qvel/qacc: its warning counters tell
+        warned = (batch.warning[alive][:, _DIVERGENCE_WARNINGS, 0] > 0).any(1)
+        if warned.any():
+            diverged[alive[warned]] = True
+            reason[alive[warned]] = "diverged"
+            keep = ~warned
+            alive = alive[keep]
+            ctrl_obj.select(keep)
         if progress is not None and k % 100 == 0:
             progress(k)
     wall = time.perf_counter() - t0
