@@ -57,11 +57,12 @@
   <worldbody>
     <light pos="0 -3 4" dir="0 0.6 -0.8" directional="true"/>
     <geom name="floor" type="plane" size="0 0 0.05" material="grid"/>
-    <camera name="side" mode="trackcom" pos="0 -6.5 1.0" xyaxes="1 0 0 0 0 1"/>
 
     <!-- boom: yaw shaft at the pivot, tube with counterweight; the robot hangs at the tube's end -->
     <body name="boom_yaw" pos="0 1.8161 0.93">
       <joint name="boom_yaw" type="hinge" axis="0 0 1" damping="0"/>
+      <!-- side view that turns with the boom, so it always looks at the sagittal plane -->
+      <camera name="side" pos="0 -5.8 0.0" xyaxes="1 0 0 0 0 1" fovy="40"/>
       <geom name="yaw_shaft" type="cylinder" size="0.05 0.45" pos="0 0 -0.45" mass="12.89" rgba="0.3 0.3 0.3 1"/>
       <body name="boom_tube">
         <joint name="boom_pitch" type="hinge" axis="1 0 0" range="-0.6 0.6" damping="0"/>

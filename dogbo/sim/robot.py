@@ -99,6 +99,10 @@ def build_spec(level: str = "hardware") -> mujoco.MjSpec:
     torso.add_joint(name="root_x", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1, 0, 0])
     torso.add_joint(name="root_z", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1])
     torso.add_joint(name=pitch_name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0])
+    # the side camera follows the torso instead of the (now fixed) boom
+    spec.delete(spec.camera("side"))
+    torso.add_camera(name="side", pos=[0, -4.0, 0.07], xyaxes=[1, 0, 0, 0, 0, 1], fovy=40,
+                     mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACK)
     return spec
 
 

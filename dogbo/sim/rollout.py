@@ -102,6 +102,9 @@ class Rollout:
     fall_reason: np.ndarray  # (nsim,) str: '' if none
     sim_steps: int  # MuJoCo steps actually taken (summed over simulations)
     wall_s: float
+    qpos: np.ndarray | None = None  # nsim x nframe x nq if asked for (keep_qpos_every)
+    qpos_dt: float = 0.0
+    ctrl: np.ndarray | None = None  # nsim x nstep x nu if asked for (keep_ctrl)
 
 
 def _limited_joints(m: mujoco.MjModel) -> list[str]:
@@ -137,6 +140,8 @@ def simulate(
     nthread: int = 2,
     record_every: int = 1,
     progress: Callable[[int], None] | None = None,
+    keep_qpos_every: int = 0,
+    keep_ctrl: bool = False,
 ) -> Rollout:
     """Simulate ``nsim`` episodes of a controller, one per row of ``params``.
 
@@ -150,6 +155,9 @@ def simulate(
       nthread: MuJoCo batch threads.
       record_every: log gait signals every this many ticks (1 = every 1 ms tick).
       progress: called with the number of ticks done, every 100 ticks.
+      keep_qpos_every: if > 0, keep ``qpos`` every this many ticks (``Rollout.qpos``,
+        ``nsim x nframe x nq``, NaN after an episode ended), e.g. to render it.
+      keep_ctrl: keep every tick's motor commands (``Rollout.ctrl``, ``nsim x nstep x nu``).
     """
     import time
 
@@ -197,6 +205,10 @@ def simulate(
     lim_names = _limited_joints(m)
     lim_q = np.array([m.joint(j).qposadr[0] for j in lim_names])
 
+    qpos_log = None
+    if keep_qpos_every > 0:
+        qpos_log = np.full((nsim, nstep // keep_qpos_every + 1, m.nq), np.nan)
+    ctrl_log = np.full((nsim, nstep, m.nu), np.nan) if keep_ctrl else None
     alive = np.arange(nsim)
     steps_taken = 0
     sd = _sensor_slices(m)
@@ -218,6 +230,8 @@ def simulate(
             com_x, com_vx = com[:, 0], comv[:, 0]
         # foot bottom height: foot-sphere centre minus its radius
         fz = np.stack([s_now[:, sd["foot_left"]][:, 2], s_now[:, sd["foot_right"]][:, 2]], 1) - legs.FOOT_RADIUS_M
+        if qpos_log is not None and k % keep_qpos_every == 0:
+            qpos_log[alive, k // keep_qpos_every] = q
         if k % record_every == 0:
             r = k // record_every
             sig["com_x"][alive, r] = com_x
@@ -265,6 +279,8 @@ def simulate(
             lim = np.where(u[:, act_idx] * w > 0, motor_torque_limit(w), TORQUE_LIMIT_NM)
             u[:, act_idx] = np.clip(u[:, act_idx], -lim, lim)
         ctrl[alive] = u
+        if ctrl_log is not None:
+            ctrl_log[alive, k] = u
         if robot.breakaway_nm > 0:
             # frictionloss holds the breakaway value; sliding gets back the part above Coulomb
             qf = np.zeros((alive.size, m.nv))
@@ -298,4 +314,5 @@ def simulate(
     )
     outcome = gait.evaluate(signals)
     return Rollout(level=robot.level, params=full, factors=factors, signals=signals, outcome=outcome,
-                   fall_reason=reason.astype(str), sim_steps=steps_taken, wall_s=wall)
+                   fall_reason=reason.astype(str), sim_steps=steps_taken, wall_s=wall,
+                   qpos=qpos_log, qpos_dt=dt * keep_qpos_every, ctrl=ctrl_log)

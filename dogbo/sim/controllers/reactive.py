@@ -49,6 +49,7 @@ TOUCHDOWN_AFTER = 0.6  # fraction of the swing before touchdown may end it
 SWING_TIMEOUT = 1.5  # fraction of the swing after which the legs switch regardless
 LOAD_BLEND_S = 0.03
 FX_RATIO_LIMIT = 0.5
+LEG_GUARD_M = 0.02  # stance force fades to zero over the last 2 cm before the leg-length limit
 SWING_KP, SWING_KD = 600.0, 30.0  # N m/rad, N m s/rad on each segment angle
 
 
@@ -140,7 +141,10 @@ class ReactiveController:
         z_st = np.maximum(com_z_rel - pz[rows, st], 0.1)
         com_z = s.z + com_z_rel
         fz = self.weight + self.kpz * (self.z_des - com_z) - self.kdz * com_zd
-        fz = np.maximum(fz, 0.0)
+        # leg-length guard: the stance leg stops pushing as it nears its 0.95 m limit
+        length = np.hypot(px[rows, st], pz[rows, st])
+        guard = np.clip((legs.LEG_MAX_M - length) / LEG_GUARD_M, 0.0, 1.0)
+        fz = np.maximum(fz, 0.0) * guard
         fx = -self.kpt * (s.pitch - self.theta_des) - self.kdt * s.pitchd + fz * x_st / z_st
         fx = np.clip(fx, -FX_RATIO_LIMIT * fz, FX_RATIO_LIMIT * fz)
         ta_st, tb_st = legs.force_to_torque(a_a[rows, st], a_b[rows, st], fx, fz)

@@ -1,0 +1,60 @@
+"""``dogbo-sim``: run a controller on a fidelity level; write its outcome and gait pictures."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering; set before mujoco is imported
+
+import hydra  # noqa: E402
+import numpy as np
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from dogbo.apps._conf import config_dir
+from dogbo.sim import rollout, viz
+from dogbo.sim.controllers import registry
+
+log = logging.getLogger("dogbo.sim")
+
+
+def run(cfg: DictConfig, out: Path) -> dict:
+    space = registry.space(cfg.controller)
+    x = space.nominal_free() if cfg.params is None else np.asarray(list(cfg.params), dtype=float)
+    robot = rollout.get_robot(cfg.level)
+    log.info("simulating %s controller on %s for %.1f s", cfg.controller, cfg.level, cfg.duration_s)
+    r = rollout.simulate(robot, cfg.controller, x[None], duration_s=cfg.duration_s,
+                         perturbation=cfg.perturbation, seeds=[cfg.seed], nthread=cfg.nthread,
+                         keep_qpos_every=50)
+    record = r.outcome.to_records()[0]
+    record.update(
+        level=cfg.level, controller=cfg.controller, perturbation=cfg.perturbation, seed=cfg.seed,
+        fall_reason=str(r.fall_reason[0]),
+        params=dict(zip(space.free, map(float, x))), wall_s=r.wall_s,
+    )
+    record = json.loads(json.dumps(record, default=lambda v: v.item() if hasattr(v, "item") else str(v)))
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / "outcome.json.tmp"
+    tmp.write_text(json.dumps(record, indent=2))
+    tmp.replace(out / "outcome.json")
+    title = (f"{cfg.controller} on {cfg.level}: {record['status']}, {record['distance_m']:.1f} m in "
+             f"{record['duration_s']:.1f} s, DoG {record['dog']:.1f}, cost {record['cost']:.2f}")
+    viz.plot_gait(r.signals, 0, out / "gait.png", title=title)
+    if cfg.render:
+        viz.robot_strip(robot, r.qpos[0], out / "robot.png")
+    log.info("%s", title)
+    log.info("wrote %s", out)
+    return record
+
+
+@hydra.main(version_base="1.3", config_path=config_dir(), config_name="sim")
+def main(cfg: DictConfig) -> None:
+    run(cfg, Path(HydraConfig.get().runtime.output_dir))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,99 @@
+"""Benchmark of batched closed-loop simulation against MuJoCo's open-loop ``mujoco.rollout``.
+
+Measured side by side in one run, on the same model (``hardware``) and thread count:
+
+* closed-loop throughput of the batched 5-D reactive controller (simulation steps per second),
+* open-loop ``mujoco.rollout`` throughput from the same start state, replaying the commands the
+  controller sent (so contacts and joint motion are the same kind),
+* their ratio (goal >= 0.7),
+* the projected wall time of the 20,000-point 5-D map of 5 s episodes (goal <= 10 min) from a
+  Sobol sample simulated exactly as the map builder does, and the peak memory (goal <= 2 GB).
+
+    python scripts/bench_sim.py [--nsim 1024] [--nthread 2] [--map-sample 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+from scipy.stats import qmc
+
+from dogbo.sim import rollout
+from dogbo.sim.controllers import registry
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--nsim", type=int, default=1024)
+    ap.add_argument("--nthread", type=int, default=2)
+    ap.add_argument("--seconds", type=float, default=1.0, help="simulated time per episode of the throughput test")
+    ap.add_argument("--map-sample", type=int, default=2000, help="Sobol points simulated for the map projection")
+    ap.add_argument("--map-size", type=int, default=20000)
+    ap.add_argument("--chunk", type=int, default=1000)
+    args = ap.parse_args()
+
+    level, ctrl = "hardware", "5d"
+    robot = rollout.get_robot(level)
+    m = robot.model
+    space = registry.space(ctrl)
+    x = np.tile(space.nominal_free(), (args.nsim, 1))  # all walk: the batch stays full
+
+    # warm-up (imports, first-call costs)
+    rollout.simulate(robot, ctrl, x[:8], duration_s=0.05, nthread=args.nthread)
+
+    t0 = time.perf_counter()
+    closed = rollout.simulate(robot, ctrl, x, duration_s=args.seconds, nthread=args.nthread)
+    closed_wall = time.perf_counter() - t0
+    closed_rate = closed.sim_steps / closed_wall
+
+    # the commands of one closed-loop episode, replayed open loop in every simulation
+    rec = rollout.simulate(robot, ctrl, x[:1], duration_s=args.seconds, nthread=1, keep_ctrl=True)
+    controls = rec.ctrl[:1]
+    q0, v0 = rollout.initial_state(robot)
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = q0, v0
+    mujoco.mj_forward(m, d)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    s0 = np.empty(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, s0, spec)
+    datas = [mujoco.MjData(m) for _ in range(args.nthread)]
+    nstep = controls.shape[1]
+    init = np.tile(s0, (args.nsim, 1))
+    mj_rollout.rollout(m, datas, init[:8], controls[:, :10], nstep=10)  # warm-up
+    t0 = time.perf_counter()
+    mj_rollout.rollout(m, datas, init, controls, nstep=nstep)
+    open_wall = time.perf_counter() - t0
+    open_rate = args.nsim * nstep / open_wall
+
+    print(f"model {level}, controller {ctrl}, {args.nsim} simulations x {nstep} steps, {args.nthread} threads")
+    print(f"closed-loop batched (dogbo.sim.rollout): {closed_rate:12,.0f} steps/s ({closed_wall:.2f} s)")
+    print(f"open-loop mujoco.rollout:               {open_rate:12,.0f} steps/s ({open_wall:.2f} s)")
+    print(f"ratio closed / open:                     {closed_rate / open_rate:.3f}   (goal >= 0.7)")
+
+    # map projection: a Sobol sample of the 5-D box, 5 s episodes, in chunks as the map builder
+    u = qmc.Sobol(space.dim, scramble=True, seed=0).random(args.map_sample)
+    xs = space.from_unit(u)
+    t0 = time.perf_counter()
+    steps = 0
+    walked = 0
+    for i in range(0, args.map_sample, args.chunk):
+        r = rollout.simulate(robot, ctrl, xs[i:i + args.chunk], duration_s=rollout.MAP_EPISODE_S,
+                             nthread=args.nthread)
+        steps += r.sim_steps
+        walked += int(r.outcome.walked.sum())
+    wall = time.perf_counter() - t0
+    peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    projected = wall * args.map_size / args.map_sample
+    print(f"map sample: {args.map_sample} points in {wall:.1f} s ({steps / wall:,.0f} steps/s, "
+          f"{walked / args.map_sample:.1%} walked)")
+    print(f"projected {args.map_size}-point 5-D map of 5 s episodes: {projected / 60:.1f} min (goal <= 10 min)")
+    print(f"peak memory (process RSS): {peak_gb:.2f} GB (goal <= 2 GB)")
+
+
+if __name__ == "__main__":
+    main()

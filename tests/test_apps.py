@@ -1,0 +1,46 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from dogbo.sim import rollout, viz
+from dogbo.sim.controllers import registry
+
+
+def run_sim(tmp_path, *overrides):
+    return subprocess.run(
+        [sys.executable, "-m", "dogbo.apps.sim", f"hydra.run.dir={tmp_path}", *overrides],
+        capture_output=True, text=True, timeout=300,
+    )
+
+
+def test_dogbo_sim_writes_outcome_and_pictures(tmp_path):
+    res = run_sim(tmp_path, "duration_s=1.0", "level=no_boom")
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = json.loads((tmp_path / "outcome.json").read_text())
+    assert out["status"] == "walked" and out["level"] == "no_boom"
+    assert out["duration_s"] == 1.0 and out["distance_m"] > 0.5
+    assert set(out["params"]) == set(registry.space("5d").free)
+    for name in ("gait.png", "robot.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+
+
+def test_dogbo_sim_bad_level_names_choices(tmp_path):
+    res = run_sim(tmp_path, "level=moon", "render=false")
+    assert res.returncode != 0
+    assert "hardware, simple_gears, no_boom" in res.stderr
+
+
+def test_stick_figure_fallback(tmp_path, monkeypatch):
+    robot = rollout.get_robot("hardware")
+    r = rollout.simulate(robot, "5d", registry.space("5d").nominal_free()[None], duration_s=0.3,
+                         keep_qpos_every=50)
+    assert r.qpos.shape == (1, 7, robot.nq) and np.isfinite(r.qpos).all()
+
+    def no_gl(*args, **kwargs):
+        raise RuntimeError("no OpenGL context")
+
+    monkeypatch.setattr(viz, "render_frames", no_gl)
+    path = viz.robot_strip(robot, r.qpos[0], tmp_path / "strip.png")
+    assert path.stat().st_size > 5_000
