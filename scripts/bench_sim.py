@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import resource
 import time
+import warnings
 
 import mujoco
 import numpy as np
@@ -35,48 +36,19 @@ def main() -> None:
     ap.add_argument("--map-sample", type=int, default=2000, help="Sobol points simulated for the map projection")
     ap.add_argument("--map-size", type=int, default=20000)
     ap.add_argument("--chunk", type=int, default=1000)
+    ap.add_argument("--repeat", type=int, default=3, help="interleaved closed/open throughput runs")
     args = ap.parse_args()
 
-    level, ctrl = "hardware", "5d"
+    level, ctrl = "hardware", "5d"  # the map builder's case
     robot = rollout.get_robot(level)
     m = robot.model
     space = registry.space(ctrl)
     x = np.tile(space.nominal_free(), (args.nsim, 1))  # all walk: the batch stays full
 
-    # warm-up (imports, first-call costs)
-    rollout.simulate(robot, ctrl, x[:8], duration_s=0.05, nthread=args.nthread)
-
-    t0 = time.perf_counter()
-    closed = rollout.simulate(robot, ctrl, x, duration_s=args.seconds, nthread=args.nthread)
-    closed_wall = time.perf_counter() - t0
-    closed_rate = closed.sim_steps / closed_wall
-
-    # the commands of one closed-loop episode, replayed open loop in every simulation
-    rec = rollout.simulate(robot, ctrl, x[:1], duration_s=args.seconds, nthread=1, keep_ctrl=True)
-    controls = rec.ctrl[:1]
-    q0, v0 = rollout.initial_state(robot)
-    d = mujoco.MjData(m)
-    d.qpos[:], d.qvel[:] = q0, v0
-    mujoco.mj_forward(m, d)
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    s0 = np.empty(mujoco.mj_stateSize(m, spec))
-    mujoco.mj_getState(m, d, s0, spec)
-    datas = [mujoco.MjData(m) for _ in range(args.nthread)]
-    nstep = controls.shape[1]
-    init = np.tile(s0, (args.nsim, 1))
-    mj_rollout.rollout(m, datas, init[:8], controls[:, :10], nstep=10)  # warm-up
-    t0 = time.perf_counter()
-    mj_rollout.rollout(m, datas, init, controls, nstep=nstep)
-    open_wall = time.perf_counter() - t0
-    open_rate = args.nsim * nstep / open_wall
-
-    print(f"model {level}, controller {ctrl}, {args.nsim} simulations x {nstep} steps, {args.nthread} threads")
-    print(f"closed-loop batched (dogbo.sim.rollout): {closed_rate:12,.0f} steps/s ({closed_wall:.2f} s)")
-    print(f"open-loop mujoco.rollout:               {open_rate:12,.0f} steps/s ({open_wall:.2f} s)")
-    print(f"ratio closed / open:                     {closed_rate / open_rate:.3f}   (goal >= 0.7)")
-
     # map projection: a Sobol sample of the 5-D box, 5 s episodes, in chunks as the map builder
-    u = qmc.Sobol(space.dim, scramble=True, seed=0).random(args.map_sample)
+    with warnings.catch_warnings():  # Sobol balance is best at powers of 2; any n is fine here
+        warnings.simplefilter("ignore", UserWarning)
+        u = qmc.Sobol(space.dim, scramble=True, seed=0).random(args.map_sample)
     xs = space.from_unit(u)
     t0 = time.perf_counter()
     steps = 0
@@ -93,6 +65,50 @@ def main() -> None:
           f"{walked / args.map_sample:.1%} walked)")
     print(f"projected {args.map_size}-point 5-D map of 5 s episodes: {projected / 60:.1f} min (goal <= 10 min)")
     print(f"peak memory (process RSS): {peak_gb:.2f} GB (goal <= 2 GB)")
+
+    # warm-up (imports, first-call costs)
+    rollout.simulate(robot, ctrl, x[:8], duration_s=0.05, nthread=args.nthread)
+
+    # the commands of one closed-loop episode, replayed open loop in every simulation
+    rec = rollout.simulate(robot, ctrl, x[:1], duration_s=args.seconds, nthread=1, keep_ctrl=True)
+    controls = rec.ctrl[:1]
+    q0, v0 = rollout.initial_state(robot)
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = q0, v0
+    mujoco.mj_forward(m, d)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    s0 = np.empty(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, s0, spec)
+    datas = [mujoco.MjData(m) for _ in range(args.nthread)]
+    nstep = controls.shape[1]
+    # outputs preallocated once and reused: the timing covers simulation, not page faults
+    chunk = min(args.nsim, 256)
+    init = np.tile(s0, (chunk, 1))
+    state = np.empty((chunk, nstep, s0.size))
+    sens = np.empty((chunk, nstep, m.nsensordata))
+    mj_rollout.rollout(m, datas, init, controls, nstep=nstep, state=state, sensordata=sens)  # warm-up
+
+    def closed_loop() -> float:
+        t0 = time.perf_counter()
+        r = rollout.simulate(robot, ctrl, x, duration_s=args.seconds, nthread=args.nthread)
+        return r.sim_steps / (time.perf_counter() - t0)
+
+    def open_loop() -> float:
+        t0 = time.perf_counter()
+        n = 0
+        for _ in range(0, args.nsim, chunk):
+            mj_rollout.rollout(m, datas, init, controls, nstep=nstep, state=state, sensordata=sens)
+            n += chunk * nstep
+        return n / (time.perf_counter() - t0)
+
+    print(f"model {level}, controller {ctrl}, {args.nsim} simulations x {nstep} steps, {args.nthread} threads")
+    ratios = []
+    for rep in range(args.repeat):  # interleaved, so both see the same machine load
+        c, o = closed_loop(), open_loop()
+        ratios.append(c / o)
+        print(f"  run {rep + 1}: closed-loop batched (dogbo) {c:10,.0f} steps/s | open-loop mujoco.rollout "
+              f"{o:10,.0f} steps/s | ratio {c / o:.3f}")
+    print(f"ratio closed / open (median of {args.repeat}): {np.median(ratios):.3f}   (goal >= 0.7)")
 
 
 if __name__ == "__main__":

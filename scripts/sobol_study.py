@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +45,9 @@ def main() -> None:
     report = {"n": args.n, "duration_s": args.duration, "seed": args.seed, "controllers": {}}
     for ctrl in args.controllers:
         space = registry.space(ctrl)
-        x = space.from_unit(qmc.Sobol(space.dim, scramble=True, seed=args.seed).random(args.n))
+        with warnings.catch_warnings():  # Sobol balance is best at powers of 2; any n is fine here
+            warnings.simplefilter("ignore", UserWarning)
+            x = space.from_unit(qmc.Sobol(space.dim, scramble=True, seed=args.seed).random(args.n))
         per_level = {}
         for level in LEVELS:
             t0 = time.perf_counter()

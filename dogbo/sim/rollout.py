@@ -9,6 +9,7 @@ them on ``nthread`` threads. Fallen or diverged episodes leave the batch and cos
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import Callable, Iterable
 
 import mujoco
@@ -17,7 +18,7 @@ from mujoco.batch import Batch, SimulationError
 
 from dogbo import gait
 from dogbo.sim import perturb
-from dogbo.sim.controllers import legs
+from dogbo.sim.controllers import legs, registry
 from dogbo.sim.robot import (
     BOOM_RADIUS_M, GRAVITY_MPS2, PIVOT_HEIGHT_M, SPRING_STIFFNESS_NM_PER_RAD, TORQUE_LIMIT_NM,
     Robot, build_robot, check_level, motor_torque_limit,
@@ -37,6 +38,7 @@ FALL_SPEED_MPS = 2.0
 FALL_AIRBORNE_S = 1.0
 JOINT_LIMIT_MARGIN_RAD = 0.01
 DIVERGED_SPEED = 1e3  # rad/s or m/s in any joint: a numerical blow-up, not a fall
+BREAKAWAY_SPEED_RADPS = 0.05  # rotor speed over which the friction falls from breakaway to Coulomb
 CONTACT_HEIGHT_M = 0.0  # foot bottom at or below the ground surface: in contact
 
 # warnings after which a simulation's state is not to be trusted (MuJoCo resets it)
@@ -107,10 +109,6 @@ class Rollout:
     ctrl: np.ndarray | None = None  # nsim x nstep x nu if asked for (keep_ctrl)
 
 
-def _limited_joints(m: mujoco.MjModel) -> list[str]:
-    return [m.joint(j).name for j in range(m.njnt) if m.jnt_limited[j] and m.joint(j).name.startswith(("thigh", "knee"))]
-
-
 def _sensor_slices(m: mujoco.MjModel) -> dict[str, slice]:
     out = {}
     for i in range(m.nsensor):
@@ -119,15 +117,70 @@ def _sensor_slices(m: mujoco.MjModel) -> dict[str, slice]:
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class _JointLimits:
+    """Mechanical stops of the leg joints: names, qpos indices, ranges."""
+
+    names: list[str]
+    qpos: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @classmethod
+    def of(cls, m: mujoco.MjModel) -> "_JointLimits":
+        ids = [j for j in range(m.njnt) if m.jnt_limited[j] and m.joint(j).name.startswith(("thigh", "knee"))]
+        return cls([m.joint(j).name for j in ids], m.jnt_qposadr[ids], m.jnt_range[ids, 0], m.jnt_range[ids, 1])
+
+
+def _gait_sample(robot: Robot, q: np.ndarray, sensordata: np.ndarray, sd: dict[str, slice]):
+    """CoM forward position, height, forward velocity and foot heights from the sensors."""
+    com, comv = sensordata[:, sd["com"]], sensordata[:, sd["com_vel"]]
+    if robot.boom:
+        # the CoM's angle about the pivot, unwrapped around the boom's yaw, as arc length
+        yaw = q[:, robot.root[0]]
+        ang = np.arctan2(com[:, 0], BOOM_RADIUS_M - com[:, 1])
+        ang = yaw + (ang - yaw + np.pi) % (2 * np.pi) - np.pi
+        com_x = BOOM_RADIUS_M * ang
+        com_vx = comv[:, 0] * np.cos(ang) + comv[:, 1] * np.sin(ang)
+    else:
+        com_x, com_vx = com[:, 0], comv[:, 0]
+    # foot bottom height: foot-sphere centre minus its radius
+    fz = np.stack([sensordata[:, sd["foot_left"]][:, 2], sensordata[:, sd["foot_right"]][:, 2]], 1)
+    return com_x, com[:, 2], com_vx, fz - legs.FOOT_RADIUS_M
+
+
+FALL_REASONS = ("", "diverged", "pitch", "com_height", "speed", "airborne")  # codes 0..5
+_JOINT_LIMIT_CODE = len(FALL_REASONS)  # + index of the joint
+
+
+def _fall_reasons(t: float, st, q, com_z, com_vx, airborne_s, limits: _JointLimits) -> np.ndarray:
+    """Why each simulation fell at time ``t`` (SPEC §4) as a code, 0 if it did not; (nsim,) int.
+
+    Codes index :data:`FALL_REASONS`; ``_JOINT_LIMIT_CODE + j`` is joint ``limits.names[j]``.
+    """
+    code = np.zeros(q.shape[0], np.int64)
+    checks = (
+        (np.abs(st.pitch) > FALL_PITCH_RAD, 2),
+        ((com_z < FALL_COM_HEIGHT_M) & (t > FALL_COM_HEIGHT_AFTER_S), 3),
+        (np.abs(com_vx) > FALL_SPEED_MPS, 4),
+        (airborne_s > FALL_AIRBORNE_S, 5),
+    )
+    for mask, c in checks:
+        code[(code == 0) & mask] = c
+    qj = q[:, limits.qpos]
+    at_limit = (qj < limits.lo + JOINT_LIMIT_MARGIN_RAD) | (qj > limits.hi - JOINT_LIMIT_MARGIN_RAD)
+    hit = at_limit.any(1) & (code == 0)
+    code[hit] = _JOINT_LIMIT_CODE + at_limit[hit].argmax(1)
+    return code
+
+
+def _reason_names(codes: np.ndarray, limits: _JointLimits) -> np.ndarray:
+    names = list(FALL_REASONS) + [f"joint_limit:{n}" for n in limits.names]
+    return np.array(names)[codes]
+
+
 def _select_state(st, keep: np.ndarray):
     return type(st)(**{f.name: getattr(st, f.name)[keep] for f in dataclasses.fields(st)})
-
-
-def make_controller(robot: Robot, controller: str, params: np.ndarray):
-    """Controller object for ``controller`` (``5d``/``9d``) on ``robot``; params: nsim x d."""
-    from dogbo.sim.controllers import registry
-
-    return registry.make(controller, robot, params)
 
 
 def simulate(
@@ -159,10 +212,8 @@ def simulate(
         ``nsim x nframe x nq``, NaN after an episode ended), e.g. to render it.
       keep_ctrl: keep every tick's motor commands (``Rollout.ctrl``, ``nsim x nstep x nu``).
     """
-    import time
-
     robot = get_robot(level) if isinstance(level, str) else level
-    ctrl_obj = make_controller(robot, controller, params)
+    ctrl_obj = registry.make(controller, robot, params)
     full = ctrl_obj.params
     nsim = full.shape[0]
     duration_s = float(duration_s)
@@ -196,114 +247,84 @@ def simulate(
     n_valid = np.zeros(nsim, np.int64)
     fell = np.zeros(nsim, bool)
     diverged = np.zeros(nsim, bool)
-    reason = np.full(nsim, "", dtype=object)
+    reason = np.zeros(nsim, np.int64)  # FALL_REASONS codes
     last_contact = np.zeros(nsim)
     rotor_idx = np.concatenate([robot.rotor_a, robot.rotor_b])
     act_idx = np.concatenate([robot.act_a, robot.act_b])
-    lo = m.jnt_range[[m.joint(j).id for j in _limited_joints(m)]][:, 0]
-    hi = m.jnt_range[[m.joint(j).id for j in _limited_joints(m)]][:, 1]
-    lim_names = _limited_joints(m)
-    lim_q = np.array([m.joint(j).qposadr[0] for j in lim_names])
+    limits = _JointLimits.of(m)
 
     qpos_log = None
     if keep_qpos_every > 0:
         qpos_log = np.full((nsim, nstep // keep_qpos_every + 1, m.nq), np.nan)
     ctrl_log = np.full((nsim, nstep, m.nu), np.nan) if keep_ctrl else None
     alive = np.arange(nsim)
+    sel: np.ndarray | slice = slice(None)  # rows of the alive simulations: views while all are
     steps_taken = 0
     sd = _sensor_slices(m)
+
+    def drop(mask: np.ndarray, why: np.ndarray | int, diverging: bool) -> None:
+        """Stop the alive simulations where ``mask`` is true, recording why (a reason code)."""
+        nonlocal alive, sel, st
+        ids = alive[mask]
+        (diverged if diverging else fell)[ids] = True
+        reason[ids] = why if np.isscalar(why) else why[mask]
+        keep = ~mask
+        alive = alive[keep]
+        sel = alive  # fancy indexing from now on
+        ctrl_obj.select(keep)
+        st = _select_state(st, keep)
+
     for k in range(nstep + 1):
         t = k * dt
-        q, v = qpos[alive], qvel[alive]
+        q, v = qpos[sel], qvel[sel]
         st = robot.planar(q, v)
-        # --- logging and fall checks (on the state before this tick's step)
-        s_now = sensordata[alive]
-        com, comv = s_now[:, sd["com"]], s_now[:, sd["com_vel"]]
-        if robot.boom:
-            # angle of the CoM about the pivot, unwrapped around the boom's yaw
-            yaw = q[:, robot.root[0]]
-            ang = np.arctan2(com[:, 0], BOOM_RADIUS_M - com[:, 1])
-            ang = yaw + (ang - yaw + np.pi) % (2 * np.pi) - np.pi
-            com_x = BOOM_RADIUS_M * ang
-            com_vx = comv[:, 0] * np.cos(ang) + comv[:, 1] * np.sin(ang)
-        else:
-            com_x, com_vx = com[:, 0], comv[:, 0]
-        # foot bottom height: foot-sphere centre minus its radius
-        fz = np.stack([s_now[:, sd["foot_left"]][:, 2], s_now[:, sd["foot_right"]][:, 2]], 1) - legs.FOOT_RADIUS_M
+        # --- logging and fall checks, on the state reached by the last step
+        com_x, com_z, com_vx, fz = _gait_sample(robot, q, sensordata[sel], sd)
         if qpos_log is not None and k % keep_qpos_every == 0:
-            qpos_log[alive, k // keep_qpos_every] = q
+            qpos_log[sel, k // keep_qpos_every] = q
         if k % record_every == 0:
             r = k // record_every
-            sig["com_x"][alive, r] = com_x
-            sig["com_z"][alive, r] = com[:, 2]
-            sig["com_vx"][alive, r] = com_vx
-            sig["pitch"][alive, r] = st.pitch
-            foot_z[alive, r] = fz
-            n_valid[alive] = r + 1
-        contact = (fz <= CONTACT_HEIGHT_M).any(1)
-        last_contact[alive[contact]] = t
+            for name, value in (("com_x", com_x), ("com_z", com_z), ("com_vx", com_vx), ("pitch", st.pitch)):
+                sig[name][sel, r] = value
+            foot_z[sel, r] = fz
+            n_valid[sel] = r + 1
+        last_contact[sel] = np.where((fz <= CONTACT_HEIGHT_M).any(1), t, last_contact[sel])
         # non-finite or physically impossible speeds: the integrator blew up
         bad = ~np.isfinite(q).all(1) | ~(np.abs(v) < DIVERGED_SPEED).all(1)
-        why = np.full(alive.shape, "", dtype=object)
-        checks = (
-            (np.abs(st.pitch) > FALL_PITCH_RAD, "pitch"),
-            ((com[:, 2] < FALL_COM_HEIGHT_M) & (t > FALL_COM_HEIGHT_AFTER_S), "com_height"),
-            (np.abs(com_vx) > FALL_SPEED_MPS, "speed"),
-            (t - last_contact[alive] > FALL_AIRBORNE_S, "airborne"),
-        )
-        for mask, name in checks:
-            why[(why == "") & mask] = name
-        at_limit = (q[:, lim_q] < lo + JOINT_LIMIT_MARGIN_RAD) | (q[:, lim_q] > hi - JOINT_LIMIT_MARGIN_RAD)
-        if at_limit.any():
-            hit = at_limit.any(1) & (why == "")
-            why[hit] = [f"joint_limit:{lim_names[j]}" for j in at_limit[hit].argmax(1)]
         if t > 0:
-            fallen = (why != "") & ~bad
-            if fallen.any() or bad.any():
-                fell[alive[fallen]] = True
-                diverged[alive[bad]] = True
-                reason[alive[fallen]] = why[fallen]
-                reason[alive[bad]] = "diverged"
-                keep = ~(fallen | bad)
-                alive = alive[keep]
-                ctrl_obj.select(keep)
-                st = _select_state(st, keep)
+            if bad.any():
+                drop(bad, 1, diverging=True)
+                q, com_z, com_vx = q[~bad], com_z[~bad], com_vx[~bad]
+            why = _fall_reasons(t, st, q, com_z, com_vx, t - last_contact[sel], limits)
+            fallen = why != 0
+            if fallen.any():
+                drop(fallen, why, diverging=False)
         if k == nstep or alive.size == 0:
             break
         # --- control and actuation
         u = ctrl_obj.control(st)
-        if robot.motor_envelope or robot.breakaway_nm > 0:
-            w = qvel[alive][:, rotor_idx]  # rotor (output-side) speeds, rad/s
+        w = v[:, rotor_idx] if isinstance(sel, slice) else qvel[sel][:, rotor_idx]  # rotor speeds, rad/s
         if robot.motor_envelope:
             # DC-motor torque-speed envelope while motoring; the current limit while braking
             lim = np.where(u[:, act_idx] * w > 0, motor_torque_limit(w), TORQUE_LIMIT_NM)
             u[:, act_idx] = np.clip(u[:, act_idx], -lim, lim)
-        ctrl[alive] = u
+        ctrl[sel] = u
         if ctrl_log is not None:
-            ctrl_log[alive, k] = u
+            ctrl_log[sel, k] = u
         if robot.breakaway_nm > 0:
             # frictionloss holds the breakaway value; sliding gets back the part above Coulomb
             qf = np.zeros((alive.size, m.nv))
-            qf[:, rotor_idx] = robot.breakaway_nm * np.tanh(w / 0.05)
-            qfrc[alive] = qf
+            qf[:, rotor_idx] = robot.breakaway_nm * np.tanh(w / BREAKAWAY_SPEED_RADPS)
+            qfrc[sel] = qf
         try:
-            batch.step(ids=alive)
+            batch.step(ids=None if isinstance(sel, slice) else alive)
         except SimulationError as err:
-            failed = np.isin(alive, err.ids)
-            diverged[alive[failed]] = True
-            reason[alive[failed]] = "diverged"
-            keep = ~failed
-            alive = alive[keep]
-            ctrl_obj.select(keep)
+            drop(np.isin(alive, err.ids), 1, diverging=True)
         steps_taken += alive.size
         # MuJoCo resets a simulation after a bad qpos/qvel/qacc: its warning counters tell
-        warned = (batch.warning[alive][:, _DIVERGENCE_WARNINGS, 0] > 0).any(1)
+        warned = (batch.warning[sel][:, _DIVERGENCE_WARNINGS, 0] > 0).any(1)
         if warned.any():
-            diverged[alive[warned]] = True
-            reason[alive[warned]] = "diverged"
-            keep = ~warned
-            alive = alive[keep]
-            ctrl_obj.select(keep)
+            drop(warned, 1, diverging=True)
         if progress is not None and k % 100 == 0:
             progress(k)
     wall = time.perf_counter() - t0
@@ -314,5 +335,5 @@ def simulate(
     )
     outcome = gait.evaluate(signals)
     return Rollout(level=robot.level, params=full, factors=factors, signals=signals, outcome=outcome,
-                   fall_reason=reason.astype(str), sim_steps=steps_taken, wall_s=wall,
+                   fall_reason=_reason_names(reason, limits), sim_steps=steps_taken, wall_s=wall,
                    qpos=qpos_log, qpos_dt=dt * keep_qpos_every, ctrl=ctrl_log)
