@@ -1,0 +1,27 @@
+# dogbo-map: simulate a controller's feature map ("big simulation", SPEC §6) into the cache.
+#   dogbo-map controller=5d simulator=no_boom grid_size=200
+#   dogbo-map -m simulator=hardware,simple_gears,no_boom          (one map per level)
+#   dogbo-map controller=9d export=assets/maps                     (also write a shipped map)
+# A killed build resumes: run the same command again; only missing shards are simulated.
+defaults:
+  - controller: 5d        # conf/controller/*.yaml: name, grid_size
+  - simulator: hardware   # conf/simulator/*.yaml: level
+  - _self_
+
+grid_size: ${controller.grid_size}   # Sobol points (SPEC §6: 20,000 / 100,000 / 200,000)
+episode_s: 5.0            # map episodes are 5 s (hardware trials 30 s)
+seed: 0                   # Sobol scramble seed
+shard_size: 1000          # points simulated (and saved) at a time
+nthread: 2                # MuJoCo batch threads
+cache_dir: ${oc.env:DOGBO_CACHE,${oc.env:HOME}/.cache/dogbo}/maps
+export: null              # directory to export the finished map into, e.g. assets/maps
+progress: true            # tqdm progress bar over points
+
+hydra:
+  run:
+    dir: outputs/map/${controller.name}_${simulator.level}/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/map/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}_${controller.name}_${simulator.level}
+  job:
+    chdir: false

@@ -1,0 +1,2 @@
+# fidelity level the feature map is simulated on
+level: no_boom
