@@ -1,0 +1,42 @@
+"""Registry of BO methods: a new method is one new module here with a ``@register`` class."""
+
+from __future__ import annotations
+
+import importlib
+
+from dogbo.bo.methods.base import Method, SettingData, TrialResult
+
+_REGISTRY: dict[str, type[Method]] = {}
+# every method name of the paper; those without a module yet fail with a clear message
+KNOWN = ("se", "dog", "adjusted_dog", "adjusted_dog_1d", "cost_prior", "ite")
+_MODULES = ("se", "dog", "adjusted_dog", "cost_prior")
+
+
+def register(cls: type[Method]) -> type[Method]:
+    if not cls.name or cls.name in _REGISTRY:
+        raise ValueError(f"method name {cls.name!r} is empty or taken")
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def _load() -> None:
+    for mod in _MODULES:
+        importlib.import_module(f"dogbo.bo.methods.{mod}")
+
+
+def get(name: str) -> type[Method]:
+    """The method class registered as ``name``."""
+    _load()
+    if name in _REGISTRY:
+        return _REGISTRY[name]
+    if name in KNOWN:
+        raise NotImplementedError(f"method {name!r} is not implemented yet; available: {', '.join(sorted(_REGISTRY))}")
+    raise ValueError(f"unknown method {name!r}; allowed: {', '.join(KNOWN)}")
+
+
+def available() -> list[str]:
+    _load()
+    return sorted(_REGISTRY)
+
+
+__all__ = ["Method", "SettingData", "TrialResult", "register", "get", "available", "KNOWN"]

@@ -1,0 +1,91 @@
+"""The lockstep BO engine on a toy problem (no simulation): determinism, bookkeeping, errors."""
+
+import numpy as np
+import pytest
+import torch
+
+from dogbo.bo import acquisition, engine, methods
+from dogbo.bo.methods.base import SettingData, TrialResult
+
+N, D, R = 400, 2, 4
+
+
+def toy():
+    g = torch.Generator().manual_seed(0)
+    grid = torch.rand(N, D, generator=g, dtype=torch.float64)
+
+    def cost(X):
+        return 100 * (1 - torch.exp(-((X - 0.7) ** 2).sum(-1) / 0.08))
+
+    def evaluate(X, seeds):
+        c = cost(X)
+        return TrialResult(cost=c, walked=c < 50, phi_hw=(100 - c).unsqueeze(-1) / 20)
+
+    phi = ((100 - cost(grid)) / 10).unsqueeze(-1)
+    return SettingData(grid=grid, phi_sim=phi, cost_sim=cost(grid), nruns=R), evaluate
+
+
+@pytest.mark.parametrize("method", ["se", "dog", "adjusted_dog", "adjusted_dog_1d", "cost_prior"])
+def test_methods_run_and_are_reproducible(method):
+    data, evaluate = toy()
+    cfg = engine.EngineConfig(method=method, nruns=R, ntrials=6, seed=3)
+    a = engine.run_setting(cfg, data, evaluate)
+    b = engine.run_setting(cfg, data, evaluate)
+    assert len(a) == R * 6
+    cols = ["run", "trial", "grid_index", "cost", "best_cost"]
+    assert a[cols].equals(b[cols])
+    # no run evaluates a grid point twice; best cost is the running minimum
+    assert (a.groupby("run").grid_index.nunique() == 6).all()
+    for _, run in a.groupby("run"):
+        assert np.array_equal(run.best_cost.to_numpy(), np.minimum.accumulate(run.cost.to_numpy()))
+    assert a.walked_so_far.equals(a.best_cost < 50)
+
+
+def test_bo_beats_random_on_toy():
+    data, evaluate = toy()
+    cfg = engine.EngineConfig(method="se", nruns=R, ntrials=12, seed=0)
+    df = engine.run_setting(cfg, data, evaluate)
+    final = df[df.trial == 12].best_cost.mean()
+    rand = np.mean([np.sort(data.cost_sim.numpy()[np.random.default_rng(s).choice(N, 12, replace=False)])[0]
+                    for s in range(200)])
+    assert final < rand
+
+
+def test_initial_points_distinct_and_seeded():
+    cfg = engine.EngineConfig(method="se", nruns=5, ntrials=3, ninit=2, seed=1)
+    a, b = engine.initial_points(cfg, 50), engine.initial_points(cfg, 50)
+    assert a.shape == (5, 2) and np.array_equal(a, b)
+    assert all(len(set(row)) == 2 for row in a)
+
+
+def test_errors():
+    data, evaluate = toy()
+    with pytest.raises(ValueError, match="unknown method 'bo'; allowed: se, dog"):
+        methods.get("bo")
+    with pytest.raises(NotImplementedError, match="'ite' is not implemented yet"):
+        methods.get("ite")
+    bad = SettingData(grid=data.grid.float(), phi_sim=data.phi_sim, cost_sim=data.cost_sim, nruns=R)
+    with pytest.raises(ValueError, match="float64"):
+        engine.run_setting(engine.EngineConfig(method="se", nruns=R, ntrials=3), bad, evaluate)
+    empty = SettingData(grid=torch.zeros(0, D, dtype=torch.float64), phi_sim=None, cost_sim=None, nruns=R)
+    with pytest.raises(ValueError, match="non-empty"):
+        engine.run_setting(engine.EngineConfig(method="se", nruns=R, ntrials=3), empty, evaluate)
+    with pytest.raises(ValueError, match="needs a simulated feature map"):
+        engine.run_setting(engine.EngineConfig(method="dog", nruns=R, ntrials=3),
+                           SettingData(grid=data.grid, phi_sim=None, cost_sim=None, nruns=R), evaluate)
+    with pytest.raises(ValueError, match="ninit"):
+        engine.EngineConfig(method="se", ntrials=1, ninit=2)
+
+
+def test_marginal_posterior_matches_botorch():
+    from botorch.models import SingleTaskGP
+
+    g = torch.Generator().manual_seed(1)
+    X = torch.rand(3, 7, D, generator=g, dtype=torch.float64)
+    Y = torch.sin(5 * X).sum(-1, keepdim=True)
+    model = SingleTaskGP(X, Y, outcome_transform=None).eval()
+    cand = torch.rand(50, D, generator=g, dtype=torch.float64)
+    mean, var = acquisition.marginal_posterior(model, cand.unsqueeze(0), chunk=16)
+    post = model.posterior(cand.unsqueeze(-2).unsqueeze(-3).expand(50, 3, 1, D))
+    assert torch.allclose(mean, post.mean.squeeze(-1).squeeze(-1).T, atol=1e-8)
+    assert torch.allclose(var, post.variance.squeeze(-1).squeeze(-1).T, atol=1e-8)
