@@ -568,3 +568,11 @@ def test_module_feature_map_is_not_registered_or_trained(table):
     assert "feature_map" not in dict(k.named_modules())
     with torch.no_grad():
         torch.testing.assert_close(k.features(table.grid[:3]), 2.0 * phi_fn(table.grid[:3]))
+
+
+def test_public_api():
+    import dogbo
+    from dogbo import AdjustedDoGKernel, DoGKernel, FeatureTable  # noqa: F401
+
+    assert DoGKernel is dogbo.kernels.DoGKernel and FeatureTable is dogbo.features.FeatureTable
+    assert set(dogbo.__all__) >= {"DoGKernel", "AdjustedDoGKernel", "FeatureTable"}

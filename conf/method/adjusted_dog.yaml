@@ -1,0 +1,6 @@
+# DoG features plus the posterior mean of a per-run mismatch GP, [phi_sim, g_bar]
+name: adjusted_dog
+options:
+  episode_ratio: 0.16666666666666666  # 5 s map / 30 s hardware episodes
+  scale: 10.0                         # s of d = (phi_sim - c phi_hw) / s (the reference's hand-set value)
+  learn_scale: false

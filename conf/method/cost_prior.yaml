@@ -1,0 +1,3 @@
+# simulated cost map as the prior mean, SE kernel on x
+name: cost_prior
+options: {}

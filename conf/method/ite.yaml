@@ -1,0 +1,3 @@
+# Intelligent Trial and Error (MAP-Elites map + M-BOA); not implemented yet
+name: ite
+options: {}

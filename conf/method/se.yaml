@@ -1,0 +1,3 @@
+# squared-exponential ARD kernel on the controller parameters
+name: se
+options: {}

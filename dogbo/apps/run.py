@@ -1,0 +1,77 @@
+"""``dogbo-run``: BO on simulated hardware for one setting, or a Hydra sweep of settings (``-m``)."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+import torch
+from tqdm import tqdm
+
+from dogbo import experiment, maps
+from dogbo.apps._conf import config_dir
+
+log = logging.getLogger("dogbo.run")
+
+
+def load_feature_map(cfg: DictConfig) -> maps.FeatureMapData:
+    """The setting's feature map: the shipped one, or a cached/built one (``map.source``)."""
+    controller, level = cfg.controller.name, cfg.simulator.level
+    if cfg.map.source == "shipped":
+        return maps.shipped_map(controller, level)
+    if cfg.map.source == "cache":
+        spec = maps.MapSpec(controller=controller, level=level, grid_size=int(cfg.map.grid_size),
+                            episode_s=float(cfg.map.episode_s))
+        return maps.build_map(spec, Path(cfg.map.cache_dir).expanduser(), nthread=cfg.nthread)
+    raise ValueError(f"unknown map.source {cfg.map.source!r}; allowed: shipped, cache")
+
+
+def setting_of(cfg: DictConfig) -> experiment.Setting:
+    raw = cfg.method.get("options")
+    options = {} if raw is None else OmegaConf.to_container(raw, resolve=True)
+    return experiment.Setting(
+        controller=cfg.controller.name, method=cfg.method.name, simulator=cfg.simulator.level,
+        perturbation=float(cfg.perturbation), runs=int(cfg.runs), trials=int(cfg.trials),
+        ninit=int(cfg.ninit), seed=int(cfg.seed), refit_gate=bool(cfg.refit_gate),
+        features=cfg.features, hardware_episode_s=float(cfg.hardware_episode_s),
+        method_options=tuple(sorted(options.items())),
+    ).check()
+
+
+def run(cfg: DictConfig) -> Path:
+    # small GP linear algebra is far slower with several OpenMP threads on a busy machine
+    torch.set_num_threads(int(cfg.torch_threads))
+    setting = setting_of(cfg)
+    from dogbo.bo import methods
+
+    methods.get(setting.method)  # unknown / not yet implemented methods fail before any work
+    feature_map = load_feature_map(cfg)
+    bar = tqdm(total=setting.trials, desc=f"{setting.method} p={setting.perturbation:g}", unit="trial")
+
+    def progress(trial: int, info: dict) -> None:
+        bar.update(1)
+        bar.set_postfix(walked=f"{info['walked']:.0%}", fit=f"{info['fit_s']:.1f}s", sim=f"{info['eval_s']:.1f}s")
+
+    path, df = experiment.run(setting, feature_map, Path(cfg.results_dir), nthread=cfg.nthread, progress=progress)
+    bar.close()
+    final = df[df.trial == df.trial.max()]
+    summary = {"results": str(path.resolve()), "setting": setting.key(),
+               "walked_fraction_final": float(final.walked_so_far.mean()),
+               "mean_best_cost_final": float(final.best_cost.mean())}
+    out = Path(HydraConfig.get().runtime.output_dir)
+    (out / "result.json").write_text(json.dumps(summary, indent=2))
+    log.info("%s: %s", setting, summary)
+    return path
+
+
+@hydra.main(version_base="1.3", config_path=config_dir(), config_name="run")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,117 @@
+"""Wiring of one experimental setting: feature map + hardware simulation + BO engine.
+
+A *setting* is (controller, method, simulator level of the map, perturbation, runs, trials,
+seed, ...). Its results are one tidy Parquet file named by a hash of the setting, so a sweep that
+is killed and restarted skips every finished setting and loses none.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+import torch
+
+from dogbo import maps
+from dogbo.bo import engine
+from dogbo.bo.methods.base import SettingData, TrialResult
+from dogbo.gait import WALK_COST_THRESHOLD
+from dogbo.sim import rollout
+from dogbo.sim.controllers import registry
+from dogbo.sim.robot import check_level
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """Everything that determines one setting's results."""
+
+    controller: str = "5d"
+    method: str = "adjusted_dog"
+    simulator: str = "hardware"  # level the feature map was simulated on
+    perturbation: float = 0.0  # of the hardware robots
+    runs: int = 50
+    trials: int = 50
+    ninit: int = 2
+    seed: int = 0
+    refit_gate: bool = True
+    features: str = "dog"  # "dog" (scalar) or "dog4" (4-vector)
+    hardware_episode_s: float = rollout.HARDWARE_EPISODE_S
+    method_options: tuple = ()
+
+    def key(self) -> str:
+        text = json.dumps(dataclasses.asdict(self), sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def check(self) -> "Setting":
+        registry.space(self.controller)
+        check_level(self.simulator)
+        if self.features not in ("dog", "dog4"):
+            raise ValueError(f"unknown features {self.features!r}; allowed: dog, dog4")
+        return self
+
+
+def setting_data(setting: Setting, feature_map: maps.FeatureMapData) -> SettingData:
+    """Candidate grid and simulated tables of a setting, as float64 tensors."""
+    feature_map.check_for(setting.controller)
+    grid = torch.tensor(feature_map.grid, dtype=torch.float64)  # a copy: map arrays may be read-only
+    phi = feature_map.dog[:, None] if setting.features == "dog" else feature_map.dog4
+    phi = torch.tensor(np.maximum(phi, -10.0), dtype=torch.float64)  # the reference clips at -10
+    cost = torch.tensor(feature_map.cost, dtype=torch.float64)
+    return SettingData(grid=grid, phi_sim=phi, cost_sim=cost, nruns=setting.runs)
+
+
+def hardware(setting: Setting, nthread: int = 2) -> engine.Evaluate:
+    """The "real robot": each run's own perturbed ``hardware`` robot, 30 s trials, batched."""
+    space = registry.space(setting.controller)
+
+    def evaluate(X: torch.Tensor, seeds: np.ndarray) -> TrialResult:
+        x = space.from_unit(X.detach().numpy().clip(0.0, 1.0))
+        r = rollout.simulate("hardware", setting.controller, x, duration_s=setting.hardware_episode_s,
+                             perturbation=setting.perturbation, seeds=seeds, nthread=nthread)
+        o = r.outcome
+        phi = o.dog[:, None] if setting.features == "dog" else o.dog4
+        return TrialResult(
+            cost=torch.as_tensor(o.cost, dtype=torch.float64),
+            walked=torch.as_tensor(o.cost < WALK_COST_THRESHOLD),
+            phi_hw=torch.as_tensor(phi, dtype=torch.float64),
+        )
+
+    return evaluate
+
+
+def run(
+    setting: Setting,
+    feature_map: maps.FeatureMapData,
+    results_dir: Path,
+    nthread: int = 2,
+    progress: Callable[[int, dict], None] | None = None,
+) -> tuple[Path, pd.DataFrame]:
+    """Run a setting (or load it if its results exist); return the Parquet path and the table."""
+    setting.check()
+    results_dir = Path(results_dir)
+    path = results_dir / f"{setting.method}-{setting.controller}-{setting.simulator}-p{setting.perturbation:g}-{setting.key()}.parquet"
+    if path.exists():
+        return path, pd.read_parquet(path)
+    data = setting_data(setting, feature_map)
+    cfg = engine.EngineConfig(method=setting.method, nruns=setting.runs, ntrials=setting.trials,
+                              ninit=setting.ninit, seed=setting.seed, refit_gate=setting.refit_gate,
+                              method_options=dict(setting.method_options))
+    t0 = time.perf_counter()
+    df = engine.run_setting(cfg, data, hardware(setting, nthread), progress=progress)
+    for field in dataclasses.fields(setting):
+        if field.name not in ("method", "method_options"):
+            df[field.name] = getattr(setting, field.name)
+    df["setting_key"] = setting.key()
+    df["map_key"] = feature_map.meta.get("key", "")
+    df["wall_s"] = time.perf_counter() - t0
+    results_dir.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    df.to_parquet(tmp, index=False)
+    tmp.replace(path)
+    return path, df

@@ -1,0 +1,69 @@
+"""Benchmark of one lockstep BO iteration: batched GP fit + discrete LogEI, no simulation.
+
+50 runs advance together on a 200,000-point grid (the 50-D map's size); each run holds ``--n``
+observations. Prints the seconds of the fit and of the acquisition for each method, and the peak
+memory of the process (goals: <= 3 s per iteration, <= 4 GB).
+
+    python scripts/bench_bo.py [--runs 50] [--grid 200000] [--dim 50] [--n 20] [--methods se dog adjusted_dog]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+import torch
+
+from dogbo.bo import acquisition, engine
+from dogbo.bo import methods as registry
+from dogbo.bo.methods.base import SettingData, TrialResult, cost_to_y
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=50)
+    ap.add_argument("--grid", type=int, default=200_000)
+    ap.add_argument("--dim", type=int, default=50)
+    ap.add_argument("--n", type=int, default=20, help="observations per run")
+    ap.add_argument("--methods", nargs="+", default=["se", "dog", "adjusted_dog"])
+    ap.add_argument("--repeat", type=int, default=2)
+    args = ap.parse_args()
+
+    g = torch.Generator().manual_seed(0)
+    grid = torch.rand(args.grid, args.dim, generator=g, dtype=torch.float64)
+    # a bimodal DoG-like feature and a cost that follows it
+    phi = 80 * torch.sigmoid(20 * (grid[:, :2].sum(-1) - 1.2)) + torch.rand(args.grid, generator=g)
+    cost = (100 - phi).clamp(0, 100)
+    data = SettingData(grid=grid, phi_sim=phi.unsqueeze(-1), cost_sim=cost, nruns=args.runs)
+    idx = torch.stack([torch.randperm(args.grid, generator=g)[: args.n] for _ in range(args.runs)])
+    X = grid[idx]  # R x n x d
+    c = cost[idx] + 5 * torch.rand(args.runs, args.n, generator=g, dtype=torch.float64)
+    Y = cost_to_y(c).unsqueeze(-1)
+    available = torch.ones(args.runs, args.grid, dtype=torch.bool)
+    available[torch.arange(args.runs)[:, None], idx] = False
+    print(f"{args.runs} runs x {args.n} observations, grid {args.grid} x {args.dim}, {torch.get_num_threads()} threads")
+    for name in args.methods:
+        method = registry.get(name)(data)
+        phi_hw = phi[idx].unsqueeze(-1) * 6 * (1 + 0.1 * torch.randn(args.runs, args.n, 1, generator=g, dtype=torch.float64))
+        kernel = getattr(method, "kernel", None)
+        if kernel is not None:  # what the mismatch GP has seen before this iteration
+            kernel.update_mismatch(X[:, :-1], phi_hw[:, :-1])
+        for rep in range(args.repeat):
+            t0 = time.perf_counter()
+            if rep == 0:  # the iteration's own hardware observation (refits the mismatch GP)
+                method.observe(X[:, -1], TrialResult(cost=c[:, -1], walked=c[:, -1] < 50, phi_hw=phi_hw[:, -1]))
+            model = method.model(X, Y)
+            engine._fit(model)
+            model.eval()
+            t1 = time.perf_counter()
+            best = Y.squeeze(-1).max(-1).values
+            acquisition.maximize_discrete_log_ei(model, grid, available, best)
+            t2 = time.perf_counter()
+            print(f"  {name:14s} run {rep + 1}: fit {t1 - t0:5.2f} s + acquisition {t2 - t1:5.2f} s = {t2 - t0:5.2f} s")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    print(f"peak memory (process RSS): {peak:.2f} GB (goal <= 4 GB); goal <= 3 s per iteration")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,49 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from dogbo import report
+from dogbo.apps import report as report_app
+
+
+def fake_results(tmp_path):
+    rows = []
+    for method, walk_at in (("se", 8), ("adjusted_dog", 3)):
+        for run in range(4):
+            first = walk_at + run  # run r walks first at trial walk_at + r
+            for trial in range(1, 13):
+                cost = 20.0 if trial >= first else 99.0 - trial
+                rows.append(dict(method=method, run=run, trial=trial, cost=cost, controller="5d",
+                                 simulator="hardware", perturbation=0.6))
+    df = pd.DataFrame(rows)
+    df["best_cost"] = df.groupby(["method", "run"]).cost.cummin()
+    df["walked_so_far"] = df.best_cost < 50
+    for method, part in df.groupby("method"):
+        part.to_parquet(tmp_path / f"{method}.parquet")
+    return df
+
+
+def test_summary_numbers(tmp_path):
+    df = fake_results(tmp_path)
+    table = report.summary_table(report.load_results(tmp_path)).set_index("method")
+    # se: runs walk first at trials 8, 9, 10, 11 -> 3/4 by trial 10; median 9.5
+    assert table.loc["se", "walked@10"] == pytest.approx(0.75)
+    assert table.loc["se", "median_trials_to_walk"] == pytest.approx(9.5)
+    assert table.loc["adjusted_dog", "walked@10"] == pytest.approx(1.0)
+    assert np.isnan(table.loc["se", "walked@20"])  # only 12 trials
+    c = report.curves(df)
+    first = c[(c.method == "se") & (c.trial == 1)].iloc[0]
+    assert first.mean_best_cost == pytest.approx(98.0) and first.lo == pytest.approx(98.0)
+
+
+def test_cli_writes_figure_and_table(tmp_path, capsys):
+    fake_results(tmp_path)
+    report_app.main([str(tmp_path)])
+    assert (tmp_path / "report.png").stat().st_size > 10_000
+    text = (tmp_path / "report.md").read_text()
+    assert "walked@10" in text and "adjusted_dog" in text and "75%" in text
+
+
+def test_no_results(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no result tables"):
+        report.load_results(tmp_path)

@@ -1,0 +1,74 @@
+"""dogbo-run end to end on a tiny map: a setting, a sweep through a real launcher, restarts."""
+
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+from dogbo import experiment, maps
+
+TINY = ["controller=5d", "map.source=cache", "map.grid_size=24", "map.episode_s=0.5",
+        "runs=2", "trials=3", "hardware_episode_s=0.5", "nthread=1"]
+
+
+def dogbo_run(tmp_path, *args):
+    flags = [a for a in args if a.startswith("-")]  # Hydra's flags (-m) go before the overrides
+    overrides = [a for a in args if not a.startswith("-")]
+    cmd = [sys.executable, "-m", "dogbo.apps.run", *flags, *TINY, f"map.cache_dir={tmp_path}/maps",
+           f"results_dir={tmp_path}/results", *overrides]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+
+
+def test_one_setting_writes_tidy_parquet(tmp_path):
+    res = dogbo_run(tmp_path, "method=dog", "perturbation=0.2", f"hydra.run.dir={tmp_path}/out")
+    assert res.returncode == 0, res.stderr[-3000:]
+    files = list((tmp_path / "results").glob("*.parquet"))
+    assert len(files) == 1
+    df = pd.read_parquet(files[0])
+    assert len(df) == 2 * 3
+    for col in ("run", "trial", "cost", "best_cost", "walked", "x_0", "x_4", "phi_sim_0", "phi_hw_0",
+                "fit_s", "acq_s", "eval_s", "perturbation", "controller", "method", "map_key"):
+        assert col in df.columns, col
+    assert (tmp_path / "out" / "result.json").exists()
+
+
+def test_unknown_and_unimplemented_choices_fail_clearly(tmp_path):
+    res = dogbo_run(tmp_path, "method=ite", f"hydra.run.dir={tmp_path}/out")
+    assert res.returncode != 0 and "'ite' is not implemented yet" in res.stderr
+    res = dogbo_run(tmp_path, "method=bogus", f"hydra.run.dir={tmp_path}/out")
+    assert res.returncode != 0 and "adjusted_dog" in res.stderr  # Hydra lists the method choices
+
+
+@pytest.mark.slow
+def test_sweep_through_submitit_local_and_restart(tmp_path):
+    sweep = ["-m", "method=se,adjusted_dog", "hydra/launcher=submitit_local",
+             f"hydra.sweep.dir={tmp_path}/sweep", "hydra.launcher.timeout_min=10"]
+    res = dogbo_run(tmp_path, *sweep)
+    assert res.returncode == 0, res.stderr[-3000:]
+    files = sorted((tmp_path / "results").glob("*.parquet"))
+    assert len(files) == 2
+    stamps = [f.stat().st_mtime_ns for f in files]
+    # a restarted sweep finds both settings done and redoes neither
+    res = dogbo_run(tmp_path, *sweep[:-2], f"hydra.sweep.dir={tmp_path}/sweep2", "hydra.launcher.timeout_min=10")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert [f.stat().st_mtime_ns for f in sorted((tmp_path / "results").glob("*.parquet"))] == stamps
+
+
+def test_finished_setting_is_not_rerun(tmp_path, monkeypatch):
+    spec = maps.MapSpec(controller="5d", level="hardware", grid_size=16, episode_s=0.3)
+    fmap = maps.build_map(spec, tmp_path / "maps", progress=False, nthread=1)
+    setting = experiment.Setting(method="se", runs=2, trials=3, hardware_episode_s=0.3)
+    path, first = experiment.run(setting, fmap, tmp_path / "res", nthread=1)
+    calls = []
+    monkeypatch.setattr(experiment.engine, "run_setting", lambda *a, **k: calls.append(1))
+    path2, again = experiment.run(setting, fmap, tmp_path / "res", nthread=1)
+    assert path2 == path and not calls
+    pd.testing.assert_frame_equal(first, again)
+
+
+def test_map_for_another_controller_is_refused(tmp_path):
+    spec = maps.MapSpec(controller="9d", level="hardware", grid_size=16, episode_s=0.3)
+    fmap = maps.build_map(spec, tmp_path / "maps", progress=False, nthread=1)
+    with pytest.raises(ValueError, match="5d"):
+        experiment.run(experiment.Setting(method="dog", runs=2, trials=3), fmap, tmp_path / "res")
