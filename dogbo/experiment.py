@@ -101,7 +101,7 @@ def run(
     data = setting_data(setting, feature_map)
     cfg = engine.EngineConfig(method=setting.method, nruns=setting.runs, ntrials=setting.trials,
                               ninit=setting.ninit, seed=setting.seed, refit_gate=setting.refit_gate,
-                              method_options=dict(setting.method_options))
+                              method_options=dict(setting.method_options), acq_threads=nthread)
     t0 = time.perf_counter()
     df = engine.run_setting(cfg, data, hardware(setting, nthread), progress=progress)
     for field in dataclasses.fields(setting):

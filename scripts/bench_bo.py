@@ -12,8 +12,10 @@ from __future__ import annotations
 import argparse
 import resource
 import time
+import warnings
 
 import torch
+from botorch.exceptions.warnings import InputDataWarning
 
 from dogbo.bo import acquisition, engine
 from dogbo.bo import methods as registry
@@ -28,7 +30,11 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=20, help="observations per run")
     ap.add_argument("--methods", nargs="+", default=["se", "dog", "adjusted_dog"])
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--torch-threads", type=int, default=1, help="fits, as dogbo-run's torch_threads")
+    ap.add_argument("--acq-threads", type=int, default=2, help="acquisition, as dogbo-run's nthread")
     args = ap.parse_args()
+    torch.set_num_threads(args.torch_threads)
+    warnings.simplefilter("ignore", InputDataWarning)  # outcomes use dogbo's fixed affine scaling
 
     g = torch.Generator().manual_seed(0)
     grid = torch.rand(args.grid, args.dim, generator=g, dtype=torch.float64)
@@ -42,7 +48,7 @@ def main() -> None:
     Y = cost_to_y(c).unsqueeze(-1)
     available = torch.ones(args.runs, args.grid, dtype=torch.bool)
     available[torch.arange(args.runs)[:, None], idx] = False
-    print(f"{args.runs} runs x {args.n} observations, grid {args.grid} x {args.dim}, {torch.get_num_threads()} threads")
+    print(f"{args.runs} runs x {args.n} observations, grid {args.grid} x {args.dim}, torch threads: {args.torch_threads} (fits), {args.acq_threads} (acquisition)")
     for name in args.methods:
         method = registry.get(name)(data)
         phi_hw = phi[idx].unsqueeze(-1) * 6 * (1 + 0.1 * torch.randn(args.runs, args.n, 1, generator=g, dtype=torch.float64))
@@ -53,12 +59,15 @@ def main() -> None:
             t0 = time.perf_counter()
             if rep == 0:  # the iteration's own hardware observation (refits the mismatch GP)
                 method.observe(X[:, -1], TrialResult(cost=c[:, -1], walked=c[:, -1] < 50, phi_hw=phi_hw[:, -1]))
-            model = method.model(X, Y)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", InputDataWarning)
+                model = method.model(X, Y)
             engine._fit(model)
             model.eval()
             t1 = time.perf_counter()
             best = Y.squeeze(-1).max(-1).values
-            acquisition.maximize_discrete_log_ei(model, grid, available, best)
+            with engine._threads(args.acq_threads):
+                acquisition.maximize_discrete_log_ei(model, grid, available, best)
             t2 = time.perf_counter()
             print(f"  {name:14s} run {rep + 1}: fit {t1 - t0:5.2f} s + acquisition {t2 - t1:5.2f} s = {t2 - t0:5.2f} s")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20

@@ -89,3 +89,21 @@ def test_marginal_posterior_matches_botorch():
     post = model.posterior(cand.unsqueeze(-2).unsqueeze(-3).expand(50, 3, 1, D))
     assert torch.allclose(mean, post.mean.squeeze(-1).squeeze(-1).T, atol=1e-8)
     assert torch.allclose(var, post.variance.squeeze(-1).squeeze(-1).T, atol=1e-8)
+
+
+def test_pruned_acquisition_equals_brute_force():
+    from botorch.models import SingleTaskGP
+
+    g = torch.Generator().manual_seed(2)
+    X = torch.rand(6, 9, D, generator=g, dtype=torch.float64)
+    Y = torch.cos(4 * X).sum(-1, keepdim=True)
+    model = SingleTaskGP(X, Y, outcome_transform=None).eval()
+    cand = torch.rand(3000, D, generator=g, dtype=torch.float64)
+    available = torch.rand(6, 3000, generator=g) > 0.3
+    best = Y.squeeze(-1).max(-1).values
+    idx, val = acquisition.maximize_discrete_log_ei(model, cand, available, best, chunk=700)
+    mean, var = acquisition.marginal_posterior(model, cand.unsqueeze(0))
+    brute = acquisition.log_expected_improvement(mean, var, best).masked_fill(~available, float("-inf"))
+    assert torch.equal(idx, brute.argmax(-1))
+    assert torch.allclose(val, brute.max(-1).values)
+    assert available[torch.arange(6), idx].all()

@@ -39,25 +39,24 @@ def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAUL
     L = torch.linalg.cholesky(K)
     resid = (train_y - mean_module(train_x)).unsqueeze(-1)
     alpha = torch.cholesky_solve(resid, L)  # R x n x 1
-    means, variances = [], []
-    for start in range(0, X.shape[-2], chunk):
+    R, N = train_y.shape[0], X.shape[-2]
+    mean = torch.empty(R, N, dtype=train_y.dtype)
+    variance = torch.empty(R, N, dtype=train_y.dtype)
+    for start in range(0, N, chunk):
         xc = X[..., start:start + chunk, :]
+        stop = start + xc.shape[-2]
         kxs = kernel(xc, train_x).to_dense()  # R x c x n
-        mu = mean_module(xc) + (kxs @ alpha).squeeze(-1)
+        mean[:, start:stop] = mean_module(xc) + (kxs @ alpha).squeeze(-1)
         v = torch.linalg.solve_triangular(L, kxs.transpose(-1, -2), upper=False)  # R x n x c
         kdiag = kernel(xc, xc, diag=True)
-        var = (kdiag - (v * v).sum(-2)).clamp_min(MIN_STD ** 2)
-        means.append(mu.expand(var.shape))
-        variances.append(var)
-    return torch.cat(means, -1), torch.cat(variances, -1)
+        variance[:, start:stop] = (kdiag - v.square_().sum(-2)).clamp_min_(MIN_STD ** 2)
+    return mean, variance
 
 
 @torch.no_grad()
 def log_expected_improvement(mean: torch.Tensor, variance: torch.Tensor, best_f: torch.Tensor) -> torch.Tensor:
     """Log EI of maximisation, ``R x N``, given marginal means/variances and ``best_f`` (``R``)."""
-    sigma = variance.sqrt()
-    u = (mean - best_f.unsqueeze(-1)) / sigma
-    return _log_ei_helper(u) + sigma.log()
+    return _log_ei(mean, variance.sqrt(), best_f.unsqueeze(-1))
 
 
 @torch.no_grad()
@@ -82,7 +81,24 @@ def maximize_discrete_log_ei(
     if not available.any(-1).all():
         raise ValueError("a run has no candidate left on the grid")
     mean, var = marginal_posterior(model, candidates.unsqueeze(0), chunk=chunk)
-    acq = log_expected_improvement(mean, var, best_f)
-    acq = acq.masked_fill(~available, float("-inf"))
+    sigma = var.sqrt()
+    # EI grows with both the mean and the standard deviation, so its maximiser is never dominated
+    # in both; evaluating LogEI only on points not dominated by the best-mean or the best-std
+    # point of each run gives the same argmax for a fraction of the cost
+    mean = mean.masked_fill(~available, float("-inf"))
+    sig = sigma.masked_fill(~available, float("-inf"))
+    rows = torch.arange(mean.shape[0])
+    a, b = mean.argmax(-1), sig.argmax(-1)
+    keep = available.clone()
+    for j in (a, b):
+        keep &= ~((mean <= mean[rows, j, None]) & (sig <= sig[rows, j, None]))
+    keep[rows, a] = True
+    keep[rows, b] = True
+    acq = torch.full_like(mean, float("-inf"))
+    acq[keep] = _log_ei(mean[keep], sigma[keep], best_f.unsqueeze(-1).expand_as(mean)[keep])
     value, index = acq.max(-1)
     return index, value
+
+
+def _log_ei(mean: torch.Tensor, sigma: torch.Tensor, best_f: torch.Tensor) -> torch.Tensor:
+    return _log_ei_helper((mean - best_f) / sigma) + sigma.log()

@@ -9,6 +9,7 @@ MuJoCo: ``evaluate`` is any callable from unit-cube points to :class:`TrialResul
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 import warnings
@@ -43,6 +44,9 @@ class EngineConfig:
     refit_gate: bool = True
     method_options: dict = dataclasses.field(default_factory=dict)
     chunk: int = acquisition.DEFAULT_CHUNK
+    #: torch threads for the acquisition's large tensor work (None: leave torch's setting); the
+    #: fits' small linear algebra runs faster on one thread when the machine is busy
+    acq_threads: int | None = None
 
     def __post_init__(self):
         for name in ("nruns", "ntrials", "ninit"):
@@ -62,6 +66,17 @@ def initial_points(cfg: EngineConfig, ngrid: int) -> np.ndarray:
     if cfg.ninit > ngrid:
         raise ValueError(f"the grid has {ngrid} points, fewer than ninit = {cfg.ninit}")
     return np.stack([np.random.default_rng(s).choice(ngrid, cfg.ninit, replace=False) for s in run_seeds(cfg)])
+
+
+@contextlib.contextmanager
+def _threads(n: int | None):
+    old = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
 
 
 def _fit(model) -> bool:
@@ -128,7 +143,8 @@ def run_setting(
             model.eval()
             t_fit = time.perf_counter() - t0
             best = Y.squeeze(-1).max(-1).values
-            idx, _ = acquisition.maximize_discrete_log_ei(model, data.grid, available, best, chunk=cfg.chunk)
+            with _threads(cfg.acq_threads):
+                idx, _ = acquisition.maximize_discrete_log_ei(model, data.grid, available, best, chunk=cfg.chunk)
             t_acq = time.perf_counter() - t0 - t_fit
         available[rows, idx] = False
         x_new = data.grid[idx]  # R x d
