@@ -7,6 +7,8 @@ import torch
 from dogbo.bo import acquisition, engine, methods
 from dogbo.bo.methods.base import SettingData, TrialResult
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 N, D, R = 400, 2, 4
 
 

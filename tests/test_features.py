@@ -11,14 +11,7 @@ import torch
 from dogbo.features import FeatureMap, FeatureTable, as_feature_map
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Small GP algebra on 2 shared, busy cores: one intra-op thread is ~1000x faster per op than
-    two spinning ones (measured: 10x10 Cholesky 7.6 ms vs 6 us).  Restored afterwards."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def make_table(n: int = 300, d: int = 4, m: int = 3, seed: int = 0) -> FeatureTable:

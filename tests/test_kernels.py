@@ -23,14 +23,7 @@ M = 2
 DT = torch.float64
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Small GP algebra on 2 shared, busy cores: one intra-op thread is ~1000x faster per op than
-    two spinning ones (measured: 10x10 Cholesky 7.6 ms vs 6 us).  Restored afterwards."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def phi_fn(X: torch.Tensor) -> torch.Tensor:
