@@ -13,7 +13,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering; set before muj
 import hydra  # noqa: E402
 import numpy as np
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from dogbo.apps._conf import config_dir
 from dogbo.sim import rollout, viz
