@@ -22,7 +22,7 @@ from dogbo import maps
 from dogbo.bo import engine
 from dogbo.bo.methods.base import SettingData, TrialResult
 from dogbo.gait import WALK_COST_THRESHOLD
-from dogbo.sim import rollout
+from dogbo.sim import perturb, rollout
 from dogbo.sim.controllers import registry
 from dogbo.sim.robot import check_level
 
@@ -53,6 +53,14 @@ class Setting:
         check_level(self.simulator)
         if self.features not in ("dog", "dog4"):
             raise ValueError(f"unknown features {self.features!r}; allowed: dog, dog4")
+        perturb.check_perturbation(self.perturbation)
+        for name in ("runs", "trials", "ninit"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be a positive integer; got {getattr(self, name)}")
+        if self.ninit > self.trials:
+            raise ValueError(f"ninit ({self.ninit}) exceeds trials ({self.trials})")
+        if not self.hardware_episode_s > 0:
+            raise ValueError(f"hardware_episode_s must be positive; got {self.hardware_episode_s}")
         return self
 
 

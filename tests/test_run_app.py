@@ -72,3 +72,16 @@ def test_map_for_another_controller_is_refused(tmp_path):
     fmap = maps.build_map(spec, tmp_path / "maps", progress=False, nthread=1)
     with pytest.raises(ValueError, match="5d"):
         experiment.run(experiment.Setting(method="dog", runs=2, trials=3), fmap, tmp_path / "res")
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("perturbation", 1.5, "perturbation must be a fraction"),
+    ("runs", 0, "runs must be a positive integer"),
+    ("ninit", 5, "ninit"),
+    ("features", "dog9", "allowed: dog, dog4"),
+    ("controller", "7d", "allowed: 5d, 9d"),
+    ("simulator", "moon", "hardware, simple_gears, no_boom"),
+])
+def test_bad_setting_fails_before_any_work(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        experiment.Setting(**{field: value, "trials": 3}).check()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import logging
 import time
 import warnings
 from typing import Callable
@@ -19,12 +20,15 @@ import numpy as np
 import pandas as pd
 import torch
 from botorch.exceptions.warnings import InputDataWarning, OptimizationWarning
+from botorch.exceptions.errors import ModelFittingError
 from botorch.fit import fit_gpytorch_mll
 from gpytorch.mlls import ExactMarginalLogLikelihood
 
 from dogbo.bo import acquisition
 from dogbo.bo import methods as method_registry
 from dogbo.bo.methods.base import SettingData, TrialResult, cost_to_y
+
+log = logging.getLogger(__name__)
 
 WALK_COST = 50.0
 REFIT_SPAN = 50.0  # the reference's gate: refit once the observed costs span more than 50
@@ -87,7 +91,8 @@ def _fit(model) -> bool:
         try:
             fit_gpytorch_mll(mll)
             return True
-        except Exception:  # fitting failed even after BoTorch's retries: keep the previous values
+        except ModelFittingError as err:  # failed even after BoTorch's retries: keep the previous values
+            log.warning("GP fit failed, keeping the previous hyperparameters: %s", err)
             return False
 
 
