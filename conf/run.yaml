@@ -22,6 +22,13 @@ map:
   grid_size: ${controller.grid_size}
   episode_s: 5.0
   cache_dir: ${oc.env:DOGBO_CACHE,${oc.env:HOME}/.cache/dogbo}/maps
+elites:                        # the behaviour map of method=ite (dogbo-elites)
+  source: shipped              # shipped (assets/maps/elites_*) | cache (build with dogbo-elites if missing)
+  evaluations: 20000           # the spec of a cache build (see conf/elites.yaml; default descriptors)
+  init: 2000
+  batch_size: 500
+  episode_s: 5.0
+  cache_dir: ${oc.env:DOGBO_CACHE,${oc.env:HOME}/.cache/dogbo}/elites
 results_dir: results           # one Parquet per setting, named by its content hash
 
 hydra:

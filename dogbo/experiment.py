@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from dogbo import maps
+from dogbo import elites, maps
 from dogbo.bo import engine
 from dogbo.bo.methods.base import SettingData, TrialResult
 from dogbo.gait import WALK_COST_THRESHOLD
@@ -64,8 +64,24 @@ class Setting:
         return self
 
 
-def setting_data(setting: Setting, feature_map: maps.FeatureMapData) -> SettingData:
-    """Candidate grid and simulated tables of a setting, as float64 tensors."""
+SimulationMap = maps.FeatureMapData | elites.EliteMap
+
+
+def setting_data(setting: Setting, feature_map: SimulationMap) -> SettingData:
+    """Candidate grid and simulated tables of a setting, as float64 tensors.
+
+    A feature map gives its Sobol grid, DoG and cost; a behaviour (MAP-Elites) map, for ``ite``,
+    gives its elites as the grid, their simulated cost and their normalised descriptors.
+    """
+    if feature_map.level != setting.simulator:
+        raise ValueError(f"the map was simulated on {feature_map.level!r}, the setting asks for {setting.simulator!r}")
+    if isinstance(feature_map, elites.EliteMap):
+        feature_map.check_for(setting.controller)
+        return SettingData(grid=torch.tensor(feature_map.grid, dtype=torch.float64), phi_sim=None,
+                           cost_sim=torch.tensor(feature_map.cost, dtype=torch.float64), nruns=setting.runs,
+                           descriptor=torch.tensor(feature_map.normalised_descriptor(), dtype=torch.float64))
+    if setting.method == "ite":
+        raise ValueError("method 'ite' needs a behaviour (MAP-Elites) map, not a feature map: build one with dogbo-elites")
     feature_map.check_for(setting.controller)
     grid = torch.tensor(feature_map.grid, dtype=torch.float64)  # a copy: map arrays may be read-only
     phi = feature_map.dog[:, None] if setting.features == "dog" else feature_map.dog4
@@ -95,7 +111,7 @@ def hardware(setting: Setting, nthread: int = 2) -> engine.Evaluate:
 
 def run(
     setting: Setting,
-    feature_map: maps.FeatureMapData,
+    feature_map: SimulationMap,
     results_dir: Path,
     nthread: int = 2,
     progress: Callable[[int, dict], None] | None = None,

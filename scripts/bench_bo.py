@@ -17,8 +17,9 @@ import warnings
 import torch
 from botorch.exceptions.warnings import InputDataWarning
 
-from dogbo.bo import acquisition, engine
+from dogbo.bo import acquisition
 from dogbo.bo import methods as registry
+from dogbo.bo.methods import base
 from dogbo.bo.methods.base import SettingData, TrialResult, cost_to_y
 
 
@@ -62,11 +63,11 @@ def main() -> None:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", InputDataWarning)
                 model = method.model(X, Y)
-            engine._fit(model)
+            base.fit(model)
             model.eval()
             t1 = time.perf_counter()
             best = Y.squeeze(-1).max(-1).values
-            with engine._threads(args.acq_threads):
+            with base.torch_threads(args.acq_threads):
                 acquisition.maximize_discrete_log_ei(model, grid, available, best)
             t2 = time.perf_counter()
             print(f"  {name:14s} run {rep + 1}: fit {t1 - t0:5.2f} s + acquisition {t2 - t1:5.2f} s = {t2 - t0:5.2f} s")

@@ -12,15 +12,20 @@ from omegaconf import DictConfig, OmegaConf
 import torch
 from tqdm import tqdm
 
-from dogbo import experiment, maps
+from dogbo import elites, experiment, maps
 from dogbo.apps._conf import config_dir
 
 log = logging.getLogger("dogbo.run")
 
 
-def load_feature_map(cfg: DictConfig) -> maps.FeatureMapData:
-    """The setting's feature map: the shipped one, or a cached/built one (``map.source``)."""
+def load_feature_map(cfg: DictConfig) -> experiment.SimulationMap:
+    """The setting's simulated map: the shipped one, or a cached/built one (``map.source``).
+
+    For ``method=ite`` it is the behaviour (MAP-Elites) map of ``elites.source``.
+    """
     controller, level = cfg.controller.name, cfg.simulator.level
+    if cfg.method.name == "ite":
+        return load_elites(cfg)
     if cfg.map.source == "shipped":
         return maps.shipped_map(controller, level)
     if cfg.map.source == "cache":
@@ -28,6 +33,18 @@ def load_feature_map(cfg: DictConfig) -> maps.FeatureMapData:
                             episode_s=float(cfg.map.episode_s))
         return maps.build_map(spec, Path(cfg.map.cache_dir).expanduser(), nthread=cfg.nthread)
     raise ValueError(f"unknown map.source {cfg.map.source!r}; allowed: shipped, cache")
+
+
+def load_elites(cfg: DictConfig) -> elites.EliteMap:
+    controller, level = cfg.controller.name, cfg.simulator.level
+    if cfg.elites.source == "shipped":
+        return elites.shipped_elites(controller, level)
+    if cfg.elites.source == "cache":
+        e = cfg.elites
+        spec = elites.EliteSpec(controller=controller, level=level, evaluations=int(e.evaluations),
+                                init=int(e.init), batch_size=int(e.batch_size), episode_s=float(e.episode_s))
+        return elites.build_elites(spec, Path(cfg.elites.cache_dir).expanduser(), nthread=cfg.nthread)
+    raise ValueError(f"unknown elites.source {cfg.elites.source!r}; allowed: shipped, cache")
 
 
 def setting_of(cfg: DictConfig) -> experiment.Setting:

@@ -1,37 +1,33 @@
 """The lockstep BO engine: all runs of one setting advance together, trial by trial.
 
-Per trial: one batched GP (``batch_shape = R`` runs) is built by the method and, once allowed by
-the refit gate, its hyperparameters are fitted with ``fit_gpytorch_mll``; discrete LogEI picks
-one unevaluated grid point per run; the hardware callable evaluates all R picks in one call
-(one batched simulation); the method learns from the outcomes. The engine knows nothing of
+Per trial: the method proposes one unevaluated grid point per run (by default: one batched GP,
+``batch_shape = R`` runs, fitted with ``fit_gpytorch_mll`` once the refit gate allows, and
+discrete LogEI); the hardware callable evaluates all R picks in one call (one batched
+simulation); the method learns from the outcomes. A method may stop runs (IT&E's stopping rule):
+they are not evaluated again. The engine knows nothing of
 MuJoCo: ``evaluate`` is any callable from unit-cube points to :class:`TrialResult`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
 import time
-import warnings
 from typing import Callable
 
 import numpy as np
 import pandas as pd
 import torch
-from botorch.exceptions.warnings import InputDataWarning, OptimizationWarning
-from botorch.exceptions.errors import ModelFittingError
-from botorch.fit import fit_gpytorch_mll
-from gpytorch.mlls import ExactMarginalLogLikelihood
 
 from dogbo.bo import acquisition
 from dogbo.bo import methods as method_registry
-from dogbo.bo.methods.base import SettingData, TrialResult, cost_to_y
+from dogbo.bo.methods.base import REFIT_SPAN, ProposeOptions, SettingData, TrialResult, cost_to_y
+
+__all__ = ["EngineConfig", "run_setting", "run_seeds", "initial_points", "REFIT_SPAN", "WALK_COST"]
 
 log = logging.getLogger(__name__)
 
 WALK_COST = 50.0
-REFIT_SPAN = 50.0  # the reference's gate: refit once the observed costs span more than 50
 
 Evaluate = Callable[[torch.Tensor, np.ndarray], TrialResult]
 
@@ -72,30 +68,6 @@ def initial_points(cfg: EngineConfig, ngrid: int) -> np.ndarray:
     return np.stack([np.random.default_rng(s).choice(ngrid, cfg.ninit, replace=False) for s in run_seeds(cfg)])
 
 
-@contextlib.contextmanager
-def _threads(n: int | None):
-    old = torch.get_num_threads()
-    if n:
-        torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old)
-
-
-def _fit(model) -> bool:
-    mll = ExactMarginalLogLikelihood(model.likelihood, model)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", OptimizationWarning)
-        warnings.simplefilter("ignore", InputDataWarning)
-        try:
-            fit_gpytorch_mll(mll)
-            return True
-        except ModelFittingError as err:  # failed even after BoTorch's retries: keep the previous values
-            log.warning("GP fit failed, keeping the previous hyperparameters: %s", err)
-            return False
-
-
 def run_setting(
     cfg: EngineConfig,
     data: SettingData,
@@ -107,12 +79,15 @@ def run_setting(
     Args:
       cfg: method name, runs, trials, seeds.
       data: candidate grid (unit cube, float64) and the simulated tables on it.
-      evaluate: ``(X: R x d unit-cube points, run_seeds: R) -> TrialResult`` (the hardware).
+      evaluate: ``(X: R' x d unit-cube points, run_seeds: R') -> TrialResult`` (the hardware); it
+        gets the runs still going (all of them unless the method has a stopping rule).
       progress: called after each trial with (trial, summary dict).
 
     Returns:
       one row per (run, trial): run, seed, trial, grid index, x_0.., cost, best_cost, walked,
-      walked_so_far, phi_sim_*, phi_hw_*, method traces (e.g. g_bar_*), fit/acq/eval seconds.
+      walked_so_far, stopped, phi_sim_*, phi_hw_*, method traces (e.g. g_bar_*), fit/acq/eval
+      seconds. Rows of a run after it stopped have ``stopped`` True, no grid index (−1), NaN
+      cost and x, and carry its best cost forward.
     """
     if data.grid.dtype != torch.float64:
         raise ValueError("the candidate grid must be float64 (BoTorch's numerics assume it)")
@@ -123,54 +98,75 @@ def run_setting(
     torch.manual_seed(cfg.seed)
     method = method_registry.get(cfg.method)(data, **cfg.method_options)
     R, N = cfg.nruns, data.grid.shape[0]
+    if cfg.ntrials > N:
+        raise ValueError(f"{cfg.ntrials} trials need as many grid points; the grid has {N}")
     seeds = run_seeds(cfg)
+    ninit = cfg.ninit if method.random_init else 0
+    options = ProposeOptions(refit_gate=cfg.refit_gate, chunk=cfg.chunk, acq_threads=cfg.acq_threads)
     available = torch.ones(R, N, dtype=torch.bool)
+    active = torch.ones(R, dtype=torch.bool)
     rows = torch.arange(R)
     X_hist, y_hist, cost_hist = [], [], []
     records = []
-    init = initial_points(cfg, N)
+    init = initial_points(cfg, N) if ninit else None
+    last: TrialResult | None = None
+    idx_last: torch.Tensor | None = None
     for trial in range(cfg.ntrials):
-        t0 = time.perf_counter()
-        fitted = False
-        if trial < cfg.ninit:
+        fitted, t_fit, t_acq = False, 0.0, 0.0
+        if trial < ninit:
             idx = torch.as_tensor(init[:, trial])
-            t_fit = t_acq = 0.0
         else:
-            X = torch.stack(X_hist, -2)  # R x n x d
-            Y = torch.stack(y_hist, -1).unsqueeze(-1)  # R x n x 1
-            with warnings.catch_warnings():  # outcomes are scaled by a fixed affine map on purpose
-                warnings.simplefilter("ignore", InputDataWarning)
-                model = method.model(X, Y)
-            costs = torch.stack(cost_hist, -1)
-            span = (costs.max(-1).values - costs.min(-1).values).max()
-            if not (cfg.refit_gate and method.uses_refit_gate) or span > REFIT_SPAN:
-                fitted = _fit(model)
-            model.eval()
-            t_fit = time.perf_counter() - t0
-            best = Y.squeeze(-1).max(-1).values
-            with _threads(cfg.acq_threads):
-                idx, _ = acquisition.maximize_discrete_log_ei(model, data.grid, available, best, chunk=cfg.chunk)
-            t_acq = time.perf_counter() - t0 - t_fit
-        available[rows, idx] = False
+            X = torch.stack(X_hist, -2) if X_hist else None  # R x n x d
+            Y = torch.stack(y_hist, -1).unsqueeze(-1) if y_hist else None  # R x n x 1
+            costs = torch.stack(cost_hist, -1) if cost_hist else None
+            prop = method.propose(X, Y, costs, available, options)
+            idx, fitted, t_fit, t_acq = prop.index, prop.fitted, prop.fit_s, prop.acq_s
+            if prop.stop is not None:
+                active &= ~prop.stop
+        if not active.any():
+            records.append(_stopped_rows(cfg, trial, seeds, data, active))
+            continue
+        if last is not None:  # a stopped run keeps its last point in the history (never used again)
+            idx = torch.where(active, idx, idx_last)
+        available[rows[active], idx[active]] = False
         x_new = data.grid[idx]  # R x d
         t1 = time.perf_counter()
-        result = evaluate(x_new, seeds)
+        part = evaluate(x_new[active], seeds[active.numpy()])
         t_eval = time.perf_counter() - t1
-        _check_result(result, R)
+        _check_result(part, int(active.sum()))
+        result = _scatter(part, active, last)
         method.observe(x_new, result)
+        last, idx_last = result, idx
         X_hist.append(x_new)
         y_hist.append(cost_to_y(result.cost.to(torch.float64)))
         cost_hist.append(result.cost.to(torch.float64))
         traces = method.trace()
-        records.append(_rows(cfg, trial, seeds, idx, x_new, result, data, traces, fitted, t_fit, t_acq, t_eval))
+        records.append(_rows(cfg, trial, seeds, idx, x_new, result, data, traces, fitted, t_fit, t_acq,
+                             t_eval, active))
         if progress is not None:
             best_cost = torch.stack(cost_hist, -1).min(-1).values
             progress(trial, {"walked": float((best_cost < WALK_COST).double().mean()),
-                             "fit_s": t_fit, "acq_s": t_acq, "eval_s": t_eval})
+                             "fit_s": t_fit, "acq_s": t_acq, "eval_s": t_eval,
+                             "active": int(active.sum())})
     df = pd.concat(records, ignore_index=True)
     df["best_cost"] = df.groupby("run")["cost"].cummin()
+    df["best_cost"] = df.groupby("run")["best_cost"].ffill()
     df["walked_so_far"] = df["best_cost"] < WALK_COST
     return df
+
+
+def _scatter(part: TrialResult, active: torch.Tensor, last: TrialResult | None) -> TrialResult:
+    """The outcome of the active runs as an ``R``-row result; stopped runs repeat their last one."""
+    if bool(active.all()):
+        return part
+    def fill(new, old):
+        if new is None:
+            return None
+        out = old.clone().to(new.dtype)
+        out[active] = new
+        return out
+    return TrialResult(cost=fill(part.cost, last.cost), walked=fill(part.walked, last.walked),
+                       phi_hw=fill(part.phi_hw, last.phi_hw))
 
 
 def _check_result(result: TrialResult, R: int) -> None:
@@ -180,25 +176,45 @@ def _check_result(result: TrialResult, R: int) -> None:
         raise ValueError("evaluate returned a non-finite cost")
 
 
-def _rows(cfg, trial, seeds, idx, x_new, result, data, traces, fitted, t_fit, t_acq, t_eval) -> pd.DataFrame:
+def _rows(cfg, trial, seeds, idx, x_new, result, data, traces, fitted, t_fit, t_acq, t_eval,
+          active) -> pd.DataFrame:
     R = len(seeds)
+    gone = ~active.numpy()
+
+    def col(value: torch.Tensor) -> np.ndarray:
+        v = value.detach().double().numpy().copy()
+        v[gone] = np.nan
+        return v
+
     out = {
         "method": cfg.method, "run": np.arange(R), "seed": seeds, "trial": trial + 1,
-        "grid_index": idx.numpy(), "cost": result.cost.double().numpy(),
-        "walked": result.walked.numpy().astype(bool), "fitted": fitted,
+        "grid_index": np.where(gone, -1, idx.numpy()), "cost": col(result.cost),
+        "walked": result.walked.numpy().astype(bool) & ~gone, "stopped": gone, "fitted": fitted,
         "fit_s": t_fit, "acq_s": t_acq, "eval_s": t_eval,
     }
     for j in range(x_new.shape[-1]):
-        out[f"x_{j}"] = x_new[:, j].numpy()
+        out[f"x_{j}"] = col(x_new[:, j])
     if data.phi_sim is not None:
         phi = data.phi_sim[idx]
         for j in range(phi.shape[-1]):
-            out[f"phi_sim_{j}"] = phi[:, j].numpy()
+            out[f"phi_sim_{j}"] = col(phi[:, j])
     if result.phi_hw is not None:
         for j in range(result.phi_hw.shape[-1]):
-            out[f"phi_hw_{j}"] = result.phi_hw[:, j].double().numpy()
+            out[f"phi_hw_{j}"] = col(result.phi_hw[:, j])
     for name, value in traces.items():
         value = value.reshape(R, -1)
         for j in range(value.shape[-1]):
-            out[f"{name}_{j}"] = value[:, j].detach().double().numpy()
+            out[f"{name}_{j}"] = col(value[:, j])
+    return pd.DataFrame(out)
+
+
+def _stopped_rows(cfg, trial, seeds, data, active) -> pd.DataFrame:
+    """Rows of a trial at which every run has stopped."""
+    R = len(seeds)
+    nan = np.full(R, np.nan)
+    out = {"method": cfg.method, "run": np.arange(R), "seed": seeds, "trial": trial + 1,
+           "grid_index": np.full(R, -1), "cost": nan, "walked": np.zeros(R, bool),
+           "stopped": np.ones(R, bool), "fitted": False, "fit_s": 0.0, "acq_s": 0.0, "eval_s": 0.0}
+    for j in range(data.grid.shape[-1]):
+        out[f"x_{j}"] = nan
     return pd.DataFrame(out)

@@ -9,7 +9,7 @@ from dogbo.bo.methods.base import Method, SettingData, TrialResult
 _REGISTRY: dict[str, type[Method]] = {}
 # every method name of the paper; those without a module yet fail with a clear message
 KNOWN = ("se", "dog", "adjusted_dog", "adjusted_dog_1d", "cost_prior", "ite")
-_MODULES = ("se", "dog", "adjusted_dog", "cost_prior")
+_MODULES = ("se", "dog", "adjusted_dog", "cost_prior", "ite")
 
 
 def register(cls: type[Method]) -> type[Method]:
