@@ -64,8 +64,10 @@ def test_errors():
     data, evaluate = toy()
     with pytest.raises(ValueError, match="unknown method 'bo'; allowed: se, dog"):
         methods.get("bo")
-    with pytest.raises(NotImplementedError, match="'ite' is not implemented yet"):
-        methods.get("ite")
+    assert methods.get("ite").name == "ite"
+    with pytest.raises(ValueError, match="3 trials need as many grid points; the grid has 2"):
+        engine.run_setting(engine.EngineConfig(method="se", nruns=R, ntrials=3),
+                           SettingData(grid=data.grid[:2], phi_sim=None, cost_sim=None, nruns=R), evaluate)
     bad = SettingData(grid=data.grid.float(), phi_sim=data.phi_sim, cost_sim=data.cost_sim, nruns=R)
     with pytest.raises(ValueError, match="float64"):
         engine.run_setting(engine.EngineConfig(method="se", nruns=R, ntrials=3), bad, evaluate)

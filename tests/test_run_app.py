@@ -6,7 +6,7 @@ import sys
 import pandas as pd
 import pytest
 
-from dogbo import experiment, maps
+from dogbo import elites, experiment, maps
 
 TINY = ["controller=5d", "map.source=cache", "map.grid_size=24", "map.episode_s=0.5",
         "runs=2", "trials=3", "hardware_episode_s=0.5", "nthread=1"]
@@ -33,11 +33,35 @@ def test_one_setting_writes_tidy_parquet(tmp_path):
     assert (tmp_path / "out" / "result.json").exists()
 
 
-def test_unknown_and_unimplemented_choices_fail_clearly(tmp_path):
-    res = dogbo_run(tmp_path, "method=ite", f"hydra.run.dir={tmp_path}/out")
-    assert res.returncode != 0 and "'ite' is not implemented yet" in res.stderr
+def test_unknown_choices_fail_clearly(tmp_path):
     res = dogbo_run(tmp_path, "method=bogus", f"hydra.run.dir={tmp_path}/out")
     assert res.returncode != 0 and "adjusted_dog" in res.stderr  # Hydra lists the method choices
+    res = dogbo_run(tmp_path, "method=ite", "elites.source=nowhere", f"hydra.run.dir={tmp_path}/out")
+    assert res.returncode != 0 and "allowed: shipped, cache" in res.stderr
+
+
+def test_ite_setting_builds_its_behaviour_map_and_runs(tmp_path):
+    res = dogbo_run(tmp_path, "method=ite", "simulator=simple_gears", "elites.source=cache",
+                    f"elites.cache_dir={tmp_path}/elites", "elites.evaluations=120", "elites.init=60",
+                    "elites.batch_size=60", "elites.episode_s=1.5", f"hydra.run.dir={tmp_path}/out")
+    assert res.returncode == 0, res.stderr[-3000:]
+    df = pd.read_parquet(next((tmp_path / "results").glob("ite-*.parquet")))
+    assert len(df) == 2 * 3 and (df.method == "ite").all() and (df.simulator == "simple_gears").all()
+    assert df.groupby("run").grid_index.nunique().eq(3).all()
+    assert (df[df.trial == 1].grid_index == df[df.trial == 1].grid_index.iloc[0]).all()  # the map's best cell
+    assert {"ucb_0", "prior_cost_0", "desc_0", "stopped"} <= set(df.columns)
+
+
+def test_behaviour_map_for_another_controller_or_level_is_refused(tmp_path):
+    spec = elites.EliteSpec("9d", "simple_gears", evaluations=120, init=120, batch_size=120, episode_s=1.5)
+    emap = elites.build_elites(spec, tmp_path / "el", nthread=1, progress=False)
+    with pytest.raises(ValueError, match="controller '9d', not '5d'"):
+        experiment.run(experiment.Setting(method="ite", simulator="simple_gears", runs=2, trials=3), emap, tmp_path / "r")
+    with pytest.raises(ValueError, match="simulated on 'simple_gears'"):
+        experiment.run(experiment.Setting(controller="9d", method="ite", runs=2, trials=3), emap, tmp_path / "r")
+    with pytest.raises(ValueError, match="needs a simulated feature map"):
+        experiment.run(experiment.Setting(controller="9d", method="dog", simulator="simple_gears", runs=2, trials=3),
+                       emap, tmp_path / "r")
 
 
 @pytest.mark.slow

@@ -7,8 +7,6 @@ import importlib
 from dogbo.bo.methods.base import Method, SettingData, TrialResult
 
 _REGISTRY: dict[str, type[Method]] = {}
-# every method name of the paper; those without a module yet fail with a clear message
-KNOWN = ("se", "dog", "adjusted_dog", "adjusted_dog_1d", "cost_prior", "ite")
 _MODULES = ("se", "dog", "adjusted_dog", "cost_prior", "ite")
 
 
@@ -29,9 +27,7 @@ def get(name: str) -> type[Method]:
     _load()
     if name in _REGISTRY:
         return _REGISTRY[name]
-    if name in KNOWN:
-        raise NotImplementedError(f"method {name!r} is not implemented yet; available: {', '.join(sorted(_REGISTRY))}")
-    raise ValueError(f"unknown method {name!r}; allowed: {', '.join(KNOWN)}")
+    raise ValueError(f"unknown method {name!r}; allowed: {', '.join(_REGISTRY)}")
 
 
 def available() -> list[str]:
@@ -39,4 +35,4 @@ def available() -> list[str]:
     return sorted(_REGISTRY)
 
 
-__all__ = ["Method", "SettingData", "TrialResult", "register", "get", "available", "KNOWN"]
+__all__ = ["Method", "SettingData", "TrialResult", "register", "get", "available"]
