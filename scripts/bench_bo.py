@@ -29,7 +29,7 @@ def main() -> None:
     ap.add_argument("--grid", type=int, default=200_000)
     ap.add_argument("--dim", type=int, default=50)
     ap.add_argument("--n", type=int, default=20, help="observations per run")
-    ap.add_argument("--methods", nargs="+", default=["se", "dog", "adjusted_dog"])
+    ap.add_argument("--methods", nargs="+", default=["se", "dog", "adjusted_dog", "cost_prior"])
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--torch-threads", type=int, default=1, help="fits, as dogbo-run's torch_threads")
     ap.add_argument("--acq-threads", type=int, default=2, help="acquisition, as dogbo-run's nthread")
@@ -68,9 +68,17 @@ def main() -> None:
             t1 = time.perf_counter()
             best = Y.squeeze(-1).max(-1).values
             with base.torch_threads(args.acq_threads):
-                acquisition.maximize_discrete_log_ei(model, grid, available, best)
+                idx, _ = acquisition.maximize_discrete_log_ei(model, grid, available, best)
             t2 = time.perf_counter()
-            print(f"  {name:14s} run {rep + 1}: fit {t1 - t0:5.2f} s + acquisition {t2 - t1:5.2f} s = {t2 - t0:5.2f} s")
+            line = f"  {name:14s} run {rep + 1}: fit {t1 - t0:5.2f} s + acquisition {t2 - t1:5.2f} s = {t2 - t0:5.2f} s"
+            if acquisition.SharedRBF.of(model.covar_module, X) is not None:
+                # the same acquisition through the kernel's own call, side by side
+                with base.torch_threads(args.acq_threads):
+                    idx_slow, _ = acquisition.maximize_discrete_log_ei(model, grid, available, best, fast_rbf=False)
+                t3 = time.perf_counter()
+                line += (f"   [generic kernel path: acquisition {t3 - t2:5.2f} s, ratio {(t3 - t2) / (t2 - t1):4.1f}x, "
+                         f"same argmax: {bool(torch.equal(idx, idx_slow))}]")
+            print(line)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     print(f"peak memory (process RSS): {peak:.2f} GB (goal <= 4 GB); goal <= 3 s per iteration")
 

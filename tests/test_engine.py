@@ -111,3 +111,30 @@ def test_pruned_acquisition_equals_brute_force():
     assert torch.equal(idx, brute.argmax(-1))
     assert torch.allclose(val, brute.max(-1).values)
     assert available[torch.arange(6), idx].all()
+
+
+@pytest.mark.parametrize("scaled", [False, True])
+def test_shared_rbf_fast_path_equals_the_kernel(scaled):
+    from botorch.models import SingleTaskGP
+    from gpytorch.kernels import RBFKernel, ScaleKernel
+
+    g = torch.Generator().manual_seed(4)
+    X = torch.rand(5, 8, 6, generator=g, dtype=torch.float64)
+    Y = torch.sin(3 * X).sum(-1, keepdim=True)
+    base = RBFKernel(ard_num_dims=6, batch_shape=torch.Size([5]))
+    base.lengthscale = 0.2 + torch.rand(5, 1, 6, generator=g, dtype=torch.float64)
+    kernel = ScaleKernel(base, batch_shape=torch.Size([5])) if scaled else base
+    if scaled:
+        kernel.outputscale = 0.5 + torch.rand(5, generator=g, dtype=torch.float64)
+    model = SingleTaskGP(X, Y, covar_module=kernel, outcome_transform=None).eval()
+    cand = torch.rand(300, 6, generator=g, dtype=torch.float64)
+    fast = acquisition.SharedRBF.of(model.covar_module, X)
+    assert fast is not None
+    torch.testing.assert_close(fast(cand), kernel(cand.unsqueeze(0), X).to_dense(), rtol=1e-10, atol=1e-12)
+    mean, var = acquisition.marginal_posterior(model, cand.unsqueeze(0), chunk=64)
+    post = model.posterior(cand.unsqueeze(-2).unsqueeze(-3).expand(300, 5, 1, 6))
+    torch.testing.assert_close(mean, post.mean.squeeze(-1).squeeze(-1).T, rtol=1e-8, atol=1e-8)
+    torch.testing.assert_close(var, post.variance.squeeze(-1).squeeze(-1).T, rtol=1e-6, atol=1e-8)
+    slow_mean, slow_var = acquisition.marginal_posterior(model, cand.unsqueeze(0), chunk=64, fast_rbf=False)
+    torch.testing.assert_close(mean, slow_mean, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(var, slow_var, rtol=1e-8, atol=1e-10)

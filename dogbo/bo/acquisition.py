@@ -11,22 +11,67 @@ from __future__ import annotations
 import torch
 from botorch.acquisition.analytic import _log_ei_helper
 from botorch.models import SingleTaskGP
+from gpytorch.kernels import RBFKernel, ScaleKernel
 
 DEFAULT_CHUNK = 2_000  # small blocks stay in the allocator cache: 1.7x faster than 20k rows here
 MIN_STD = 1e-9
 
 
+class SharedRBF:
+    """Cross-covariances ``k(x, train)`` of an (optionally scaled) ARD RBF kernel, for candidate
+    rows shared by every run: ``c x d -> R x c x n``.
+
+    ``‖(x − z)/ℓ_r‖² = x²·w_r − 2 x·(z w_r) + z²·w_r`` with ``w_r = ℓ_r⁻²``, so one matrix product
+    of the candidates with all runs' scaled training inputs at once replaces R products with a
+    per-run rescaled copy of the candidates (what the generic kernel call builds).
+    """
+
+    def __init__(self, lengthscale: torch.Tensor, outputscale: torch.Tensor | None, train: torch.Tensor):
+        R, n, d = train.shape
+        w = lengthscale.reshape(-1, d).reciprocal().square().expand(R, d)  # R x d
+        self.R, self.n = R, n
+        self.w_t = w.T.contiguous()  # d x R
+        self.zw_t = (train * w.unsqueeze(-2)).reshape(R * n, d).T.contiguous()  # d x Rn
+        self.zz = (train.square() * w.unsqueeze(-2)).sum(-1)  # R x n
+        self.scale = (torch.ones(R, dtype=train.dtype) if outputscale is None
+                      else outputscale.reshape(-1).expand(R)).reshape(R, 1, 1)
+
+    @classmethod
+    def of(cls, kernel, train: torch.Tensor) -> "SharedRBF | None":
+        """The fast form of ``kernel`` if it is RBF or Scale(RBF) on every input column, else None."""
+        outputscale = None
+        if type(kernel) is ScaleKernel and kernel.active_dims is None:
+            outputscale, kernel = kernel.outputscale, kernel.base_kernel
+        if type(kernel) is not RBFKernel or kernel.active_dims is not None or train.ndim != 3:
+            return None
+        return cls(kernel.lengthscale, outputscale, train)
+
+    def __call__(self, xc: torch.Tensor) -> torch.Tensor:
+        c = xc.shape[0]
+        sq = (xc.square() @ self.w_t).T.unsqueeze(-1)  # R x c x 1
+        cross = (xc @ self.zw_t).reshape(c, self.R, self.n).transpose(0, 1)  # R x c x n
+        sq = (sq - 2 * cross + self.zz.unsqueeze(-2)).clamp_min_(0)
+        return self.scale * torch.exp(sq.mul_(-0.5))
+
+    def diag(self) -> torch.Tensor:
+        return self.scale.reshape(self.R, 1)
+
+
 @torch.no_grad()
-def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAULT_CHUNK):
+def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAULT_CHUNK, fast_rbf: bool = True):
     """Posterior mean and variance of a batched ``SingleTaskGP`` at each row of ``X`` separately.
 
     Args:
       model: a (batched, ``batch_shape = R``) SingleTaskGP without outcome or input transforms.
       X: ``1 x N x d`` (shared candidates) or ``R x N x d``.
       chunk: rows of ``X`` per kernel block.
+      fast_rbf: use :class:`SharedRBF` where it applies (False: always the kernel's own call).
 
     Returns:
       mean, variance: ``R x N`` each, in the model's outcome units.
+
+    The variance uses ``L⁻¹`` formed once per run (``n x n``), so each block costs matrix products
+    rather than triangular solves; an RBF-ARD kernel on shared candidates takes :class:`SharedRBF`.
     """
     if getattr(model, "outcome_transform", None) is not None or getattr(model, "input_transform", None) is not None:
         raise ValueError("marginal_posterior expects a model without outcome/input transforms")
@@ -39,17 +84,24 @@ def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAUL
     L = torch.linalg.cholesky(K)
     resid = (train_y - mean_module(train_x)).unsqueeze(-1)
     alpha = torch.cholesky_solve(resid, L)  # R x n x 1
+    eye = torch.eye(L.shape[-1], dtype=L.dtype).expand_as(L)
+    Linv_t = torch.linalg.solve_triangular(L, eye, upper=False).transpose(-1, -2).contiguous()  # R x n x n
+    fast = SharedRBF.of(kernel, train_x) if fast_rbf and X.shape[0] == 1 else None
     R, N = train_y.shape[0], X.shape[-2]
     mean = torch.empty(R, N, dtype=train_y.dtype)
     variance = torch.empty(R, N, dtype=train_y.dtype)
     for start in range(0, N, chunk):
         xc = X[..., start:start + chunk, :]
         stop = start + xc.shape[-2]
-        kxs = kernel(xc, train_x).to_dense()  # R x c x n
+        if fast is not None:
+            kxs = fast(xc[0])  # R x c x n
+            kdiag = fast.diag()
+        else:
+            kxs = kernel(xc, train_x).to_dense()  # R x c x n
+            kdiag = kernel(xc, xc, diag=True)
         mean[:, start:stop] = mean_module(xc) + (kxs @ alpha).squeeze(-1)
-        v = torch.linalg.solve_triangular(L, kxs.transpose(-1, -2), upper=False)  # R x n x c
-        kdiag = kernel(xc, xc, diag=True)
-        variance[:, start:stop] = (kdiag - v.square_().sum(-2)).clamp_min_(MIN_STD ** 2)
+        v = kxs @ Linv_t  # R x c x n, rows of (L⁻¹ k)ᵀ
+        variance[:, start:stop] = (kdiag - v.square_().sum(-1)).clamp_min_(MIN_STD ** 2)
     return mean, variance
 
 
@@ -66,6 +118,7 @@ def maximize_discrete_log_ei(
     available: torch.Tensor,
     best_f: torch.Tensor,
     chunk: int = DEFAULT_CHUNK,
+    fast_rbf: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Index of the candidate with the highest LogEI per run, among the available ones.
 
@@ -80,7 +133,7 @@ def maximize_discrete_log_ei(
     """
     if not available.any(-1).all():
         raise ValueError("a run has no candidate left on the grid")
-    mean, var = marginal_posterior(model, candidates.unsqueeze(0), chunk=chunk)
+    mean, var = marginal_posterior(model, candidates.unsqueeze(0), chunk=chunk, fast_rbf=fast_rbf)
     sigma = var.sqrt()
     # EI grows with both the mean and the standard deviation, so its maximiser is never dominated
     # in both; evaluating LogEI only on points not dominated by the best-mean or the best-std
