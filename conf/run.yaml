@@ -13,6 +13,7 @@ trials: 50
 ninit: 2                       # random initial trials
 seed: 0
 refit_gate: true               # feature/prior methods refit once costs span > 50 (reference)
+warm_start: false              # fits start from the previous trial's hyperparameters (faster)
 features: dog                  # dog (scalar) | dog4 (4-vector)
 hardware_episode_s: 30.0
 nthread: 2                     # MuJoCo threads of the hardware simulation

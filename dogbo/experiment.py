@@ -27,6 +27,11 @@ from dogbo.sim.controllers import registry
 from dogbo.sim.robot import check_level
 
 
+#: fields added after results were first written, with their defaults: a setting at the default
+#: keeps the key (and the results file) it had before the field existed
+_ADDED_FIELDS = {"warm_start": False}
+
+
 @dataclasses.dataclass(frozen=True)
 class Setting:
     """Everything that determines one setting's results."""
@@ -43,9 +48,14 @@ class Setting:
     features: str = "dog"  # "dog" (scalar) or "dog4" (4-vector)
     hardware_episode_s: float = rollout.HARDWARE_EPISODE_S
     method_options: tuple = ()
+    warm_start: bool = False  # fits start from the previous trial's hyperparameters
 
     def key(self) -> str:
-        text = json.dumps(dataclasses.asdict(self), sort_keys=True, default=str)
+        fields = dataclasses.asdict(self)
+        for name, default in _ADDED_FIELDS.items():  # added later: absent from older keys when at default
+            if fields[name] == default:
+                del fields[name]
+        text = json.dumps(fields, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def check(self) -> "Setting":
@@ -125,7 +135,8 @@ def run(
     data = setting_data(setting, feature_map)
     cfg = engine.EngineConfig(method=setting.method, nruns=setting.runs, ntrials=setting.trials,
                               ninit=setting.ninit, seed=setting.seed, refit_gate=setting.refit_gate,
-                              method_options=dict(setting.method_options), acq_threads=nthread)
+                              method_options=dict(setting.method_options), acq_threads=nthread,
+                              warm_start=setting.warm_start)
     t0 = time.perf_counter()
     df = engine.run_setting(cfg, data, hardware(setting, nthread), progress=progress)
     for field in dataclasses.fields(setting):

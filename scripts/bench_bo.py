@@ -1,8 +1,11 @@
 """Benchmark of one lockstep BO iteration: batched GP fit + discrete LogEI, no simulation.
 
 50 runs advance together on a 200,000-point grid (the 50-D map's size); each run holds ``--n``
-observations. Prints the seconds of the fit and of the acquisition for each method, and the peak
-memory of the process (goals: <= 3 s per iteration, <= 4 GB).
+observations. Prints, for each method, the seconds of the mismatch-GP update (adjusted DoG), of
+the hyperparameter fit started from the defaults ("cold", the reference's protocol) and from the
+previous trial's fit ("warm", ``warm_start=true``), and of the acquisition; for RBF kernels on x
+also the acquisition through the kernel's own call, side by side. Ends with the peak memory of the
+process (goals: <= 3 s per iteration, <= 4 GB).
 
     python scripts/bench_bo.py [--runs 50] [--grid 200000] [--dim 50] [--n 20] [--methods se dog adjusted_dog]
 """
@@ -56,29 +59,44 @@ def main() -> None:
         kernel = getattr(method, "kernel", None)
         if kernel is not None:  # what the mismatch GP has seen before this iteration
             kernel.update_mismatch(X[:, :-1], phi_hw[:, :-1])
+        with warnings.catch_warnings():  # the previous trial's fit, for the warm start (not timed)
+            warnings.simplefilter("ignore", InputDataWarning)
+            prev = method.model(X[:, :-1], Y[:, :-1])
+        if base.fit(prev):
+            method._fitted = {n: p.detach().clone() for n, p in prev.named_parameters()}
         for rep in range(args.repeat):
             t0 = time.perf_counter()
             if rep == 0:  # the iteration's own hardware observation (refits the mismatch GP)
                 method.observe(X[:, -1], TrialResult(cost=c[:, -1], walked=c[:, -1] < 50, phi_hw=phi_hw[:, -1]))
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", InputDataWarning)
-                model = method.model(X, Y)
-            base.fit(model)
-            model.eval()
+            t_obs = time.perf_counter() - t0
+            fits = {}
+            for start in ("cold", "warm"):
+                t0 = time.perf_counter()
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", InputDataWarning)
+                    model = method.model(X, Y)
+                if start == "warm":
+                    method.warm_start(model)
+                base.fit(model)
+                model.eval()
+                fits[start] = time.perf_counter() - t0
             t1 = time.perf_counter()
             best = Y.squeeze(-1).max(-1).values
             with base.torch_threads(args.acq_threads):
-                idx, _ = acquisition.maximize_discrete_log_ei(model, grid, available, best)
-            t2 = time.perf_counter()
-            line = f"  {name:14s} run {rep + 1}: fit {t1 - t0:5.2f} s + acquisition {t2 - t1:5.2f} s = {t2 - t0:5.2f} s"
+                pick, _ = acquisition.maximize_discrete_log_ei(model, grid, available, best)
+            t_acq = time.perf_counter() - t1
+            line = (f"  {name:12s} run {rep + 1}: observe {t_obs:5.2f} s, fit cold {fits['cold']:5.2f} s / "
+                    f"warm {fits['warm']:5.2f} s, acquisition {t_acq:5.2f} s; iteration cold "
+                    f"{t_obs + fits['cold'] + t_acq:5.2f} s / warm {t_obs + fits['warm'] + t_acq:5.2f} s")
             if acquisition.SharedRBF.of(model.covar_module, X) is not None:
                 # the same acquisition through the kernel's own call, side by side
+                t2 = time.perf_counter()
                 with base.torch_threads(args.acq_threads):
-                    idx_slow, _ = acquisition.maximize_discrete_log_ei(model, grid, available, best, fast_rbf=False)
-                t3 = time.perf_counter()
-                line += (f"   [generic kernel path: acquisition {t3 - t2:5.2f} s, ratio {(t3 - t2) / (t2 - t1):4.1f}x, "
-                         f"same argmax: {bool(torch.equal(idx, idx_slow))}]")
-            print(line)
+                    pick_slow, _ = acquisition.maximize_discrete_log_ei(model, grid, available, best, fast_rbf=False)
+                t3 = time.perf_counter() - t2
+                line += (f"\n  {'':12s}   generic kernel path: acquisition {t3:5.2f} s ({t3 / t_acq:3.1f}x), "
+                         f"same argmax: {bool(torch.equal(pick, pick_slow))}")
+            print(line, flush=True)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     print(f"peak memory (process RSS): {peak:.2f} GB (goal <= 4 GB); goal <= 3 s per iteration")
 

@@ -138,3 +138,33 @@ def test_shared_rbf_fast_path_equals_the_kernel(scaled):
     slow_mean, slow_var = acquisition.marginal_posterior(model, cand.unsqueeze(0), chunk=64, fast_rbf=False)
     torch.testing.assert_close(mean, slow_mean, rtol=1e-10, atol=1e-10)
     torch.testing.assert_close(var, slow_var, rtol=1e-8, atol=1e-10)
+
+
+def test_warm_start_begins_each_fit_at_the_last_fitted_hyperparameters():
+    data, evaluate = toy()
+    se = methods.get("se")(data)
+    g = torch.Generator().manual_seed(5)
+    X = data.grid[torch.randint(0, N, (R, 6), generator=g)]
+    Y = (torch.sin(4 * X).sum(-1, keepdim=True))
+    available = torch.ones(R, N, dtype=torch.bool)
+    costs = torch.zeros(R, 6, dtype=torch.float64)
+    se.propose(X[:, :5], Y[:, :5], costs[:, :5], available, engine.ProposeOptions(warm_start=True))
+    fitted = {n: p.clone() for n, p in se._fitted.items()}
+    fresh = se.model(X, Y)
+    se.warm_start(fresh)
+    for name, p in fresh.named_parameters():
+        assert torch.equal(p, fitted[name]), name
+    cfg = dict(method="se", nruns=R, ntrials=6)
+    cold = engine.run_setting(engine.EngineConfig(**cfg), data, evaluate)
+    warm = engine.run_setting(engine.EngineConfig(**cfg, warm_start=True), data, evaluate)
+    assert warm.fitted[warm.trial > 2].all() and len(warm) == len(cold)
+
+
+def test_setting_key_of_older_settings_is_kept():
+    import dataclasses, hashlib, json
+    from dogbo import experiment
+
+    s = experiment.Setting(method="se", perturbation=0.6, runs=10, trials=15)
+    old = {k: v for k, v in dataclasses.asdict(s).items() if k != "warm_start"}
+    assert s.key() == hashlib.sha256(json.dumps(old, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    assert dataclasses.replace(s, warm_start=True).key() != s.key()

@@ -55,7 +55,7 @@ def setting_of(cfg: DictConfig) -> experiment.Setting:
         perturbation=float(cfg.perturbation), runs=int(cfg.runs), trials=int(cfg.trials),
         ninit=int(cfg.ninit), seed=int(cfg.seed), refit_gate=bool(cfg.refit_gate),
         features=cfg.features, hardware_episode_s=float(cfg.hardware_episode_s),
-        method_options=tuple(sorted(options.items())),
+        method_options=tuple(sorted(options.items())), warm_start=bool(cfg.warm_start),
     ).check()
 
 

@@ -23,7 +23,7 @@ from dogbo.bo import acquisition
 from dogbo.bo import methods as method_registry
 from dogbo.bo.methods.base import REFIT_SPAN, ProposeOptions, SettingData, TrialResult, cost_to_y
 
-__all__ = ["EngineConfig", "run_setting", "run_seeds", "initial_points", "REFIT_SPAN", "WALK_COST"]
+__all__ = ["EngineConfig", "ProposeOptions", "run_setting", "run_seeds", "initial_points", "REFIT_SPAN", "WALK_COST"]
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +47,8 @@ class EngineConfig:
     #: torch threads for the acquisition's large tensor work (None: leave torch's setting); the
     #: fits' small linear algebra runs faster on one thread when the machine is busy
     acq_threads: int | None = None
+    #: each fit starts from the previous trial's fitted hyperparameters (False: from the defaults)
+    warm_start: bool = False
 
     def __post_init__(self):
         for name in ("nruns", "ntrials", "ninit"):
@@ -102,7 +104,8 @@ def run_setting(
         raise ValueError(f"{cfg.ntrials} trials need as many grid points; the grid has {N}")
     seeds = run_seeds(cfg)
     ninit = cfg.ninit if method.random_init else 0
-    options = ProposeOptions(refit_gate=cfg.refit_gate, chunk=cfg.chunk, acq_threads=cfg.acq_threads)
+    options = ProposeOptions(refit_gate=cfg.refit_gate, chunk=cfg.chunk, acq_threads=cfg.acq_threads,
+                              warm_start=cfg.warm_start)
     available = torch.ones(R, N, dtype=torch.bool)
     active = torch.ones(R, dtype=torch.bool)
     rows = torch.arange(R)

@@ -76,6 +76,8 @@ class ProposeOptions:
     refit_gate: bool = True
     chunk: int = acquisition.DEFAULT_CHUNK
     acq_threads: int | None = None
+    #: start each fit from the previous fitted hyperparameters instead of the model's defaults
+    warm_start: bool = False
 
 
 @dataclasses.dataclass
@@ -140,6 +142,7 @@ class Method:
         if options:
             raise ValueError(f"method {self.name!r} takes no options {sorted(options)}")
         self.data = data
+        self._fitted: dict[str, torch.Tensor] | None = None  # hyperparameters of the last fit
 
     def model(self, X: torch.Tensor, Y: torch.Tensor) -> SingleTaskGP:
         """A batched GP on ``R x n x d`` inputs and ``R x n x 1`` scaled outcomes (not fitted)."""
@@ -164,7 +167,11 @@ class Method:
         span = (costs.max(-1).values - costs.min(-1).values).max()
         fitted = False
         if not (options.refit_gate and self.uses_refit_gate) or span > REFIT_SPAN:
+            if options.warm_start:
+                self.warm_start(model)
             fitted = fit(model)
+            if fitted:
+                self._fitted = {n: p.detach().clone() for n, p in model.named_parameters()}
         model.eval()
         t1 = time.perf_counter()
         best = Y.squeeze(-1).max(-1).values
@@ -172,6 +179,16 @@ class Method:
             idx, _ = acquisition.maximize_discrete_log_ei(model, self.data.grid, available, best,
                                                           chunk=options.chunk)
         return Proposal(index=idx, fitted=fitted, fit_s=t1 - t0, acq_s=time.perf_counter() - t1)
+
+    def warm_start(self, model) -> None:
+        """Set ``model``'s hyperparameters to those of the last fit (same names and shapes only)."""
+        if self._fitted is None:
+            return
+        with torch.no_grad():
+            for name, p in model.named_parameters():
+                prev = self._fitted.get(name)
+                if prev is not None and prev.shape == p.shape:
+                    p.copy_(prev)
 
     def observe(self, X: torch.Tensor, result: TrialResult) -> None:
         """Learn from the newest trial of every run (``X``: ``R x d``); default: nothing."""
