@@ -50,7 +50,7 @@ def summary_table(df: pd.DataFrame) -> pd.DataFrame:
         for k in CHECKPOINTS:
             at = part[part.trial == k]
             row[f"walked@{k}"] = float(at.walked_fraction.iloc[0]) if len(at) else np.nan
-        first = t[(t[GROUP + ["method"]] == pd.Series(row)[GROUP + ["method"]]).all(1)]["first_walk"]
+        first = t[(t[GROUP + ["method"]] == pd.Series(row)[GROUP + ["method"]]).all(axis=1)]["first_walk"]
         row["median_trials_to_walk"] = float(first.fillna(np.inf).median())
         rows.append(row)
     return pd.DataFrame(rows)
@@ -84,7 +84,7 @@ def plot(df: pd.DataFrame, path: str | Path) -> Path:
     fig, axes = plt.subplots(2, len(settings), figsize=(4.6 * len(settings), 7), squeeze=False,
                              constrained_layout=True)
     for col, key in enumerate(settings):
-        part = c[(c[GROUP] == pd.Series(dict(zip(GROUP, key)))).all(1)]
+        part = c[(c[GROUP] == pd.Series(dict(zip(GROUP, key)))).all(axis=1)]
         for method, m in part.groupby("method"):
             line, = axes[0, col].plot(m.trial, m.mean_best_cost, label=method)
             axes[0, col].fill_between(m.trial, m.lo, m.hi, color=line.get_color(), alpha=0.2, lw=0)
