@@ -19,6 +19,7 @@ in fixed-budget comparisons) ends a run once its best observed performance reach
 
 from __future__ import annotations
 
+import math
 import time
 
 import torch
@@ -35,7 +36,7 @@ from dogbo.kernels import DoGKernel
 
 def _positive(name: str, value: float, allow_zero: bool = False) -> float:
     value = float(value)
-    if not (value >= 0 if allow_zero else value > 0) or value != value or value == float("inf"):
+    if not math.isfinite(value) or not (value >= 0 if allow_zero else value > 0):
         raise ValueError(f"ite option {name} must be a finite {'non-negative' if allow_zero else 'positive'} "
                          f"number; got {value!r}")
     return value
