@@ -44,6 +44,7 @@ from gpytorch.kernels import Kernel, RBFKernel
 from gpytorch.mlls import ExactMarginalLogLikelihood
 from torch import Tensor
 
+from dogbo.crosscov import SharedRBF
 from dogbo.features import FeatureMap, FeatureTable
 
 __all__ = ["DoGKernel", "AdjustedDoGKernel"]
@@ -52,6 +53,9 @@ __all__ = ["DoGKernel", "AdjustedDoGKernel"]
 MEAN_CHUNK_ROWS = 10_000
 #: Element budget of one ``P x m x rows x k`` cross-covariance block in the chunked means.
 _MEAN_CHUNK_ELEMENTS = 1 << 23
+#: Grid rows per block of :meth:`_MismatchState.grid_mean`: small blocks stay in cache (measured
+#: 0.9 s at 2,000 rows against 2.0 s at 8,000 for 50 runs x 200,000 rows x 20 points x 50-D)
+GRID_CHUNK_ROWS = 2_000
 #: Entries of the per-kernel feature cache.
 CACHE_SIZE = 4
 _VARIANTS = ("concat", "difference")
@@ -511,8 +515,32 @@ class _MismatchState(_SharedState):
         fm = self.feature_map
         if isinstance(fm, FeatureTable):
             grid = fm.grid.to(device=d.device)
-            rows = grid.expand(B, *grid.shape)
-            self.gbar_grid = self.mean_rows(rows, None).cpu().contiguous()  # B x N x m
+            fast = self.grid_mean(grid)
+            if fast is None:
+                fast = self.mean_rows(grid.expand(B, *grid.shape), None)
+            self.gbar_grid = fast.cpu().contiguous()  # B x N x m
+
+    def grid_mean(self, grid: Tensor) -> Optional[Tensor]:
+        r"""Posterior mean of :math:`g` on rows ``N x d`` shared by all members, ``B x N x m``
+        (units of d), through :class:`~dogbo.crosscov.SharedRBF`; None unless g's kernel is RBF."""
+        pr = self._pred
+        train = pr["train"]  # *bs (x m) x k x d
+        k, dim = train.shape[-2:]
+        flat = train.reshape(-1, k, dim)
+        fast = SharedRBF.of(self.model.covar_module, flat)
+        if fast is None:
+            return None
+        alpha = pr["alpha"].reshape(-1, k, 1)  # M x k x 1, M = B (x m)
+        mu = pr["mu"].reshape(-1, 1)  # M x 1
+        B, m, N = self.B, self.m, grid.shape[0]
+        chunk = max(1, min(GRID_CHUNK_ROWS, _MEAN_CHUNK_ELEMENTS // max(1, flat.shape[0] * k)))
+        out = torch.empty(flat.shape[0], N, dtype=torch.float64, device=grid.device)
+        with torch.no_grad():
+            for start in range(0, N, chunk):
+                xc = grid[start:start + chunk].to(torch.float64)
+                out[:, start:start + xc.shape[0]] = mu + (fast(xc) @ alpha).squeeze(-1)
+        mean = out.reshape(B, m, N).transpose(-1, -2) if m > 1 else out.reshape(B, N, 1)
+        return pr["ymean"].reshape(B, 1, m) + pr["ystd"].reshape(B, 1, m) * mean
 
     def _fit_gp(self, train_X: Tensor, d: Tensor) -> SingleTaskGP:
         yvar = None if self.mismatch_noise is None else torch.full_like(d, self.mismatch_noise)

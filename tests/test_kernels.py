@@ -569,3 +569,17 @@ def test_public_api():
 
     assert DoGKernel is dogbo.kernels.DoGKernel and FeatureTable is dogbo.features.FeatureTable
     assert set(dogbo.__all__) >= {"DoGKernel", "AdjustedDoGKernel", "FeatureTable"}
+
+
+@pytest.mark.parametrize("m,batch", [(1, (3,)), (M, (3,)), (M, ())])
+def test_mismatch_mean_on_the_grid_fast_path_equals_the_kernel_call(table, m, batch):
+    tab = table if m == M else FeatureTable(table.grid, table.values[:, :1])
+    k = AdjustedDoGKernel(tab, batch_shape=batch)
+    B = batch[0] if batch else 1
+    X = distinct_rows(tab, B, 6).reshape(*batch, 6, D)
+    k.update_mismatch(X, hw_fn(X)[..., :m])
+    st = k._state
+    assert st.gbar_grid is not None and st.gbar_grid.shape == (B, len(tab), m)
+    assert st.grid_mean(tab.grid) is not None  # the fast path applies to the default RBF mismatch GP
+    slow = st.mean_rows(tab.grid.expand(B, *tab.grid.shape), None)
+    torch.testing.assert_close(st.gbar_grid, slow, rtol=1e-9, atol=1e-10)

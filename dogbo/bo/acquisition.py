@@ -11,50 +11,11 @@ from __future__ import annotations
 import torch
 from botorch.acquisition.analytic import _log_ei_helper
 from botorch.models import SingleTaskGP
-from gpytorch.kernels import RBFKernel, ScaleKernel
+
+from dogbo.crosscov import SharedRBF
 
 DEFAULT_CHUNK = 2_000  # small blocks stay in the allocator cache: 1.7x faster than 20k rows here
 MIN_STD = 1e-9
-
-
-class SharedRBF:
-    """Cross-covariances ``k(x, train)`` of an (optionally scaled) ARD RBF kernel, for candidate
-    rows shared by every run: ``c x d -> R x c x n``.
-
-    ``‖(x − z)/ℓ_r‖² = x²·w_r − 2 x·(z w_r) + z²·w_r`` with ``w_r = ℓ_r⁻²``, so one matrix product
-    of the candidates with all runs' scaled training inputs at once replaces R products with a
-    per-run rescaled copy of the candidates (what the generic kernel call builds).
-    """
-
-    def __init__(self, lengthscale: torch.Tensor, outputscale: torch.Tensor | None, train: torch.Tensor):
-        R, n, d = train.shape
-        w = lengthscale.reshape(-1, d).reciprocal().square().expand(R, d)  # R x d
-        self.R, self.n = R, n
-        self.w_t = w.T.contiguous()  # d x R
-        self.zw_t = (train * w.unsqueeze(-2)).reshape(R * n, d).T.contiguous()  # d x Rn
-        self.zz = (train.square() * w.unsqueeze(-2)).sum(-1)  # R x n
-        self.scale = (torch.ones(R, dtype=train.dtype) if outputscale is None
-                      else outputscale.reshape(-1).expand(R)).reshape(R, 1, 1)
-
-    @classmethod
-    def of(cls, kernel, train: torch.Tensor) -> "SharedRBF | None":
-        """The fast form of ``kernel`` if it is RBF or Scale(RBF) on every input column, else None."""
-        outputscale = None
-        if type(kernel) is ScaleKernel and kernel.active_dims is None:
-            outputscale, kernel = kernel.outputscale, kernel.base_kernel
-        if type(kernel) is not RBFKernel or kernel.active_dims is not None or train.ndim != 3:
-            return None
-        return cls(kernel.lengthscale, outputscale, train)
-
-    def __call__(self, xc: torch.Tensor) -> torch.Tensor:
-        c = xc.shape[0]
-        sq = (xc.square() @ self.w_t).T.unsqueeze(-1)  # R x c x 1
-        cross = (xc @ self.zw_t).reshape(c, self.R, self.n).transpose(0, 1)  # R x c x n
-        sq = (sq - 2 * cross + self.zz.unsqueeze(-2)).clamp_min_(0)
-        return self.scale * torch.exp(sq.mul_(-0.5))
-
-    def diag(self) -> torch.Tensor:
-        return self.scale.reshape(self.R, 1)
 
 
 @torch.no_grad()
