@@ -4,7 +4,7 @@
 defaults:
   - controller: 5d
   - method: adjusted_dog
-  - simulator: hardware        # the level the feature map comes from
+  - simulator: hardware        # the level the feature (or, for ite, behaviour) map comes from
   - _self_
 
 perturbation: 0.0              # hardware robots' parameters scaled in [1-p, 1+p], one draw per run

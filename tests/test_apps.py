@@ -44,3 +44,26 @@ def test_stick_figure_fallback(tmp_path, monkeypatch):
     monkeypatch.setattr(viz, "render_frames", no_gl)
     path = viz.robot_strip(robot, r.qpos[0], tmp_path / "strip.png")
     assert path.stat().st_size > 5_000
+
+
+def run_elites(tmp_path, *overrides):
+    return subprocess.run(
+        [sys.executable, "-m", "dogbo.apps.elites", f"hydra.run.dir={tmp_path}/out", f"cache_dir={tmp_path}/cache",
+         "simulator=simple_gears", "evaluations=120", "init=60", "batch_size=60", "episode_s=1.5", "nthread=1",
+         *overrides],
+        capture_output=True, text=True, timeout=300,
+    )
+
+
+def test_dogbo_elites_builds_exports_and_plots(tmp_path):
+    res = run_elites(tmp_path, f"export={tmp_path}/exported", "descriptor.bins.speed=5")
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = json.loads((tmp_path / "out" / "elites.json").read_text())
+    assert out["filled"] > 5 and out["spec"]["bins"] == [10, 5, 10]
+    assert (tmp_path / "out" / "elites.png").stat().st_size > 10_000
+    assert (tmp_path / "exported" / "elites_5d_simple_gears.parquet").is_file()
+
+
+def test_dogbo_elites_unknown_descriptor_is_named(tmp_path):
+    res = run_elites(tmp_path, "+descriptor.ranges.duty=[0.4,0.7]")
+    assert res.returncode != 0 and "unknown ['duty']" in res.stderr
