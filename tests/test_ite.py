@@ -113,5 +113,7 @@ def test_bad_maps_and_options_are_refused():
         ite(data, lengthscale=0)
     with pytest.raises(ValueError, match="stop_ratio must lie in"):
         ite(data, stop_ratio=1.5)
-    with pytest.raises(TypeError):
-        ite(data, beta=2)
+    with pytest.raises(ValueError, match="no option\\(s\\) \\['beta'\\]; allowed: kappa, lengthscale"):
+        methods.create("ite", data, {"beta": 2})
+    with pytest.raises(ValueError, match="'se' takes no options \\['kappa'\\]"):
+        methods.create("se", data, {"kappa": 1})

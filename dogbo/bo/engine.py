@@ -98,7 +98,7 @@ def run_setting(
     if data.nruns != cfg.nruns:
         raise ValueError(f"data is for {data.nruns} runs, config for {cfg.nruns}")
     torch.manual_seed(cfg.seed)
-    method = method_registry.get(cfg.method)(data, **cfg.method_options)
+    method = method_registry.create(cfg.method, data, cfg.method_options)
     R, N = cfg.nruns, data.grid.shape[0]
     if cfg.ntrials > N:
         raise ValueError(f"{cfg.ntrials} trials need as many grid points; the grid has {N}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import inspect
 
 from dogbo.bo.methods.base import Method, SettingData, TrialResult
 
@@ -30,9 +31,23 @@ def get(name: str) -> type[Method]:
     raise ValueError(f"unknown method {name!r}; allowed: {', '.join(_REGISTRY)}")
 
 
+def create(name: str, data: SettingData, options: dict | None = None) -> Method:
+    """An instance of method ``name``; unknown options fail with the method's allowed ones."""
+    cls = get(name)
+    options = dict(options or {})
+    params = inspect.signature(cls.__init__).parameters
+    if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        allowed = [n for n in params if n not in ("self", "data")]
+        unknown = sorted(set(options) - set(allowed))
+        if unknown:
+            raise ValueError(f"method {name!r} has no option(s) {unknown}; allowed: "
+                             f"{', '.join(allowed) or 'none'}")
+    return cls(data, **options)
+
+
 def available() -> list[str]:
     _load()
     return sorted(_REGISTRY)
 
 
-__all__ = ["Method", "SettingData", "TrialResult", "register", "get", "available"]
+__all__ = ["Method", "SettingData", "TrialResult", "register", "get", "create", "available"]
