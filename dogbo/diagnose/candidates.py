@@ -1,0 +1,221 @@
+"""The library of candidate physics terms, built automatically from a MuJoCo model.
+
+Each :class:`Candidate` is one named MuJoCo knob (SPEC §8) with a scalar parameter ``theta``:
+
+==================  ===========================  =====================  ===================
+kind                target                       theta                  reported value
+==================  ===========================  =====================  ===================
+frictionloss        joint (or ``all`` joints)    added N m (N)          nominal + theta
+damping             joint / ``all``              added N m s/rad        nominal + theta
+damping_quadratic   joint / ``all``              added N m s²/rad²      nominal + theta
+armature            joint / ``all``              added kg m²            nominal + theta
+actuator_gain       actuator / ``all``           relative change        ratio 1 + theta
+actuator_delay      actuator / ``all``           model steps            theta · timestep, s
+actuator_lag        actuator / ``all``           τ, s                   τ, s
+mass                body                         relative change        kg
+ground_stiffness    ground geom                  relative change        solref timeconst, s
+ground_damping      ground geom                  relative change        solref dampratio
+ground_friction     ground geom                  relative change        sliding friction
+==================  ===========================  =====================  ===================
+
+Joint terms exclude root joints (joints of bodies attached to the world: the free/planar base).
+Ground terms scale the parameter on the ground geom *and* on every geom that can touch it, so the
+contact's mixed value (MuJoCo takes the max of the frictions and the solmix average of solref)
+scales by exactly the same factor.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+
+from dogbo.diagnose.residual import Timing, dof_names
+
+ADDITIVE = ("frictionloss", "damping", "damping_quadratic", "armature")
+RELATIVE = ("actuator_gain", "mass", "ground_stiffness", "ground_damping", "ground_friction")
+TIMING = ("actuator_delay", "actuator_lag")
+KINDS = ADDITIVE + RELATIVE + TIMING
+UNITS = {"frictionloss": "N m", "damping": "N m s/rad", "damping_quadratic": "N m s^2/rad^2",
+         "armature": "kg m^2", "actuator_gain": "ratio", "actuator_delay": "s", "actuator_lag": "s",
+         "mass": "kg", "ground_stiffness": "s", "ground_damping": "1", "ground_friction": "1"}
+MAX_DELAY_STEPS = 60
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidate:
+    """One physics term: ``kind`` on ``target`` (MuJoCo name or ``all``).
+
+    ``index``: model element ids it edits (dof ids, actuator ids, body ids, or the ground geoms
+    followed by the geoms touching them); ``dofs``: the velocity DoFs it acts on directly
+    (empty for bodies and ground); ``step``: finite-difference step of ``theta``.
+    """
+
+    kind: str
+    target: str
+    index: tuple[int, ...]
+    dofs: tuple[int, ...]
+    nominal: float
+    step: float
+    floor: float = -math.inf  # model-specific lower bound of theta (e.g. MuJoCo's 2-step solref limit)
+
+    @property
+    def unit(self) -> str:
+        u = UNITS[self.kind]
+        return u
+
+    @property
+    def group(self) -> bool:
+        return self.target == "all"
+
+    def value(self, theta: float, timestep: float) -> float:
+        """The reported physical value for ``theta``."""
+        if self.kind in ADDITIVE:
+            return self.nominal + theta
+        if self.kind == "actuator_delay":
+            return theta * timestep
+        if self.kind == "actuator_lag":
+            return theta
+        return self.nominal * (1.0 + theta)
+
+    def lower(self) -> float:
+        """Smallest admissible ``theta``."""
+        if self.kind in ADDITIVE:
+            return -self.nominal
+        if self.kind in TIMING:
+            return 0.0
+        return max(-0.9, self.floor)
+
+
+def _root_joint(model: mujoco.MjModel, j: int) -> bool:
+    return model.body_parentid[model.jnt_bodyid[j]] == 0 or model.jnt_type[j] == int(mujoco.mjtJoint.mjJNT_FREE)
+
+
+def _dof_scales(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float):
+    """Per-DoF inertia (kg m²), rms speed and rms acceleration of the recordings."""
+    d = mujoco.MjData(model)
+    inertia = np.zeros(model.nv)
+    rows = np.linspace(0, len(qpos) - 1, min(20, len(qpos))).astype(int)
+    full = np.zeros((model.nv, model.nv))
+    for r in rows:
+        d.qpos[:] = qpos[r]
+        mujoco.mj_forward(model, d)
+        mujoco.mj_fullM(model, d, full)
+        inertia += np.diag(full) / len(rows)
+    vrms = np.sqrt(np.mean(qvel ** 2, axis=0)) + 1e-6
+    arms = np.sqrt(np.mean((np.diff(qvel, axis=0) / dt) ** 2, axis=0)) + 1e-6
+    return inertia, vrms, arms
+
+
+def ground_geoms(model: mujoco.MjModel) -> list[int]:
+    """World-body geoms that collide with something."""
+    return [g for g in np.flatnonzero(model.geom_bodyid == 0)
+            if model.geom_contype[g] or model.geom_conaffinity[g]]
+
+
+def _touching(model: mujoco.MjModel, g: int) -> list[int]:
+    out = []
+    for o in range(model.ngeom):
+        if model.geom_bodyid[o] == 0:
+            continue
+        if (model.geom_contype[g] & model.geom_conaffinity[o]) or (model.geom_contype[o] & model.geom_conaffinity[g]):
+            out.append(o)
+    return out
+
+
+def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float) -> list[Candidate]:
+    """All candidate terms of ``model``; steps scaled from the recordings (``qpos``, ``qvel``)."""
+    names = dof_names(model)
+    inertia, vrms, arms = _dof_scales(model, qpos, qvel, dt)
+    force = inertia * arms  # typical generalised force per DoF
+    cands: list[Candidate] = []
+    joint_dofs = []
+    for j in range(model.njnt):
+        if _root_joint(model, j) or model.jnt_type[j] not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+            continue
+        dof = int(model.jnt_dofadr[j])
+        joint_dofs.append(dof)
+        jname = names[dof]
+        for kind, nominal, step in (
+            ("frictionloss", model.dof_frictionloss[dof], 0.02 * force[dof]),
+            ("damping", model.dof_damping[dof], 0.02 * force[dof] / vrms[dof]),
+            ("damping_quadratic", model.dof_dampingpoly[dof, 0], 0.02 * force[dof] / vrms[dof] ** 2),
+            ("armature", model.dof_armature[dof], 0.02 * inertia[dof]),
+        ):
+            cands.append(Candidate(kind, jname, (dof,), (dof,), float(nominal), float(step)))
+    if len(joint_dofs) > 1:
+        per = {}
+        for c in cands:
+            per.setdefault(c.kind, []).append(c)
+        for kind, group in per.items():
+            nominal = float(np.mean([c.nominal for c in group]))
+            step = float(np.median([c.step for c in group]))
+            idx = tuple(i for c in group for i in c.index)
+            cands.append(Candidate(kind, "all", idx, idx, nominal, step))
+    acts = []
+    for a in range(model.nu):
+        aname = model.actuator(a).name or f"actuator{a}"
+        dofs: tuple[int, ...] = ()
+        if model.actuator_trntype[a] == int(mujoco.mjtTrn.mjTRN_JOINT):
+            j = int(model.actuator_trnid[a, 0])
+            dofs = (int(model.jnt_dofadr[j]),)
+        acts.append((a, aname, dofs))
+        cands.append(Candidate("actuator_gain", aname, (a,), dofs, 1.0, 0.02))
+        cands.append(Candidate("actuator_delay", aname, (a,), dofs, 0.0, 1.0))
+        cands.append(Candidate("actuator_lag", aname, (a,), dofs, 0.0, float(model.opt.timestep)))
+    if model.nu > 1:
+        idx = tuple(a for a, _, _ in acts)
+        dofs = tuple(d for _, _, ds in acts for d in ds)
+        cands.append(Candidate("actuator_gain", "all", idx, dofs, 1.0, 0.02))
+        cands.append(Candidate("actuator_delay", "all", idx, dofs, 0.0, 1.0))
+        cands.append(Candidate("actuator_lag", "all", idx, dofs, 0.0, float(model.opt.timestep)))
+    for b in range(1, model.nbody):
+        if model.body_mass[b] > 0 and model.body_dofnum[b] + model.body_parentid[b] > 0:
+            cands.append(Candidate("mass", model.body(b).name or f"body{b}", (b,), (), float(model.body_mass[b]), 0.02))
+    for g in ground_geoms(model):
+        gname = model.geom(g).name or f"geom:{g}"
+        idx = (g, *_touching(model, g))
+        tc = float(model.geom_solref[g, 0])
+        # MuJoCo clamps the time constant at two timesteps (refsafe)
+        cands.append(Candidate("ground_stiffness", gname, idx, (), tc, 0.05,
+                               floor=2.0 * float(model.opt.timestep) / tc - 1.0 if tc > 0 else -0.9))
+        cands.append(Candidate("ground_damping", gname, idx, (), float(model.geom_solref[g, 1]), 0.05))
+        cands.append(Candidate("ground_friction", gname, idx, (), float(model.geom_friction[g, 0]), 0.05))
+    return cands
+
+
+def apply(nominal: mujoco.MjModel, terms: list[tuple[Candidate, float]]) -> tuple[mujoco.MjModel, Timing]:
+    """A copy of ``nominal`` with every ``(candidate, theta)`` applied, and the actuator timing."""
+    m = copy.copy(nominal)
+    timing = Timing.none(m.nu)
+    for c, theta in terms:
+        idx = list(c.index)
+        if c.kind == "frictionloss":
+            m.dof_frictionloss[idx] = nominal.dof_frictionloss[idx] + theta
+        elif c.kind == "damping":
+            m.dof_damping[idx] = nominal.dof_damping[idx] + theta
+        elif c.kind == "damping_quadratic":
+            m.dof_dampingpoly[idx, 0] = nominal.dof_dampingpoly[idx, 0] + theta
+        elif c.kind == "armature":
+            m.dof_armature[idx] = nominal.dof_armature[idx] + theta
+        elif c.kind == "actuator_gain":
+            m.actuator_gear[idx, 0] = nominal.actuator_gear[idx, 0] * (1.0 + theta)
+        elif c.kind == "actuator_delay":
+            timing.delay_steps[idx] = int(round(theta))
+        elif c.kind == "actuator_lag":
+            timing.lag_s[idx] = max(float(theta), 0.0)
+        elif c.kind == "mass":
+            m.body_mass[idx] = nominal.body_mass[idx] * (1.0 + theta)
+            m.body_inertia[idx] = nominal.body_inertia[idx] * (1.0 + theta)
+        elif c.kind == "ground_stiffness":
+            m.geom_solref[idx, 0] = nominal.geom_solref[idx, 0] * (1.0 + theta)
+        elif c.kind == "ground_damping":
+            m.geom_solref[idx, 1] = nominal.geom_solref[idx, 1] * (1.0 + theta)
+        elif c.kind == "ground_friction":
+            m.geom_friction[idx, 0] = nominal.geom_friction[idx, 0] * (1.0 + theta)
+        else:  # pragma: no cover - the library only makes the kinds above
+            raise ValueError(f"unknown candidate kind {c.kind!r}")
+    return m, timing

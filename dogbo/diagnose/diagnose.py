@@ -1,0 +1,279 @@
+"""``diagnose``: locate where a model and recordings differ, name the missing physics, fit it, prove it.
+
+Pipeline (each step in its own module):
+
+1. load and validate the recordings (:mod:`.recordings`), split train / held-out by trajectory;
+2. teacher-forced one-step residuals of the nominal model (:mod:`.residual`);
+3. the sensor noise, given or estimated, and the residual floor it implies (:mod:`.noise`);
+4. location: residual power over the floor per DoF x contact phase;
+5. selection and fit of named MuJoCo terms from the automatic library (:mod:`.candidates`,
+   :mod:`.fit`), with re-linearisation after each accepted term and a joint refit;
+6. what is left above the floor is reported as unexplained, located;
+7. held-out evidence: one-step NRMSE (1.0 = the noise floor) and open-loop rollout error, before
+   and after; the corrected MJCF (:mod:`.model_modifier`) and a report.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable, Sequence
+
+import mujoco
+import numpy as np
+
+from dogbo.diagnose import candidates as cand_mod
+from dogbo.diagnose.fit import Fitter, Selection
+from dogbo.diagnose.model_modifier import apply_effect
+from dogbo.diagnose.noise import calibrate_floor, cell_excess, estimate_noise, estimate_qvel_noise
+from dogbo.diagnose.recordings import Recording, load_recordings, split_by_trajectory
+from dogbo.diagnose.residual import OneStep, dof_names, rollout_error
+
+LOC_Z = 8.0  # a cell is significant above this z-score of its excess power ...
+LOC_EXCESS = 0.25  # ... and this relative excess over the floor
+MIN_SHARE = 0.5  # a term explaining less of the excess than this is not named
+ROLLOUT_HORIZON_S = 0.1
+VERDICTS = ("no_mismatch", "named", "named_and_unexplained", "unexplained")
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+def _cells(excess: np.ndarray, z: np.ndarray, names: list[str], phases: list[str]) -> list[dict]:
+    out = []
+    labels = phases + ["all"]
+    for p, ph in enumerate(labels):
+        for d, dof in enumerate(names):
+            out.append({"dof": dof, "phase": ph, "excess": float(excess[p, d]),
+                        "significant": bool(z[p, d] > LOC_Z and excess[p, d] > LOC_EXCESS)})
+    return out
+
+
+def confidence(dofs: tuple[int, ...], ex_before: np.ndarray, ex_after: np.ndarray, nv: int) -> tuple[float, dict]:
+    """Share of the excess power at a term's DoFs that the fit removes, in [0, 1].
+
+    Excess is taken per contact phase (not the pooled row) and relative to the level of the DoFs
+    the term does not act on (their after-fit excess: the floor's own calibration error), so a
+    term that explains its joint fully scores ~1 and one that leaves structure behind (an effect
+    outside the library fitted by the nearest name) scores low. Terms without DoFs (mass,
+    ground) are judged on all DoFs.
+    """
+    cols = list(dofs) or list(range(nv))
+    rest = [d for d in range(nv) if d not in cols]
+    level = float(np.median(ex_after[:-1, rest])) if rest else 0.0
+    before = np.clip(ex_before[:-1, cols] - level, 0, None).sum()
+    after = np.clip(ex_after[:-1, cols] - level, 0, None).sum()
+    share = float(np.clip(1.0 - after / before, 0.0, 1.0)) if before > 0 else 0.0
+    return share, {"before": float(before), "after": float(after), "level": level}
+
+
+def _nrmse(engine: OneStep, floor, phase: np.ndarray, model, timing) -> float:
+    """RMS of the one-step residual in units of the floor (its cell's power): 1.0 = noise only."""
+    r = engine.residual(model, timing)
+    return float(math.sqrt(np.mean(r * r / np.maximum(floor.power[phase], 1e-300))))
+
+
+def theta_of(cands: list, effect: dict, timestep: float) -> tuple:
+    """The library candidate and parameter reproducing an effect given in reported units."""
+    for c in cands:
+        if c.kind == effect["kind"] and c.target == effect["target"]:
+            v = float(effect["value"])
+            if c.kind in cand_mod.ADDITIVE:
+                return c, v - c.nominal
+            if c.kind == "actuator_delay":
+                return c, round(v / timestep)
+            if c.kind == "actuator_lag":
+                return c, v
+            return c, v / c.nominal - 1.0
+    raise ValueError(f"no candidate {effect['kind']}:{effect['target']} in the library")
+
+
+def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], heldout: list[Recording],
+                        noise_qpos: float | None = None, noise_qvel: float | None = None, nthread: int = 2,
+                        progress: Callable[[str], None] | None = None, oracle: list[dict] | None = None,
+                        ) -> tuple[dict, dict]:
+    """Diagnose ``model_path`` against recordings; return ``(diagnosis, extras)``.
+
+    ``diagnosis`` is the content of ``diagnosis.json`` without ``corrected_model``; ``extras``
+    holds arrays for the report. ``oracle``: the true effects as ``{kind, target, value}`` (blind
+    benchmarks only), to fill ``fit.heldout_one_step_nrmse.oracle``.
+    """
+    t0 = time.perf_counter()
+    say = progress or (lambda _msg: None)
+    nominal = mujoco.MjModel.from_xml_path(str(model_path))
+    engine = OneStep(nominal, train, nthread=nthread)
+    m = engine.model
+    names = dof_names(m)
+    estimated = noise_qpos is None or noise_qvel is None
+    est_q, _ = estimate_noise(train, m, engine.substeps)
+    est_v = estimate_qvel_noise(engine, est_q if noise_qpos is None else float(noise_qpos))
+    sq = est_q if noise_qpos is None else float(noise_qpos)
+    sv = est_v if noise_qvel is None else float(noise_qvel)
+    say("contact phases")
+    phase, phases = engine.phases()
+    say("noise floor")
+    floor = calibrate_floor(engine, phase, len(phases), sq, sv)
+    r0 = engine.residual()
+    ex0, z0 = cell_excess(r0, floor, phase, len(phases))
+    located = _cells(ex0, z0, names, phases)
+    cands = cand_mod.library(m, engine.qpos, engine.qvel, train[0].dt)
+    fitter = Fitter(engine, cands, floor, progress=say)
+    sel: Selection = fitter.select()
+    conf_detail = [{"term": f"{t.cand.kind}:{t.cand.target}", "evidence": t.evidence, "confidence": t.share}
+                   for t in sel.terms]
+    named = [t for t in sel.terms if t.share >= MIN_SHARE]
+    weak = [t for t in sel.terms if t.share < MIN_SHARE]
+    terms = [(t.cand, t.theta) for t in named]
+    after, timing = cand_mod.apply(m, terms)
+    r1 = engine.residual(after, timing)
+    ex1, z1 = cell_excess(r1, floor, phase, len(phases))
+    unexplained = [{k: c[k] for k in ("dof", "phase", "excess")} for c in _cells(ex1, z1, names, phases) if c["significant"]]
+    any_located = any(c["significant"] for c in located)
+    h = float(m.opt.timestep)
+    effects = []
+    for t in named:
+        c = t.cand
+        lo, hi = sorted((c.value(t.lo, h), c.value(t.hi, h)))
+        effects.append({"kind": c.kind, "target": c.target, "nominal": c.value(0.0, h) if c.kind not in cand_mod.TIMING else 0.0,
+                        "value": c.value(t.theta, h), "unit": c.unit, "interval": [lo, hi],
+                        "confidence": round(t.share, 3)})
+    if not effects and not any_located and not unexplained:
+        verdict = "no_mismatch"
+    elif effects and not unexplained:
+        verdict = "named"
+    elif effects:
+        verdict = "named_and_unexplained"
+    else:
+        verdict = "unexplained"
+        if not unexplained:  # located before, nothing named, nothing left: report where it was
+            unexplained = [{k: c[k] for k in ("dof", "phase", "excess")} for c in located if c["significant"]]
+    say("held-out evidence")
+    held = OneStep(nominal, heldout, nthread=nthread)
+    hphase, hphases = contact_phases_like(held, phases)
+    hfloor = calibrate_floor(held, hphase, len(phases), sq, sv, seed=1)
+    before = _nrmse(held, hfloor, hphase, held.model, None)
+    after_h = _nrmse(held, hfloor, hphase, after, timing)
+    oracle_v = None
+    if oracle is not None:
+        om, ot = cand_mod.apply(m, [theta_of(cands, e, h) for e in oracle])
+        oracle_v = _nrmse(held, hfloor, hphase, om, ot)
+    rb = rollout_error(held, held.model, None, ROLLOUT_HORIZON_S)
+    ra = rollout_error(held, after, timing, ROLLOUT_HORIZON_S)
+    engine.close()
+    held.close()
+    diagnosis = {
+        "verdict": verdict,
+        "located": located,
+        "effects": effects,
+        "unexplained": unexplained,
+        "fit": {"heldout_one_step_nrmse": {"before": before, "after": after_h, "oracle": oracle_v},
+                "heldout_rollout_error": {"horizon_s": ROLLOUT_HORIZON_S, "before": rb, "after": ra}},
+        "noise": {"qpos": sq, "qvel": sv, "estimated": estimated, "estimate": {"qpos": est_q, "qvel": est_v}},
+        "model": {"path": str(model_path), "timestep_s": h, "substeps": engine.substeps, "note": engine.note,
+                  "recording_step_s": train[0].dt},
+        "recordings": {"train": [r.name for r in train], "heldout": [r.name for r in heldout]},
+        "phases": phases,
+        "weak_terms": [{"kind": t.cand.kind, "target": t.cand.target, "value": t.cand.value(t.theta, h),
+                        "share": t.share} for t in weak],
+        "selection": {"trace": sel.trace, "confidence": conf_detail, "sse_nominal": sel.sse_nominal,
+                      "sse_final": sel.sse_final, "sse_floor": sel.sse_floor},
+        "seconds": time.perf_counter() - t0,
+    }
+    extras = {"excess_before": ex0, "excess_after": ex1, "dof_names": names, "phases": phases,
+              "heldout": heldout, "after": after, "timing": timing, "nominal": held.model, "effects": effects}
+    return diagnosis, extras
+
+
+def contact_phases_like(engine: OneStep, phases: list[str]) -> tuple[np.ndarray, list[str]]:
+    """Contact phases of ``engine``'s samples coded with the training set's phase names."""
+    from dogbo.diagnose.residual import contact_phases
+
+    codes, names = contact_phases(engine.model, engine.qpos)
+    lookup = {n: (phases.index(n) if n in phases else (phases.index("other") if "other" in phases else 0))
+              for n in names}
+    return np.array([lookup[names[c]] for c in codes], np.int64), phases
+
+
+def _matched(model: mujoco.MjModel, like: mujoco.MjModel) -> mujoco.MjModel:
+    import copy
+
+    m = copy.copy(model)
+    m.opt.timestep = like.opt.timestep
+    return m
+
+
+def write_corrected(model_path: str | os.PathLike, effects: list[dict], timestep: float, out: Path) -> Path:
+    """Write the nominal MJCF with ``effects`` applied (and the recording-matched timestep), atomically."""
+    spec = mujoco.MjSpec.from_file(str(model_path))
+    model = spec.compile()
+    for e in effects:
+        apply_effect(spec, model, e["kind"], e["target"], e["value"])
+    spec.option.timestep = timestep
+    spec.compile()
+    _write_atomic(out, spec.to_xml())
+    return out
+
+
+def diagnose(model_path: str | os.PathLike, recordings: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
+             heldout: Sequence[str | os.PathLike] | None = None, noise_qpos: float | None = None,
+             noise_qvel: float | None = None, nthread: int = 2, report: bool = True,
+             progress: Callable[[str], None] | None = None) -> dict:
+    """Diagnose ``model_path`` against recording files; write ``out_dir/diagnosis.json`` and the rest.
+
+    Everything is written to a temporary directory beside ``out_dir`` and moved into place at the
+    end, so an interrupted run leaves nothing half-written.
+    """
+    model_path = Path(model_path)
+    if not model_path.exists():
+        raise FileNotFoundError(f"{model_path}: no such model file")
+    try:
+        nominal = mujoco.MjModel.from_xml_path(str(model_path))
+    except Exception as err:  # noqa: BLE001
+        raise ValueError(f"{model_path}: MuJoCo cannot load this model ({err})") from err
+    if (noise_qpos is None) != (noise_qvel is None):
+        raise ValueError("give both --noise-qpos and --noise-qvel, or neither (then both are estimated)")
+    for name, val in (("noise_qpos", noise_qpos), ("noise_qvel", noise_qvel)):
+        if val is not None and not (np.isfinite(val) and val > 0):
+            raise ValueError(f"{name} must be a positive number; got {val}")
+    recs = load_recordings(recordings, nominal)
+    if heldout:
+        train, held = recs, load_recordings(heldout, nominal)
+        if abs(held[0].dt - train[0].dt) > 1e-3 * train[0].dt:
+            raise ValueError(f"held-out recordings have step {held[0].dt:.6g} s; training recordings {train[0].dt:.6g} s")
+    else:
+        train, held = split_by_trajectory(recs)
+    diagnosis, extras = diagnose_recordings(model_path, train, held, noise_qpos, noise_qvel, nthread, progress)
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}."))
+    try:
+        corrected = write_corrected(model_path, diagnosis["effects"], diagnosis["model"]["timestep_s"],
+                                    tmp / "corrected_model.xml")
+        diagnosis["corrected_model"] = corrected.name
+        if report:
+            from dogbo.diagnose.report import write_report
+
+            write_report(tmp, diagnosis, extras)
+        _write_atomic(tmp / "diagnosis.json", json.dumps(diagnosis, indent=2, default=float))
+        if out_dir.exists():
+            for p in out_dir.iterdir():
+                if p.is_file():
+                    p.unlink()
+            os.rmdir(out_dir) if not any(out_dir.iterdir()) else None
+        if out_dir.exists():
+            raise FileExistsError(f"{out_dir} exists and holds directories; choose an empty or new --out")
+        os.replace(tmp, out_dir)
+    except BaseException:
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return diagnosis

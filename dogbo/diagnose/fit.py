@@ -1,0 +1,276 @@
+"""Select and fit physics terms on teacher-forced residuals, with instrumental variables.
+
+Why instruments: the one-step residual ``r_t = v_{t+1} - f(x̃_t)`` contains the input noise of
+``x̃_t`` with unit gain, and a candidate's sensitivity ``s_t`` evaluated at the same noisy
+``x̃_t`` correlates with it (friction's ``sign(v)``, damping's ``v``, contact terms): ordinary
+least squares then finds friction, armature or ground terms in clean data. The sensitivity
+evaluated at ``x̂_t`` — the state predicted from the previous sample — is an instrument ``z_t``:
+correlated with the true sensitivity, independent of this sample's noise. Estimates are
+``θ = Σ w z r / Σ w z s``; the evidence of a candidate is ``T = (Σ w z r)² / (κ_c Σ w z²)``
+where ``κ_c`` is the same statistic on the noise-floor replicates (what noise alone gives, with
+the residuals' heteroscedasticity and autocorrelation), so ``T`` is χ²₁-like under the null.
+The floor's mean residual (noise acting through nonlinear contacts) is subtracted first.
+
+Selection: the candidate with the largest ``T`` is accepted if ``T > ACCEPT_EVIDENCE``; it is
+refit by instrumental Gauss-Newton (timing terms: as both native models, integer transport delay
+and first-order lag, by sum of squares — commands are recorded exactly, so their sensitivities
+carry no input noise — the better one kept); the model is re-linearised at the accepted terms and
+the search repeats. A final joint instrumental Gauss-Newton refits all continuous terms and gives
+sandwich covariances.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from dogbo.diagnose.candidates import MAX_DELAY_STEPS, TIMING, Candidate, apply
+from dogbo.diagnose.noise import Floor
+from dogbo.diagnose.residual import OneStep
+
+ACCEPT_EVIDENCE = 100.0  # a term must reach T > 100 (10 sigma): calibrated on clean twins
+MAX_TERMS = 4
+WARMUP_S = 0.1  # the first 0.1 s of each recording is not fitted
+Z95 = 1.959964
+
+
+@dataclasses.dataclass
+class Term:
+    """An accepted candidate with its parameter, 95 % interval and evidence."""
+
+    cand: Candidate
+    theta: float
+    lo: float = math.nan
+    hi: float = math.nan
+    evidence: float = 0.0  # T at acceptance
+    dsse: float = 0.0  # whitened sum of squares it removes at the final fit (drop-one)
+    share: float = 0.0  # share of the nominal model's excess sum of squares it explains
+
+
+@dataclasses.dataclass
+class Selection:
+    terms: list[Term]
+    sse_nominal: float
+    sse_final: float
+    sse_floor: float
+    trace: list[dict]
+
+
+Terms = list[tuple[Candidate, float]]
+
+
+class Fitter:
+    """Fits terms of ``cands`` to ``engine``'s one-step residuals against ``floor``."""
+
+    def __init__(self, engine: OneStep, cands: list[Candidate], floor: Floor, progress=None):
+        self.engine, self.cands, self.floor = engine, cands, floor
+        self.nominal = engine.model
+        self.h = float(engine.model.opt.timestep)
+        self.progress = progress
+        self.qh, self.vh, valid = engine.instrument_states()
+        # the first samples of each recording only seed the actuator history (delay, lag)
+        t0 = np.concatenate([[0], np.flatnonzero(engine.rec_id[1:] != engine.rec_id[:-1]) + 1])
+        start = np.repeat(engine.t_index[t0], np.diff(np.r_[t0, engine.n]))
+        valid &= engine.t_index - start >= int(round(WARMUP_S / engine.recordings[0].dt))
+        self.w = np.where(valid[:, None], 1.0 / floor.var, 0.0)
+        self.target = engine.qvel_next - floor.bias
+        self.floor_e = floor.e - floor.bias[None]
+        self.sse_floor = float(np.mean([(self.w * e * e).sum() for e in self.floor_e]))
+        self.kappa: dict[tuple[str, str], float] = {}
+
+    # -- evaluation ---------------------------------------------------------------------------
+    def predict(self, terms: Terms, instrument: bool = False) -> np.ndarray:
+        model, timing = apply(self.nominal, terms)
+        if instrument:
+            return self.engine.predict(model, timing, qpos=self.qh, qvel=self.vh)[1]
+        return self.engine.predict(model, timing)[1]
+
+    def sse(self, terms: Terms) -> float:
+        r = self.target - self.predict(terms)
+        return float((self.w * r * r).sum())
+
+    def columns(self, terms: Terms, c: Candidate, base: np.ndarray, base_h: np.ndarray):
+        """Sensitivity ``s`` (at the recorded states) and instrument ``z`` of ``c`` at ``terms``."""
+        cur = {(t.kind, t.target): th for t, th in terms}.get((c.kind, c.target), 0.0)
+        step = 1.0 if c.kind == "actuator_delay" else c.step
+        moved = [(t, th) for t, th in terms if (t.kind, t.target) != (c.kind, c.target)] + [(c, cur + step)]
+        s = (self.predict(moved) - base) / step
+        z = (self.predict(moved, instrument=True) - base_h) / step
+        return s, z
+
+    # -- selection ---------------------------------------------------------------------------
+    def select(self) -> Selection:
+        accepted: Terms = []
+        trace: list[dict] = []
+        sse_nominal = self.sse([])
+        for it in range(MAX_TERMS):
+            base, base_h = self.predict(accepted), self.predict(accepted, instrument=True)
+            wr = self.w * (self.target - base)
+            taken = {(c.kind, c.target) for c, _ in accepted}
+            timed = {a for c, _ in accepted if c.kind in TIMING for a in c.index}
+            pool = [c for c in self.cands if (c.kind, c.target) not in taken
+                    and not (c.kind in TIMING and timed.intersection(c.index))]
+            scores = []
+            for i, c in enumerate(pool):
+                s, z = self.columns(accepted, c, base, base_h)
+                wz = self.w * z
+                zz = float((wz * z).sum())
+                zs = float((wz * s).sum())
+                if not (np.isfinite(zz) and zz > 0 and np.isfinite(zs) and zs != 0):
+                    continue
+                key = (c.kind, c.target)
+                if key not in self.kappa:  # null level, measured once at the nominal model
+                    nulls = [float((wz * e).sum()) ** 2 / zz for e in self.floor_e]
+                    self.kappa[key] = max(float(np.mean(nulls)), 1.0)
+                a = float((z * wr).sum())
+                theta = max(a / zs, c.lower())
+                scores.append((a * a / (zz * self.kappa[key]), theta, c))
+                if self.progress:
+                    self.progress(f"screen {it + 1}: {i + 1}/{len(pool)}")
+            if not scores:
+                break
+            scores.sort(key=lambda x: -x[0])
+            evidence, theta, c = scores[0]
+            step = {"iteration": it + 1, "best": f"{c.kind}:{c.target}", "evidence": evidence, "theta": theta,
+                    "runner_up": [f"{x[2].kind}:{x[2].target}" for x in scores[1:4]],
+                    "runner_evidence": [x[0] for x in scores[1:4]]}
+            trace.append(step)
+            if evidence < ACCEPT_EVIDENCE:
+                step["accepted"] = False
+                break
+            c, theta = self.refine(accepted, c, theta)
+            step.update(refit=f"{c.kind}:{c.target}", refit_theta=theta, accepted=True)
+            accepted.append((c, theta))
+        evidence = {f"{t.get('refit', t['best'])}": t["evidence"] for t in trace}
+        terms, sse_final = self.joint_refit(accepted)
+        # what is left: the best evidence of the last screen if it was rejected, else (the search
+        # stopped at MAX_TERMS) at least the last accepted term's
+        left = trace[-1]["evidence"] if trace and not trace[-1].get("accepted") else (trace[-1]["evidence"] if trace else 0.0)
+        total = sum(evidence.values())
+        for t in terms:
+            t.evidence = evidence.get(f"{t.cand.kind}:{t.cand.target}", t.evidence)
+            # confidence: the term's share of all the evidence found, with what is left unexplained
+            t.share = float(t.evidence / (total + left)) if total + left > 0 else 0.0
+        return Selection(terms, sse_nominal, sse_final, self.sse_floor, trace)
+
+    # -- nonlinear refits --------------------------------------------------------------------
+    def refine(self, accepted: Terms, c: Candidate, theta: float) -> tuple[Candidate, float]:
+        """Refit a new term; timing terms are fit as both native models and the better is kept."""
+        if c.kind in TIMING:
+            lag = next((x for x in self.cands if x.kind == "actuator_lag" and x.target == c.target), None)
+            delay = next((x for x in self.cands if x.kind == "actuator_delay" and x.target == c.target), None)
+            fits = []
+            if delay is not None:
+                d, sd, _ = self.fit_delay(accepted, delay, theta if c.kind == "actuator_delay" else theta / self.h)
+                fits.append((sd, delay, float(d)))
+            if lag is not None:
+                tau, sl = self.fit_lag(accepted, lag, theta if c.kind == "actuator_lag" else theta * self.h)
+                fits.append((sl, lag, tau))
+            _, cand, th = min(fits, key=lambda x: x[0])
+            return cand, th
+        # damped instrumental Gauss-Newton from the current value: the first step is the linear
+        # estimate; a step is halved until the sum of squares improves
+        th = {(t.kind, t.target): v for t, v in accepted}.get((c.kind, c.target), 0.0)
+        best = self.sse(accepted + [(c, th)])
+        for _ in range(6):
+            terms = accepted + [(c, th)]
+            base, base_h = self.predict(terms), self.predict(terms, instrument=True)
+            s, z = self.columns(terms, c, base, base_h)
+            zs = float((self.w * z * s).sum())
+            if zs == 0:
+                break
+            step = float((self.w * z * (self.target - base)).sum()) / zs
+            if c.kind in ("mass", "actuator_gain") or c.kind.startswith("ground_"):
+                step = float(np.clip(step, -0.5 * (1 + th), 1.0 * (1 + th)))  # relative: at most halve/double
+            moved = False
+            for _half in range(5):
+                new = max(th + step, c.lower())
+                val = self.sse(accepted + [(c, new)])
+                if val <= best * (1 + 1e-9):
+                    th, best, moved = new, val, True
+                    break
+                step /= 2
+            if not moved or abs(step) <= 1e-3 * max(abs(th), 1e-9):
+                break
+        return c, th
+
+    def fit_delay(self, accepted: Terms, c: Candidate, guess: float) -> tuple[int, float, dict[int, float]]:
+        """Integer delay (model steps) by local search on the sum of squares."""
+        tried: dict[int, float] = {}
+
+        def f(d: int) -> float:
+            if d not in tried:
+                tried[d] = self.sse(accepted + [(c, float(d))])
+            return tried[d]
+
+        d = int(np.clip(round(guess), 1, MAX_DELAY_STEPS))
+        while True:
+            best = min([x for x in (d - 1, d, d + 1) if 1 <= x <= MAX_DELAY_STEPS], key=f)
+            if best == d:
+                break
+            d = best
+        for x in (d - 1, d + 1):  # both neighbours, for the interval
+            if 1 <= x <= MAX_DELAY_STEPS:
+                f(x)
+        return d, tried[d], tried
+
+    def fit_lag(self, accepted: Terms, c: Candidate, guess: float) -> tuple[float, float]:
+        """First-order lag τ (s) by a bounded scalar search on log τ around ``guess``."""
+        lo, hi = math.log(self.h / 4), math.log(0.5)
+        g = float(np.clip(math.log(max(guess, self.h / 4)), lo, hi))
+        res = minimize_scalar(lambda x: self.sse(accepted + [(c, math.exp(x))]),
+                              bounds=(max(lo, g - 2.0), min(hi, g + 2.0)), method="bounded",
+                              options={"xatol": 0.01})
+        return float(math.exp(res.x)), float(res.fun)
+
+    def joint_refit(self, accepted: Terms) -> tuple[list[Term], float]:
+        """Joint instrumental Gauss-Newton of the continuous terms; intervals; drop-one evidence."""
+        if not accepted:
+            return [], self.sse([])
+        thetas = [th for _, th in accepted]
+        cont = [i for i, (c, _) in enumerate(accepted) if c.kind != "actuator_delay"]
+        cov = None
+        for it in range(4):
+            terms = [(c, th) for (c, _), th in zip(accepted, thetas)]
+            if not cont:
+                break
+            base, base_h = self.predict(terms), self.predict(terms, instrument=True)
+            cols = [self.columns(terms, accepted[i][0], base, base_h) for i in cont]
+            smat = np.stack([s.ravel() for s, _ in cols], 1)
+            zmat = np.stack([z.ravel() for _, z in cols], 1)
+            wv = self.w.ravel()
+            zs = zmat.T @ (smat * wv[:, None])
+            g = zmat.T @ (wv * (self.target - base).ravel())
+            try:
+                delta = np.linalg.solve(zs, g)
+                inv = np.linalg.inv(zs)
+            except np.linalg.LinAlgError:
+                break
+            # sandwich: the null spread of Z'W e, measured on the floor replicates
+            null = np.stack([zmat.T @ (wv * e.ravel()) for e in self.floor_e])
+            meat = null.T @ null / len(null)
+            cov = inv @ meat @ inv.T
+            for k, i in enumerate(cont):
+                thetas[i] = max(thetas[i] + float(delta[k]), accepted[i][0].lower())
+            if np.all(np.abs(delta) <= 1e-3 * np.maximum(np.abs([thetas[i] for i in cont]), 1e-12)):
+                break
+        terms = [(c, th) for (c, _), th in zip(accepted, thetas)]
+        sse_final = self.sse(terms)
+        out = []
+        for i, (c, th) in enumerate(terms):
+            others = [t for k, t in enumerate(terms) if k != i]
+            term = Term(c, th, dsse=self.sse(others) - sse_final)
+            if c.kind == "actuator_delay":
+                _, _, tried = self.fit_delay(others, c, th)
+                best = min(tried.values())
+                kap = self.kappa.get((c.kind, c.target), 1.0)
+                ok = [d for d, v in tried.items() if v - best <= Z95 ** 2 * kap]
+                term.lo, term.hi = float(min(ok)), float(max(ok))
+            elif cov is not None and i in cont:
+                sd = math.sqrt(max(cov[cont.index(i), cont.index(i)], 0.0))
+                term.lo, term.hi = max(th - Z95 * sd, c.lower()), th + Z95 * sd
+            out.append(term)
+        return out, sse_final

@@ -1,0 +1,204 @@
+"""Sensor noise: estimated from recordings, and the residual noise floor it implies.
+
+The floor is calibrated, not assumed: the nominal model re-simulates every recorded step from the
+recorded state with fresh sensor noise added to its start and end, so the floor residual
+``f(x) + n' - f(x + n)`` carries the noise exactly as the model's dynamics shape it (stiff springs,
+contacts). Its power per DoF and contact phase is what a perfect model would leave.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from dogbo.diagnose.recordings import Recording
+from dogbo.diagnose.residual import OneStep
+
+MAD_TO_SIGMA = 1.4826
+SMOOTH = 5  # samples of the moving average giving the floor's true states
+VAR_SMOOTH = 9  # samples over which per-sample floor variances are averaged
+BLOCK = 100  # samples per block for batch-means standard errors (residuals are autocorrelated)
+
+
+def _robust_var(x: np.ndarray) -> np.ndarray:
+    return (np.median(np.abs(x - np.median(x, 0)), 0) * MAD_TO_SIGMA) ** 2
+
+
+def estimate_noise(recordings: list[Recording], model: mujoco.MjModel, substeps: int = 1) -> tuple[float, float]:
+    """``(sigma_qpos, sigma_qvel)`` from the kinematic identity of MuJoCo's integrator.
+
+    With Euler-type integrators (``Euler``, ``implicit``, ``implicitfast``) a model step moves
+    ``qpos`` by ``h`` times the *new* ``qvel``, so for a recording step ``H = k h``
+    ``d_t = (q_{t+1} - q_t)/H - a v_{t+1} - b v_t`` (``a = (k+1)/2k``, ``b = (k-1)/2k``) is
+    zero up to ``O(h² jerk)`` on clean data, whatever the dynamics. On noisy data its variance
+    is ``2σ_q²/H² + (a² + b²)σ_v²`` and its lag-1 covariance ``-σ_q²/H² + a b σ_v²``: two
+    equations for the two noise levels, solved per hinge/slide DoF with robust (MAD) moments and
+    pooled by the median. (RK4 models fall back to the same formula; the bias is O(h²).)
+    """
+    hinge = [j for j in range(model.njnt)
+             if model.jnt_type[j] in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))]
+    qadr = [int(model.jnt_qposadr[j]) for j in hinge]
+    vadr = [int(model.jnt_dofadr[j]) for j in hinge]
+    k = max(1, int(substeps))
+    a, b = (k + 1) / (2 * k), (k - 1) / (2 * k)
+    sq, sv = [], []
+    for rec in recordings:
+        big_h = rec.dt
+        d = (np.diff(rec.qpos[:, qadr], axis=0) / big_h - a * rec.qvel[1:, vadr] - b * rec.qvel[:-1, vadr])
+        var0 = _robust_var(d)
+        var_sum = _robust_var(d[1:] + d[:-1])
+        cov1 = 0.5 * (var_sum - 2 * var0)
+        # [2, a²+b²; -1, ab] [s_q²/H², s_v²] = [var0, cov1]
+        mat = np.array([[2.0, a * a + b * b], [-1.0, a * b]])
+        sol = np.linalg.solve(mat, np.stack([var0, cov1]))
+        sq.append(np.sqrt(np.maximum(sol[0], 0.0)) * big_h)
+        sv.append(np.sqrt(np.maximum(sol[1], 0.0)))
+    return float(np.median(np.concatenate(sq))), float(np.median(np.concatenate(sv)))
+
+
+def _diff_var(r: np.ndarray, rec_id: np.ndarray) -> np.ndarray:
+    """Robust variance per DoF of the first differences of ``r`` within each recording."""
+    same = rec_id[1:] == rec_id[:-1]
+    return _robust_var((r[1:] - r[:-1])[same])
+
+
+def estimate_qvel_noise(engine: OneStep, sigma_qpos: float, seed: int = 7) -> float:
+    """σ_qvel by matching the differenced one-step residual to the model's own noise response.
+
+    Differencing the residual removes any slowly varying model mismatch; what is left is the
+    sensor noise as the dynamics pass it on: ``var(Δr) = σ_v² A + B(σ_q)``, with ``A`` and ``B``
+    measured by re-simulating with velocity noise alone and position noise alone. Solved per DoF,
+    pooled by the median.
+    """
+    rng = np.random.default_rng(seed)
+    m = engine.model
+    base = engine.predict()[1]
+    obs = _diff_var(engine.qvel_next - base, engine.rec_id)
+    hinge_q = _hinge_qpos(m)
+    q = engine.qpos.copy()
+    q[:, hinge_q] += sigma_qpos * rng.standard_normal((engine.n, int(hinge_q.sum())))
+    b = _diff_var(base - engine.predict(qpos=q)[1], engine.rec_id)
+    test = 0.01
+    v = engine.qvel + test * rng.standard_normal(engine.qvel.shape)
+    ev = base + test * rng.standard_normal(base.shape) - engine.predict(qvel=v)[1]
+    a = _diff_var(ev, engine.rec_id) / test ** 2
+    est = (obs - b) / np.maximum(a, 1e-300)
+    return float(np.sqrt(max(np.median(est), 0.0)))
+
+
+def _hinge_qpos(m: mujoco.MjModel) -> np.ndarray:
+    out = np.zeros(m.nq, bool)
+    for j in range(m.njnt):
+        if m.jnt_type[j] in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+            out[m.jnt_qposadr[j]] = True
+    return out
+
+
+@dataclasses.dataclass
+class Floor:
+    """Noise-floor residuals and what is derived from them.
+
+    ``e``: ``R x N x nv`` replicate residuals of a perfect model; ``bias``: their mean (noise acting
+    through the model's nonlinearity, e.g. contacts, leaves a mean residual); ``power``: mean
+    square per phase (rows) and over all samples (last row); ``var``: ``N x nv`` variance of each
+    sample's residual (replicates, smoothed over neighbouring samples, bounded below by a tenth of
+    its cell's power): the regression weights are its inverse.
+    """
+
+    e: np.ndarray
+    bias: np.ndarray
+    power: np.ndarray
+    var: np.ndarray
+
+
+def calibrate_floor(engine: OneStep, phase: np.ndarray, nphase: int, sigma_qpos: float, sigma_qvel: float,
+                    replicates: int = 16, seed: int = 0, model: mujoco.MjModel | None = None) -> Floor:
+    """Calibrate the residual floor of ``engine``'s samples (see module docstring)."""
+    rng = np.random.default_rng(seed)
+    m = engine.model if model is None else model
+    q0, v0 = smoothed_states(engine, SMOOTH)
+    base = engine.predict(m, qpos=q0, qvel=v0)[1]
+    hinge_q = _hinge_qpos(m)
+    es = []
+    for _ in range(replicates):
+        q = q0.copy()
+        q[:, hinge_q] += sigma_qpos * rng.standard_normal((engine.n, int(hinge_q.sum())))
+        v = v0 + sigma_qvel * rng.standard_normal(engine.qvel.shape)
+        pred = engine.predict(m, qpos=q, qvel=v)[1]
+        es.append(base + sigma_qvel * rng.standard_normal(base.shape) - pred)
+    e = np.stack(es)
+    power = cell_power(e.reshape(-1, m.nv), np.tile(phase, replicates), nphase)
+    bias = e.mean(0)
+    per = ((e - bias[None]) ** 2).sum(0) / max(replicates - 1, 1)
+    per = _smooth_rows(per, engine.rec_id, VAR_SMOOTH)
+    var = np.maximum(per, 0.1 * power[phase] + 1e-300)
+    return Floor(e=e, bias=bias, power=power, var=var)
+
+
+def _smooth_rows(x: np.ndarray, rec_id: np.ndarray, window: int) -> np.ndarray:
+    out = np.empty_like(x)
+    kernel = np.ones(window) / window
+    for i in np.unique(rec_id):
+        sel = rec_id == i
+        block = x[sel]
+        pad = np.pad(block, ((window // 2, window // 2), (0, 0)), mode="edge")
+        out[sel] = np.stack([np.convolve(pad[:, j], kernel, mode="valid") for j in range(x.shape[1])], 1)[: len(block)]
+    return out
+
+
+def smoothed_states(engine: OneStep, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """Recorded states with a centred moving average of ``window`` samples (per recording).
+
+    The floor replays noise around these, so that its "true" states are about as smooth as the
+    real ones instead of carrying the recording's noise twice.
+    """
+    if window <= 1:
+        return engine.qpos.copy(), engine.qvel.copy()
+    qs, vs = [], []
+    kernel = np.ones(window) / window
+    for rec in engine.recordings:
+        for arr, out in ((rec.qpos[:-1], qs), (rec.qvel[:-1], vs)):
+            pad = np.pad(arr, ((window // 2, window // 2), (0, 0)), mode="edge")
+            sm = np.stack([np.convolve(pad[:, i], kernel, mode="valid") for i in range(arr.shape[1])], 1)
+            out.append(sm[: len(arr)])
+    return np.concatenate(qs), np.concatenate(vs)
+
+
+def cell_power(r: np.ndarray, phase: np.ndarray, nphase: int) -> np.ndarray:
+    """Mean square of ``r`` (``N x nv``) per phase (rows) and over all samples (last row)."""
+    out = np.zeros((nphase + 1, r.shape[1]))
+    for p in range(nphase):
+        sel = phase == p
+        if sel.any():
+            out[p] = np.mean(r[sel] ** 2, axis=0)
+    out[-1] = np.mean(r ** 2, axis=0)
+    return out
+
+
+def cell_excess(r: np.ndarray, floor: Floor, phase: np.ndarray, nphase: int) -> tuple[np.ndarray, np.ndarray]:
+    """Excess power over the floor (``P/P_floor - 1``) and its z-score, per phase (+ all) x DoF.
+
+    The z-score compares the whitened residual power with the floor replicates' whitened power,
+    with standard errors from batch means over blocks of consecutive samples.
+    """
+    nv = r.shape[1]
+    excess = np.zeros((nphase + 1, nv))
+    z = np.zeros((nphase + 1, nv))
+    wr = r ** 2 / floor.var
+    we = floor.e ** 2 / floor.var[None]
+    for p in range(nphase + 1):
+        sel = np.ones(len(phase), bool) if p == nphase else phase == p
+        n = int(sel.sum())
+        if n < 2:
+            continue
+        obs = wr[sel]
+        ref = we[:, sel].reshape(-1, nv)
+        excess[p] = obs.mean(0) / np.maximum(ref.mean(0), 1e-300) - 1.0
+        nb = max(1, n // BLOCK)
+        blocks = obs[: nb * (n // nb)].reshape(nb, -1, nv).mean(1)
+        rblocks = ref[: nb * (len(ref) // nb)].reshape(nb, -1, nv).mean(1) if len(ref) >= nb else blocks
+        se = np.sqrt(blocks.var(0, ddof=1) / nb + rblocks.var(0, ddof=1) / nb) if nb > 1 else np.full(nv, np.inf)
+        z[p] = (obs.mean(0) - ref.mean(0)) / np.maximum(se, 1e-300)
+    return excess, z
