@@ -73,7 +73,7 @@ def biped_subject(workdir: str | os.PathLike) -> Subject:
     def controller(model: mujoco.MjModel, seed: int) -> twins.Controller:
         rng = np.random.default_rng(seed)
         x = space.nominal_free() * rng.uniform(0.9, 1.1, space.dim)
-        lo, hi = space.bounds()
+        lo, hi = space.bounds
         x = np.clip(x, lo, hi)
         ctl_model = twins.copy_model(robot.model)
         ctl_model.opt.timestep = REC_DT  # the controller runs at the recording rate

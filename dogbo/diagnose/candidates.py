@@ -41,7 +41,9 @@ TIMING = ("actuator_delay", "actuator_lag")
 KINDS = ADDITIVE + RELATIVE + TIMING
 UNITS = {"frictionloss": "N m", "damping": "N m s/rad", "damping_quadratic": "N m s^2/rad^2",
          "armature": "kg m^2", "actuator_gain": "ratio", "actuator_delay": "s", "actuator_lag": "s",
-         "mass": "kg", "ground_stiffness": "s", "ground_damping": "1", "ground_friction": "1"}
+         "mass": "kg", "ground_stiffness": "solref[0]: s (time constant), or -stiffness 1/s^2 if negative",
+         "ground_damping": "solref[1]: damping ratio, or -damping 1/s if negative",
+         "ground_friction": "sliding friction coefficient"}
 MAX_DELAY_STEPS = 60
 
 
@@ -61,6 +63,7 @@ class Candidate:
     nominal: float
     step: float
     floor: float = -math.inf  # model-specific lower bound of theta (e.g. MuJoCo's 2-step solref limit)
+    pairs: tuple[int, ...] = ()  # ground terms: explicit contact pairs edited (besides the geoms)
 
     @property
     def unit(self) -> str:
@@ -111,9 +114,30 @@ def _dof_scales(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: f
 
 
 def ground_geoms(model: mujoco.MjModel) -> list[int]:
-    """World-body geoms that collide with something."""
-    return [g for g in np.flatnonzero(model.geom_bodyid == 0)
-            if model.geom_contype[g] or model.geom_conaffinity[g]]
+    """World-body geoms that collide with something (by contype/conaffinity or an explicit pair)."""
+    paired = set(ground_pairs(model, None))
+    return [int(g) for g in np.flatnonzero(model.geom_bodyid == 0)
+            if model.geom_contype[g] or model.geom_conaffinity[g] or g in paired]
+
+
+def ground_pairs(model: mujoco.MjModel, g: int | None) -> list[int]:
+    """Explicit contact pairs with world geom ``g`` (``None``: the world geoms of all such pairs)."""
+    out = []
+    for p in range(model.npair):
+        g1, g2 = int(model.pair_geom1[p]), int(model.pair_geom2[p])
+        for a in (g1, g2):
+            if model.geom_bodyid[a] == 0 and (g is None or a == g):
+                out.append(p if g is not None else a)
+    return out
+
+
+def ground_values(model: mujoco.MjModel, g: int) -> tuple[float, float, float]:
+    """(solref timeconst, dampratio, sliding friction) of contacts with ground geom ``g``."""
+    pairs = ground_pairs(model, g)
+    if pairs:
+        p = pairs[0]
+        return float(model.pair_solref[p, 0]), float(model.pair_solref[p, 1]), float(model.pair_friction[p, 0])
+    return float(model.geom_solref[g, 0]), float(model.geom_solref[g, 1]), float(model.geom_friction[g, 0])
 
 
 def _touching(model: mujoco.MjModel, g: int) -> list[int]:
@@ -178,12 +202,13 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
     for g in ground_geoms(model):
         gname = model.geom(g).name or f"geom:{g}"
         idx = (g, *_touching(model, g))
-        tc = float(model.geom_solref[g, 0])
+        pairs = tuple(ground_pairs(model, g))
+        tc, dr, mu = ground_values(model, g)
         # MuJoCo clamps the time constant at two timesteps (refsafe)
         cands.append(Candidate("ground_stiffness", gname, idx, (), tc, 0.05,
-                               floor=2.0 * float(model.opt.timestep) / tc - 1.0 if tc > 0 else -0.9))
-        cands.append(Candidate("ground_damping", gname, idx, (), float(model.geom_solref[g, 1]), 0.05))
-        cands.append(Candidate("ground_friction", gname, idx, (), float(model.geom_friction[g, 0]), 0.05))
+                               floor=2.0 * float(model.opt.timestep) / tc - 1.0 if tc > 0 else -0.9, pairs=pairs))
+        cands.append(Candidate("ground_damping", gname, idx, (), dr, 0.05, pairs=pairs))
+        cands.append(Candidate("ground_friction", gname, idx, (), mu, 0.05, pairs=pairs))
     return cands
 
 
@@ -212,10 +237,13 @@ def apply(nominal: mujoco.MjModel, terms: list[tuple[Candidate, float]]) -> tupl
             m.body_inertia[idx] = nominal.body_inertia[idx] * (1.0 + theta)
         elif c.kind == "ground_stiffness":
             m.geom_solref[idx, 0] = nominal.geom_solref[idx, 0] * (1.0 + theta)
+            m.pair_solref[list(c.pairs), 0] = nominal.pair_solref[list(c.pairs), 0] * (1.0 + theta)
         elif c.kind == "ground_damping":
             m.geom_solref[idx, 1] = nominal.geom_solref[idx, 1] * (1.0 + theta)
+            m.pair_solref[list(c.pairs), 1] = nominal.pair_solref[list(c.pairs), 1] * (1.0 + theta)
         elif c.kind == "ground_friction":
             m.geom_friction[idx, 0] = nominal.geom_friction[idx, 0] * (1.0 + theta)
+            m.pair_friction[list(c.pairs), :2] = nominal.pair_friction[list(c.pairs), :2] * (1.0 + theta)
         else:  # pragma: no cover - the library only makes the kinds above
             raise ValueError(f"unknown candidate kind {c.kind!r}")
     return m, timing

@@ -33,6 +33,7 @@ from dogbo.diagnose.residual import OneStep
 
 ACCEPT_EVIDENCE = 100.0  # a term must reach T > 100 (10 sigma): calibrated on clean twins
 MAX_TERMS = 4
+RESCREEN = 6  # front runners re-linearised in each later screen
 WARMUP_S = 0.1  # the first 0.1 s of each recording is not fitted
 Z95 = 1.959964
 
@@ -80,6 +81,7 @@ class Fitter:
         self.floor_e = floor.e - floor.bias[None]
         self.sse_floor = float(np.mean([(self.w * e * e).sum() for e in self.floor_e]))
         self.kappa: dict[tuple[str, str], float] = {}
+        self._cols: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
 
     # -- evaluation ---------------------------------------------------------------------------
     def predict(self, terms: Terms, instrument: bool = False) -> np.ndarray:
@@ -113,23 +115,15 @@ class Fitter:
             timed = {a for c, _ in accepted if c.kind in TIMING for a in c.index}
             pool = [c for c in self.cands if (c.kind, c.target) not in taken
                     and not (c.kind in TIMING and timed.intersection(c.index))]
-            scores = []
-            for i, c in enumerate(pool):
-                s, z = self.columns(accepted, c, base, base_h)
-                wz = self.w * z
-                zz = float((wz * z).sum())
-                zs = float((wz * s).sum())
-                if not (np.isfinite(zz) and zz > 0 and np.isfinite(zs) and zs != 0):
-                    continue
-                key = (c.kind, c.target)
-                if key not in self.kappa:  # null level, measured once at the nominal model
-                    nulls = [float((wz * e).sum()) ** 2 / zz for e in self.floor_e]
-                    self.kappa[key] = max(float(np.mean(nulls)), 1.0)
-                a = float((z * wr).sum())
-                theta = max(a / zs, c.lower())
-                scores.append((a * a / (zz * self.kappa[key]), theta, c))
-                if self.progress:
-                    self.progress(f"screen {it + 1}: {i + 1}/{len(pool)}")
+            scores = self.screen(accepted, pool, base, base_h, wr, fresh=(it == 0))
+            if it > 0 and scores:
+                # re-linearise the front runners at the accepted terms and score them again
+                top = [c for _, _, c in sorted(scores, key=lambda x: -x[0])[:RESCREEN]]
+                fresh = self.screen(accepted, top, base, base_h, wr, fresh=True)
+                keys = {(c.kind, c.target) for c in top}
+                scores = [x for x in scores if (x[2].kind, x[2].target) not in keys] + fresh
+            if self.progress:
+                self.progress(f"screen {it + 1}: {len(pool)} candidates")
             if not scores:
                 break
             scores.sort(key=lambda x: -x[0])
@@ -155,6 +149,32 @@ class Fitter:
             # confidence: the term's share of all the evidence found, with what is left unexplained
             t.share = float(t.evidence / (total + left)) if total + left > 0 else 0.0
         return Selection(terms, sse_nominal, sse_final, self.sse_floor, trace)
+
+    def screen(self, accepted: Terms, pool: list[Candidate], base, base_h, wr, fresh: bool) -> list:
+        """``(evidence, theta, candidate)`` of each candidate against the current residual.
+
+        ``fresh``: compute the candidates' columns at ``accepted`` (and keep them); otherwise reuse
+        the kept columns (the first screen's linearisation).
+        """
+        scores = []
+        for c in pool:
+            key = (c.kind, c.target)
+            if fresh or key not in self._cols:
+                s, z = self.columns(accepted, c, base, base_h)
+                self._cols[key] = (s.astype(np.float32), z.astype(np.float32))
+            s, z = self._cols[key]
+            wz = self.w * z
+            zz = float((wz * z).sum())
+            zs = float((wz * s).sum())
+            if not (np.isfinite(zz) and zz > 0 and np.isfinite(zs) and zs != 0):
+                continue
+            if key not in self.kappa:  # null level, measured once at the nominal model
+                nulls = [float((wz * e).sum()) ** 2 / zz for e in self.floor_e]
+                self.kappa[key] = max(float(np.mean(nulls)), 1.0)
+            a = float((z * wr).sum())
+            theta = max(a / zs, c.lower())
+            scores.append((a * a / (zz * self.kappa[key]), theta, c))
+        return scores
 
     # -- nonlinear refits --------------------------------------------------------------------
     def refine(self, accepted: Terms, c: Candidate, theta: float) -> tuple[Candidate, float]:

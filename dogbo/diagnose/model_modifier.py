@@ -11,7 +11,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from dogbo.diagnose.candidates import KINDS, _root_joint, _touching, ground_geoms
+from dogbo.diagnose.candidates import KINDS, _root_joint, _touching, ground_geoms, ground_pairs, ground_values
 
 
 def _joint_targets(model: mujoco.MjModel, target: str) -> list[str]:
@@ -45,8 +45,9 @@ def apply_effect(spec: mujoco.MjSpec, model: mujoco.MjModel, kind: str, target: 
     """Edit ``spec`` (compiled as ``model``) so ``kind`` on ``target`` has the reported ``value``.
 
     Joint terms set the joint's value (``all``: every non-root joint gets the same added amount
-    ``value - mean nominal``); gain is a ratio on ``gear[0]``; delay (s) becomes ``delay`` with a
-    zero-order-hold history of enough samples; lag (s) becomes ``dyntype="filterexact"``; mass
+    ``value - mean nominal``); gain is a ratio on ``gear[0]``; a delay of d timesteps becomes
+    ``delay = (d - 1/2) timestep`` with a zero-order-hold history of d + 2 samples (rounded up to
+    exactly d steps by MuJoCo); lag (s) becomes ``dyntype="filterexact"``; mass
     scales mass and inertia of the body; ground terms scale the ground geom and its partners.
     """
     if kind not in KINDS:
@@ -76,8 +77,10 @@ def apply_effect(spec: mujoco.MjSpec, model: mujoco.MjModel, kind: str, target: 
             if kind == "actuator_gain":
                 act.gear[0] = float(model.actuator_gear[a, 0] * value)
             elif kind == "actuator_delay":
+                # d steps, written as (d - 1/2) timesteps: MuJoCo's zero-order-hold history rounds
+                # that up to d steps, robustly (d exactly would sit on a sample boundary)
                 steps = int(round(value / h))
-                act.delay = steps * h
+                act.delay = (steps - 0.5) * h if steps > 0 else 0.0
                 act.nsample = steps + 2 if steps > 0 else 0
             else:
                 act.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
@@ -101,9 +104,18 @@ def apply_effect(spec: mujoco.MjSpec, model: mujoco.MjModel, kind: str, target: 
     g = _geom_id(model, target)
     if g not in ground_geoms(model):
         raise ValueError(f"geom {target!r} is not a ground geom (a world-body geom that collides)")
-    nominal = {"ground_stiffness": model.geom_solref[g, 0], "ground_damping": model.geom_solref[g, 1],
-               "ground_friction": model.geom_friction[g, 0]}[kind]
+    tc, dr, mu = ground_values(model, g)
+    nominal = {"ground_stiffness": tc, "ground_damping": dr, "ground_friction": mu}[kind]
     ratio = value / float(nominal)
+    for p in ground_pairs(model, g):
+        pair = spec.pairs[p]
+        if kind == "ground_stiffness":
+            pair.solref[0] = float(model.pair_solref[p, 0] * ratio)
+        elif kind == "ground_damping":
+            pair.solref[1] = float(model.pair_solref[p, 1] * ratio)
+        else:
+            pair.friction[0] = float(model.pair_friction[p, 0] * ratio)
+            pair.friction[1] = float(model.pair_friction[p, 1] * ratio)
     for o in (g, *_touching(model, g)):
         geom = spec.geoms[o]
         if kind == "ground_stiffness":

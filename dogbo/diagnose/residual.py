@@ -244,33 +244,43 @@ def contact_phases(model: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray,
     return np.array([code[x] for x in labels], np.int64), names
 
 
-def rollout_error(engine: OneStep, model: mujoco.MjModel, timing: Timing | None, horizon_s: float,
-                  every_s: float = 0.5) -> float:
-    """RMS qpos error (over DoFs, windows and the horizon) of open-loop rollouts of ``horizon_s``.
+def rollout_windows(engine: OneStep, model: mujoco.MjModel, timing: Timing | None, horizon_s: float,
+                    every_s: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Open-loop rollouts of ``horizon_s`` from recorded states every ``every_s``, replaying the commands.
 
-    Windows start every ``every_s`` on each recording, from the recorded state, and replay the
-    recorded commands (under ``timing``); the error is against the recorded qpos.
+    Returns ``(recording index (W,), start sample (W,), predicted qpos W x H x nq, recorded qpos
+    W x H x nq)`` with ``H`` recording steps per window. ``engine`` must be one-step, stride 1.
     """
     k = engine.substeps
     rec_dt = engine.recordings[0].dt
     hor = max(1, int(round(horizon_s / rec_dt)))
     every = max(1, int(round(every_s / rec_dt)))
     cmds = engine.commands(timing)
-    starts, ctrls, targets = [], [], []
+    rid, starts, rows, ctrls, targets = [], [], [], [], []
     offset = 0
     for i, rec in enumerate(engine.recordings):
         npair = len(rec) - 1
         for t in range(0, npair - hor + 1, every):
-            starts.append(offset + t)
+            rid.append(i)
+            starts.append(t)
+            rows.append(offset + t)
             ctrls.append(cmds[offset + t: offset + t + hor].reshape(hor * k, -1))
             targets.append(rec.qpos[t + 1: t + 1 + hor])
         offset += npair
-    if not starts:
-        return float("nan")
-    rows = np.array(starts)
-    state = engine.initial_states()[rows]
+    if not rows:
+        empty = np.zeros((0, hor, model.nq))
+        return np.zeros(0, int), np.zeros(0, int), empty, empty
+    state = engine.initial_states()[np.array(rows)]
     traj, _ = engine._pool.rollout(model, engine._datas, state, np.stack(ctrls), nstep=hor * k)
     q = traj[:, k - 1::k, engine._qpos_slice]
-    tgt = np.stack(targets)
+    return np.array(rid), np.array(starts), q, np.stack(targets)
+
+
+def rollout_error(engine: OneStep, model: mujoco.MjModel, timing: Timing | None, horizon_s: float,
+                  every_s: float = 0.5) -> float:
+    """RMS qpos error (over DoFs, windows and the horizon) of the open-loop rollout windows."""
+    _, _, q, tgt = rollout_windows(engine, model, timing, horizon_s, every_s)
+    if len(q) == 0:
+        return float("nan")
     diff = qpos_difference(model, q.reshape(-1, model.nq), tgt.reshape(-1, model.nq))
     return float(np.sqrt(np.mean(diff ** 2)))

@@ -19,7 +19,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from dogbo.diagnose.candidates import _root_joint, ground_geoms
+from dogbo.diagnose.candidates import _root_joint, ground_geoms, ground_values
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.recordings import Recording
 
@@ -103,16 +103,17 @@ def draw_hidden(model: mujoco.MjModel, seed: int, vrms: np.ndarray, inertia: np.
         return Hidden(kind, model.actuator(a).name, 0.0, t, t / 0.03)
     g = ground_geoms(model)[0]
     gname = model.geom(g).name or f"geom:{g}"
+    tc, dr, mu = ground_values(model, g)
     if kind == "ground_stiffness":
-        nominal = float(model.geom_solref[g, 0])
+        nominal = tc
         ratio = _loguniform(rng, 0.4, 3.0)
-        value = max(nominal * ratio, 2.5 * h)
+        value = max(nominal * ratio, 2.5 * h) if nominal > 0 else nominal / ratio  # direct form: -stiffness
         return Hidden(kind, gname, nominal, value, abs(math.log(value / nominal)))
     if kind == "ground_damping":
-        nominal = float(model.geom_solref[g, 1])
+        nominal = dr
         ratio = _loguniform(rng, 0.3, 3.0)
         return Hidden(kind, gname, nominal, nominal * ratio, abs(math.log(ratio)))
-    nominal = float(model.geom_friction[g, 0])
+    nominal = mu
     ratio = _loguniform(rng, 0.15, 0.6)
     return Hidden("ground_friction", gname, nominal, nominal * ratio, abs(math.log(ratio)))
 
@@ -139,12 +140,14 @@ class Twin:
 def build_twin(xml_path: str, nominal: mujoco.MjModel, hidden: Hidden, timestep: float) -> Twin:
     """Compile the twin of the nominal MJCF at ``xml_path`` with ``hidden`` applied."""
     spec = mujoco.MjSpec.from_file(str(xml_path))
+    spec.option.timestep = timestep
+    nominal = copy.copy(nominal)
+    nominal.opt.timestep = timestep
     if hidden.kind == "backlash":
         add_backlash(spec, nominal, hidden.target, hidden.value)
     elif hidden.kind != "clean":
         apply_effect(spec, nominal, hidden.kind, hidden.target, hidden.value)
     m = spec.compile()
-    m.opt.timestep = timestep
     names = [nominal.joint(j).name for j in range(nominal.njnt)]
     keep_q, keep_v = [], []
     for n in names:

@@ -1,0 +1,51 @@
+"""Blind benchmark of ``dogbo diagnose``: twins with hidden effects, diagnosed and scored.
+
+    python scripts/diagnose_benchmark.py --subject walker --twins 60 --out docs/results/diagnosis
+    python scripts/diagnose_benchmark.py --subject biped --twins 60 --out docs/results/diagnosis
+    python scripts/diagnose_benchmark.py --score docs/results/diagnosis   # tables and figures only
+
+Results are appended per twin to ``OUT/<subject>.jsonl`` (a killed run resumes); ``--score``
+writes ``OUT/score.json``, the confusion matrices and the detection-limit curves.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from dogbo.diagnose import benchmark as B
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--subject", choices=("walker", "biped"), action="append")
+    ap.add_argument("--twins", type=int, default=60)
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--out", default="docs/results/diagnosis")
+    ap.add_argument("--score", metavar="DIR", help="only score existing results in DIR")
+    args = ap.parse_args(argv)
+    out = Path(args.score or args.out)
+    if not args.score:
+        for name in args.subject or ("walker", "biped"):
+            subject = B.walker_subject() if name == "walker" else B.biped_subject(out / "models")
+            t0 = time.perf_counter()
+            B.run(subject, args.twins, out / f"{name}.jsonl", first_seed=args.first_seed,
+                  progress=lambda msg: print(msg, flush=True))
+            print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
+    scores = {}
+    for path in sorted(out.glob("*.jsonl")):
+        rows = B.load(path)
+        scores[path.stem] = B.score(rows)
+        from dogbo.diagnose.report import benchmark_figures
+
+        benchmark_figures(rows, out, path.stem)
+    (out / "score.json").write_text(json.dumps(scores, indent=1))
+    print(json.dumps(scores, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

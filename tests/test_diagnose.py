@@ -1,0 +1,213 @@
+"""Mismatch diagnosis: recordings, teacher forcing, timing emulation, noise, the library, the CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pandas as pd
+import pytest
+
+from dogbo.diagnose import candidates as C
+from dogbo.diagnose import twins
+from dogbo.diagnose.diagnose import theta_of
+from dogbo.diagnose.model_modifier import apply_effect
+from dogbo.diagnose.noise import estimate_noise
+from dogbo.diagnose.recordings import Recording, RecordingError, load_recording, write_recording
+from dogbo.diagnose.residual import OneStep, matched_model
+
+REC_DT = 0.002
+
+
+@pytest.fixture(scope="module")
+def walker_xml() -> Path:
+    from dogbo.diagnose.benchmark import walker_subject
+
+    pytest.importorskip("dm_control")
+    return walker_subject().xml
+
+
+@pytest.fixture(scope="module")
+def walker(walker_xml):
+    nominal = mujoco.MjModel.from_xml_path(str(walker_xml))
+    m, k, _ = matched_model(nominal, REC_DT)
+    return nominal, m
+
+
+def _recs(xml, nominal, hidden, n=2, duration=2.0, sq=0.0, sv=0.0, seed=0):
+    m, _, _ = matched_model(nominal, REC_DT)
+    tw = twins.build_twin(str(xml), nominal, hidden, float(m.opt.timestep))
+    rng = np.random.default_rng(seed)
+    return [twins.record(tw, twins.pd_gait(nominal, 10 * seed + i), nominal.qpos0, np.zeros(nominal.nv), duration,
+                         REC_DT, rng, sigma_qpos=sq, sigma_qvel=sv, name=f"r{i}") for i in range(n)]
+
+
+# -- recordings --------------------------------------------------------------------------------
+def _frame(model, n=100, dt=0.002):
+    rec = Recording("x", np.arange(n) * dt, np.zeros((n, model.nq)), np.zeros((n, model.nv)), np.zeros((n, model.nu)))
+    return rec.to_frame()
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda f: f.drop(columns=["qvel_2"]), "missing column(s) qvel_2"),
+    (lambda f: f.assign(extra=1.0), "unexpected column(s) extra"),
+    (lambda f: f.assign(qpos_0=np.where(np.arange(len(f)) == 7, np.nan, 0.0)), "column qpos_0 has 1 NaN"),
+    (lambda f: f.assign(time=np.r_[f.time[:10], f.time[9:-1]]), "not strictly increasing"),
+    (lambda f: f.assign(time=np.r_[f.time[:50], f.time[50:] + 0.0005]), "not uniformly sampled"),
+    (lambda f: f.iloc[:20], "20 samples"),
+    (lambda f: f.assign(ctrl_1="a"), "ctrl_1 is not numeric"),
+])
+def test_bad_recordings_are_named(tmp_path, walker, edit, message):
+    nominal, _ = walker
+    path = tmp_path / "bad.csv"
+    edit(_frame(nominal)).to_csv(path, index=False)
+    with pytest.raises(RecordingError) as err:
+        load_recording(path, nominal)
+    assert "bad.csv" in str(err.value) and message in str(err.value)
+
+
+def test_unreadable_and_wrong_size_recordings(tmp_path, walker):
+    nominal, _ = walker
+    bad = tmp_path / "junk.parquet"
+    bad.write_bytes(b"not parquet")
+    with pytest.raises(RecordingError, match="junk.parquet: unreadable parquet"):
+        load_recording(bad, nominal)
+    with pytest.raises(RecordingError, match="unknown recording format"):
+        load_recording(tmp_path / "x.txt", nominal) if (tmp_path / "x.txt").write_text("a") else None
+    other = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><joint/><geom size='.1'/></body></worldbody></mujoco>")
+    path = tmp_path / "small.csv"
+    _frame(other).to_csv(path, index=False)
+    with pytest.raises(RecordingError, match=r"missing column\(s\).*expects time, qpos_0..qpos_8"):
+        load_recording(path, nominal)
+
+
+def test_recording_round_trip(tmp_path, walker):
+    nominal, _ = walker
+    rec = Recording("r", np.arange(60) * 0.002, np.random.default_rng(0).normal(size=(60, 9)),
+                    np.ones((60, 9)), np.zeros((60, 6)))
+    for suffix in (".csv", ".parquet"):
+        back = load_recording(write_recording(tmp_path / f"r{suffix}", rec), nominal)
+        np.testing.assert_allclose(back.qpos, rec.qpos, rtol=1e-9)
+        assert back.dt == pytest.approx(0.002)
+
+
+# -- teacher forcing and timing ----------------------------------------------------------------
+def test_teacher_forcing_is_exact_on_clean_data(walker_xml, walker):
+    nominal, _ = walker
+    recs = _recs(walker_xml, nominal, twins.Hidden("clean"))
+    engine = OneStep(nominal, recs)
+    assert np.abs(engine.residual()).max() < 1e-5  # up to the constraint solver's tolerance (warm start)
+    engine.close()
+
+
+@pytest.mark.parametrize("hidden", [
+    twins.Hidden("actuator_delay", "left_hip", 0.0, 5 * REC_DT),
+    twins.Hidden("actuator_lag", "left_hip", 0.0, 0.012),
+    twins.Hidden("actuator_gain", "right_knee", 1.0, 1.2),
+    twins.Hidden("damping", "left_knee", 0.1, 1.0),
+    twins.Hidden("frictionloss", "right_hip", 0.0, 2.0),
+    twins.Hidden("ground_friction", "floor", 0.7, 0.3),
+    twins.Hidden("ground_stiffness", "floor", 0.02, 0.05),
+])
+def test_library_reproduces_native_twins(walker_xml, walker, hidden):
+    """The fit's MjModel edits and timing emulation equal MuJoCo's native delay / filterexact / spec edits."""
+    nominal, m = walker
+    recs = _recs(walker_xml, nominal, hidden)
+    engine = OneStep(nominal, recs)
+    lib = C.library(engine.model, engine.qpos, engine.qvel, REC_DT)
+    model, timing = C.apply(engine.model, [theta_of(lib, hidden.as_dict(), REC_DT)])
+    r0, r1 = engine.residual(), engine.residual(model, timing)
+    late = engine.t_index >= 150  # the twin's history starts at rest, the emulation's at its first command
+    assert np.abs(r0[late]).max() > 1e-3  # the effect is visible ...
+    # ... and reproduced, up to the constraint solver at a few contact events
+    assert np.quantile(np.abs(r1[late]).max(1), 0.995) < 1e-6 * np.abs(r0[late]).max()
+    assert np.abs(r1[late]).max() < 0.02 * np.abs(r0[late]).max()
+    engine.close()
+
+
+def test_noise_estimate(walker_xml, walker):
+    nominal, m = walker
+    recs = _recs(walker_xml, nominal, twins.Hidden("clean"), n=2, duration=3.0, sq=2e-4, sv=0.01)
+    sq, _ = estimate_noise(recs, m, 1)
+    assert sq == pytest.approx(2e-4, rel=0.15)
+
+
+@pytest.mark.parametrize("kind, target, value", [
+    ("frictionloss", "right_hip", 1.5), ("damping", "all", 0.4), ("armature", "left_knee", 0.05),
+    ("mass", "left_thigh", 5.0), ("actuator_gain", "left_ankle", 0.8), ("ground_damping", "floor", 0.5),
+])
+def test_spec_edits_match_model_edits(walker_xml, walker, kind, target, value):
+    nominal, m = walker
+    spec = mujoco.MjSpec.from_file(str(walker_xml))
+    apply_effect(spec, nominal, kind, target, value)
+    compiled = spec.compile()
+    qpos = np.tile(nominal.qpos0, (3, 1))
+    lib = C.library(nominal, qpos, np.ones((3, nominal.nv)), REC_DT)
+    edited, _ = C.apply(nominal, [theta_of(lib, {"kind": kind, "target": target, "value": value}, REC_DT)])
+    for field in ("dof_frictionloss", "dof_damping", "dof_armature", "body_mass", "body_inertia",
+                  "actuator_gear", "geom_solref", "geom_friction"):
+        np.testing.assert_allclose(getattr(compiled, field), getattr(edited, field), rtol=1e-9, atol=1e-12,
+                                   err_msg=field)
+
+
+def test_unknown_effect_and_target(walker_xml, walker):
+    nominal, _ = walker
+    spec = mujoco.MjSpec.from_file(str(walker_xml))
+    with pytest.raises(ValueError, match="unknown effect kind 'stiction'"):
+        apply_effect(spec, nominal, "stiction", "right_hip", 1.0)
+    with pytest.raises(ValueError, match="no joint named 'elbow'"):
+        apply_effect(spec, nominal, "damping", "elbow", 1.0)
+
+
+# -- end to end --------------------------------------------------------------------------------
+def _write(recs, folder: Path) -> list[Path]:
+    return [write_recording(folder / f"{r.name}.csv", r) for r in recs]
+
+
+def test_cli_names_a_hidden_friction(tmp_path, walker_xml, walker):
+    """A friction twin, 3 + 1 recordings of 4 s with noise: named at the right joint, fit improves."""
+    from dogbo.apps.cli import main
+
+    nominal, _ = walker
+    recs = _recs(walker_xml, nominal, twins.Hidden("frictionloss", "right_hip", 0.0, 3.0), n=4, duration=4.0,
+                 sq=1e-4, sv=1e-2, seed=3)
+    files = _write(recs, tmp_path / "rec")
+    out = tmp_path / "out"
+    assert main(["diagnose", "--model", str(walker_xml), "--recordings", *map(str, files[:3]), "--heldout",
+                 str(files[3]), "--out", str(out), "--quiet"]) == 0
+    dg = json.loads((out / "diagnosis.json").read_text())
+    assert dg["verdict"] in ("named", "named_and_unexplained")
+    top = max(dg["effects"], key=lambda e: e["confidence"])
+    assert (top["kind"], top["target"]) == ("frictionloss", "right_hip")
+    assert top["interval"][0] <= top["value"] <= top["interval"][1]
+    assert abs(top["value"] - 3.0) / 3.0 < 0.2
+    fit = dg["fit"]["heldout_one_step_nrmse"]
+    assert fit["after"] < fit["before"]
+    assert set(dg) >= {"verdict", "located", "effects", "unexplained", "fit", "corrected_model"}
+    corrected = mujoco.MjModel.from_xml_path(str(out / dg["corrected_model"]))
+    assert corrected.dof_frictionloss[nominal.joint("right_hip").dofadr[0]] == pytest.approx(top["value"])
+    for name in ("report.md", "residuals.png", "overlay.png"):
+        assert (out / name).exists()
+
+
+def test_cli_errors_and_atomic_output(tmp_path, walker_xml, walker, capsys):
+    from dogbo.apps.cli import main
+
+    nominal, _ = walker
+    recs = _recs(walker_xml, nominal, twins.Hidden("clean"), n=2, duration=1.0)
+    files = _write(recs, tmp_path / "rec")
+    bad = tmp_path / "rec" / "bad.csv"
+    pd.read_csv(files[1]).drop(columns=["ctrl_5"]).to_csv(bad, index=False)
+    out = tmp_path / "out"
+    assert main(["diagnose", "--model", str(walker_xml), "--recordings", str(files[0]), str(bad),
+                 "--out", str(out), "--quiet"]) == 2
+    assert "bad.csv: missing column(s) ctrl_5" in capsys.readouterr().err
+    assert not out.exists() and not list(tmp_path.glob(".out.*"))
+    assert main(["diagnose", "--model", str(tmp_path / "none.xml"), "--recordings", str(files[0]),
+                 "--out", str(out), "--quiet"]) == 2
+    assert "no such model file" in capsys.readouterr().err
+    assert main(["diagnose", "--model", str(walker_xml), "--recordings", str(files[0]), "--noise-qpos", "1e-4",
+                 "--out", str(out), "--quiet"]) == 2
+    assert "give both --noise-qpos and --noise-qvel" in capsys.readouterr().err
