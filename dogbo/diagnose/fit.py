@@ -34,7 +34,7 @@ from dogbo.diagnose.residual import OneStep
 ACCEPT_EVIDENCE = 100.0  # a term must reach T > 100 (10 sigma): calibrated on clean twins
 MAX_TERMS = 4
 RESCREEN = 6  # front runners re-linearised in each later screen
-WARMUP_S = 0.1  # the first 0.1 s of each recording is not fitted
+WARMUP_S = 0.2  # the first 0.2 s of each recording is not fitted (actuator history, filter state)
 Z95 = 1.959964
 
 

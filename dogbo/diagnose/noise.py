@@ -59,9 +59,13 @@ def estimate_noise(recordings: list[Recording], model: mujoco.MjModel, substeps:
 
 
 def _diff_var(r: np.ndarray, rec_id: np.ndarray) -> np.ndarray:
-    """Robust variance per DoF of the first differences of ``r`` within each recording."""
+    """Variance per DoF of the first differences of ``r`` within each recording.
+
+    Plain moments, not robust ones: the three measured parts must add up exactly, which
+    variances of independent sums do and MAD-based scales of heavy-tailed sums do not.
+    """
     same = rec_id[1:] == rec_id[:-1]
-    return _robust_var((r[1:] - r[:-1])[same])
+    return np.var((r[1:] - r[:-1])[same], axis=0)
 
 
 def estimate_qvel_noise(engine: OneStep, sigma_qpos: float, seed: int = 7) -> float:
@@ -73,19 +77,33 @@ def estimate_qvel_noise(engine: OneStep, sigma_qpos: float, seed: int = 7) -> fl
     pooled by the median.
     """
     rng = np.random.default_rng(seed)
-    m = engine.model
-    base = engine.predict()[1]
-    obs = _diff_var(engine.qvel_next - base, engine.rec_id)
-    hinge_q = _hinge_qpos(m)
-    q = engine.qpos.copy()
-    q[:, hinge_q] += sigma_qpos * rng.standard_normal((engine.n, int(hinge_q.sum())))
-    b = _diff_var(base - engine.predict(qpos=q)[1], engine.rec_id)
+    obs = _diff_var(engine.residual(), engine.rec_id)
+    q0, v0 = smoothed_states(engine, SMOOTH)
+    base = engine.predict(qpos=q0, qvel=v0)[1]
+    b = _diff_var(noise_residual(engine, q0, v0, base, sigma_qpos, 0.0, rng), engine.rec_id)
     test = 0.01
-    v = engine.qvel + test * rng.standard_normal(engine.qvel.shape)
-    ev = base + test * rng.standard_normal(base.shape) - engine.predict(qvel=v)[1]
-    a = _diff_var(ev, engine.rec_id) / test ** 2
+    a = _diff_var(noise_residual(engine, q0, v0, base, 0.0, test, rng), engine.rec_id) / test ** 2
     est = (obs - b) / np.maximum(a, 1e-300)
     return float(np.sqrt(max(np.median(est), 0.0)))
+
+
+def noise_residual(engine: OneStep, q0: np.ndarray, v0: np.ndarray, base: np.ndarray, sigma_qpos: float,
+                   sigma_qvel: float, rng: np.random.Generator, model: mujoco.MjModel | None = None) -> np.ndarray:
+    """Residual a perfect model leaves on noisy data around the states ``(q0, v0)`` (``N x nv``).
+
+    One noise sequence per recording, as a sensor makes it: the noise on sample ``t+1``'s
+    velocity is both the target's noise of step ``t`` and the input noise of step ``t+1``, so the
+    residuals keep the serial correlation of real ones (it sets the variance of any sum of them).
+    """
+    m = engine.model if model is None else model
+    hinge_q = _hinge_qpos(m)
+    nq = np.zeros((engine.n, m.nq))
+    nq[:, hinge_q] = sigma_qpos * rng.standard_normal((engine.n, int(hinge_q.sum())))
+    nv = sigma_qvel * rng.standard_normal((engine.n, m.nv))
+    nxt = sigma_qvel * rng.standard_normal((engine.n, m.nv))  # the last sample of a recording
+    same = np.r_[engine.rec_id[1:] == engine.rec_id[:-1], False]
+    nxt[same] = nv[1:][same[:-1]]
+    return base + nxt - engine.predict(m, qpos=q0 + nq, qvel=v0 + nv)[1]
 
 
 def _hinge_qpos(m: mujoco.MjModel) -> np.ndarray:
@@ -120,14 +138,7 @@ def calibrate_floor(engine: OneStep, phase: np.ndarray, nphase: int, sigma_qpos:
     m = engine.model if model is None else model
     q0, v0 = smoothed_states(engine, SMOOTH)
     base = engine.predict(m, qpos=q0, qvel=v0)[1]
-    hinge_q = _hinge_qpos(m)
-    es = []
-    for _ in range(replicates):
-        q = q0.copy()
-        q[:, hinge_q] += sigma_qpos * rng.standard_normal((engine.n, int(hinge_q.sum())))
-        v = v0 + sigma_qvel * rng.standard_normal(engine.qvel.shape)
-        pred = engine.predict(m, qpos=q, qvel=v)[1]
-        es.append(base + sigma_qvel * rng.standard_normal(base.shape) - pred)
+    es = [noise_residual(engine, q0, v0, base, sigma_qpos, sigma_qvel, rng, m) for _ in range(replicates)]
     e = np.stack(es)
     power = cell_power(e.reshape(-1, m.nv), np.tile(phase, replicates), nphase)
     bias = e.mean(0)
