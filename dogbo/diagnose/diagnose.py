@@ -35,7 +35,8 @@ from dogbo.diagnose.residual import OneStep, dof_names, rollout_error
 
 LOC_Z = 8.0  # a cell is significant above this z-score of its excess power ...
 LOC_EXCESS = 0.25  # ... and this relative excess over the floor
-MIN_SHARE = 0.5  # a term explaining less of the excess than this is not named
+MIN_SHARE = 0.5  # a term with a lower confidence is not named
+COMPLETE_NRMSE = 1.3  # a fit leaving the one-step NRMSE above this is incomplete (confidences shrink)
 ROLLOUT_HORIZON_S = 0.1
 VERDICTS = ("no_mismatch", "named", "named_and_unexplained", "unexplained")
 
@@ -127,6 +128,15 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     cands = cand_mod.library(m, engine.qpos, engine.qvel, train[0].dt)
     fitter = Fitter(engine, cands, floor, progress=say)
     sel: Selection = fitter.select()
+    # completeness: does the fitted model bring the training residual down to the noise floor?
+    # An effect outside the library (backlash) is fitted by several nearest names and leaves the
+    # residual far above it; then no name is confident.
+    all_after, timing_all = cand_mod.apply(m, [(t.cand, t.theta) for t in sel.terms])
+    r_all = engine.residual(all_after, timing_all)
+    nr_after = float(math.sqrt(np.mean(r_all ** 2 / np.maximum(floor.power[phase], 1e-300))))
+    complete = float(min(1.0, (COMPLETE_NRMSE ** 2 - 1.0) / max(nr_after ** 2 - 1.0, 1e-12)))
+    for t in sel.terms:
+        t.share *= complete
     conf_detail = [{"term": f"{t.cand.kind}:{t.cand.target}", "evidence": t.evidence, "confidence": t.share}
                    for t in sel.terms]
     named = [t for t in sel.terms if t.share >= MIN_SHARE]
@@ -183,7 +193,8 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
         "phases": phases,
         "weak_terms": [{"kind": t.cand.kind, "target": t.cand.target, "value": t.cand.value(t.theta, h),
                         "share": t.share} for t in weak],
-        "selection": {"trace": sel.trace, "confidence": conf_detail, "sse_nominal": sel.sse_nominal,
+        "selection": {"trace": sel.trace, "confidence": conf_detail, "train_nrmse_after_all_terms": nr_after,
+                      "completeness": complete, "sse_nominal": sel.sse_nominal,
                       "sse_final": sel.sse_final, "sse_floor": sel.sse_floor},
         "seconds": time.perf_counter() - t0,
     }

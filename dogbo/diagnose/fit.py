@@ -32,7 +32,7 @@ from dogbo.diagnose.noise import Floor
 from dogbo.diagnose.residual import OneStep
 
 ACCEPT_EVIDENCE = 100.0  # a term must reach T > 100 (10 sigma): calibrated on clean twins
-MAX_TERMS = 4
+MAX_TERMS = 8
 RESCREEN = 6  # front runners re-linearised in each later screen
 WARMUP_S = 0.2  # the first 0.2 s of each recording is not fitted (actuator history, filter state)
 Z95 = 1.959964
@@ -108,7 +108,7 @@ class Fitter:
         accepted: Terms = []
         trace: list[dict] = []
         sse_nominal = self.sse([])
-        for it in range(MAX_TERMS):
+        for it in range(MAX_TERMS + 1):  # the last screen only measures what is left
             base, base_h = self.predict(accepted), self.predict(accepted, instrument=True)
             wr = self.w * (self.target - base)
             taken = {(c.kind, c.target) for c, _ in accepted}
@@ -132,7 +132,7 @@ class Fitter:
                     "runner_up": [f"{x[2].kind}:{x[2].target}" for x in scores[1:4]],
                     "runner_evidence": [x[0] for x in scores[1:4]]}
             trace.append(step)
-            if evidence < ACCEPT_EVIDENCE:
+            if evidence < ACCEPT_EVIDENCE or it == MAX_TERMS:
                 step["accepted"] = False
                 break
             c, theta = self.refine(accepted, c, theta)
@@ -140,14 +140,12 @@ class Fitter:
             accepted.append((c, theta))
         evidence = {f"{t.get('refit', t['best'])}": t["evidence"] for t in trace}
         terms, sse_final = self.joint_refit(accepted)
-        # what is left: the best evidence of the last screen if it was rejected, else (the search
-        # stopped at MAX_TERMS) at least the last accepted term's
-        left = trace[-1]["evidence"] if trace and not trace[-1].get("accepted") else (trace[-1]["evidence"] if trace else 0.0)
-        total = sum(evidence.values())
+        # what is left: the best evidence of the last (rejected) screen
+        left = trace[-1]["evidence"] if trace and not trace[-1].get("accepted") else 0.0
         for t in terms:
             t.evidence = evidence.get(f"{t.cand.kind}:{t.cand.target}", t.evidence)
-            # confidence: the term's share of all the evidence found, with what is left unexplained
-            t.share = float(t.evidence / (total + left)) if total + left > 0 else 0.0
+            # confidence: the term's evidence against the strongest structure still unexplained
+            t.share = float(t.evidence / (t.evidence + left)) if t.evidence + left > 0 else 0.0
         return Selection(terms, sse_nominal, sse_final, self.sse_floor, trace)
 
     def screen(self, accepted: Terms, pool: list[Candidate], base, base_h, wr, fresh: bool) -> list:

@@ -1,0 +1,64 @@
+"""Seconds of one ``dogbo diagnose`` of 3 recordings x 10 s at 500 Hz (+ 1 held-out), on 2 threads.
+
+    python scripts/bench_diagnose.py [--subject walker|biped] [--hidden frictionloss]
+
+Prints the seconds of each stage and the total (goal: <= 60 s on 2 cores), measured in one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from dogbo.diagnose import benchmark as B
+from dogbo.diagnose import diagnose, twins, write_recording
+from dogbo.diagnose.residual import matched_model
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--subject", choices=("walker", "biped"), action="append")
+    ap.add_argument("--seconds", type=float, default=10.0)
+    args = ap.parse_args(argv)
+    for name in args.subject or ("walker", "biped"):
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            subject = B.walker_subject() if name == "walker" else B.biped_subject(tmp)
+            subject.duration_s = args.seconds
+            nominal = mujoco.MjModel.from_xml_path(str(subject.xml))
+            m, _, _ = matched_model(nominal, B.REC_DT)
+            joint = next(m.joint(j).name for j in twins._joints(m))
+            hidden = twins.Hidden("frictionloss", joint, float(m.dof_frictionloss[m.joint(joint).dofadr[0]]),
+                                  float(m.dof_frictionloss[m.joint(joint).dofadr[0]]) + 0.01 * twins._joint_torque_scale(m, m.joint(joint).id))
+            twin = twins.build_twin(str(subject.xml), nominal, hidden, float(m.opt.timestep))
+            rng = np.random.default_rng(0)
+            files = []
+            for i in range(4):
+                rec = twins.record(twin, subject.controller(nominal, i), *subject.start(nominal, i), args.seconds,
+                                   B.REC_DT, rng, name=f"rec{i}", stop=subject.stop)
+                files.append(write_recording(tmp / f"rec{i}.parquet", rec))
+            marks = []
+            t0 = time.perf_counter()
+            dg = diagnose(subject.xml, files[:3], tmp / "out", heldout=files[3:], nthread=2,
+                          progress=lambda msg: marks.append((time.perf_counter() - t0, msg)))
+            total = time.perf_counter() - t0
+            print(f"{name}: {len(files) - 1} x {args.seconds:g} s at 500 Hz (+1 held out), hidden {hidden.kind} "
+                  f"{hidden.target}: verdict {dg['verdict']}, named "
+                  f"{[(e['kind'], e['target']) for e in dg['effects']]}")
+            prev = 0.0
+            for t, msg in marks:
+                if not msg.startswith("screen"):
+                    print(f"  {t - prev:6.1f} s  -> {msg}")
+                    prev = t
+            print(f"  total {total:.1f} s (goal <= 60 s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

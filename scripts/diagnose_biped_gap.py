@@ -1,0 +1,73 @@
+"""The biped's own gap: diagnose the cheaper simulator against recordings of the `hardware` level.
+
+    python scripts/diagnose_biped_gap.py [--simulator simple_gears] [--out docs/results/diagnosis/biped_gap]
+
+Four 6-s walks of the 5-D reactive controller (parameters within 10 % of nominal) on `hardware`
+are recorded at the 1 kHz control rate: qpos, qvel (exactly ``(q_t - q_{t-1})/h``, which is how
+MuJoCo's implicit-fast integrator relates them) and the motor commands as sent, with sensor
+noise (1e-4 rad, 1e-2 rad/s) added. `dogbo diagnose` then sees only the simulator's MJCF and the
+files. What `hardware` adds over `simple_gears` (dogbo/sim/robot.py): gear Coulomb friction and
+viscous damping on the four rotor joints, a breakaway torque applied as a velocity-dependent
+generalised force, a 2 ms actuator transport delay and the DC-motor torque-speed envelope.
+The envelope clips the command before it is logged, so it is not in these recordings.
+(`no_boom` has other joints than the recordings — a planar root instead of the boom — and
+cannot be compared DoF by DoF; it is not run here.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from dogbo.diagnose import Recording, diagnose, write_recording
+from dogbo.sim.controllers import registry
+from dogbo.sim.robot import build_spec
+from dogbo.sim.rollout import simulate
+
+
+def record_hardware(out: Path, n: int = 4, duration_s: float = 6.0, seed: int = 0) -> list[Path]:
+    space = registry.space("5d")
+    rng = np.random.default_rng(seed)
+    lo, hi = space.bounds
+    x = np.clip(space.nominal_free()[None] * rng.uniform(0.9, 1.1, (n, space.dim)), lo, hi)
+    ro = simulate("hardware", "5d", x, duration_s=duration_s, keep_qpos_every=1, keep_ctrl=True)
+    dt = 0.001
+    files = []
+    for i in range(n):
+        q = ro.qpos[i]
+        ok = np.isfinite(q).all(1)
+        end = int(ok.sum()) if not ok.all() else len(q)
+        q = q[:end]
+        # row j: the state after j + 1 steps and the command computed from it (tick j + 1)
+        rows = min(len(q) - 1, ro.ctrl.shape[1] - 1)
+        v = (np.diff(q, axis=0) / dt)[:rows]
+        u = ro.ctrl[i, 1: rows + 1]
+        qn = q[1: rows + 1] + 1e-4 * rng.standard_normal((rows, q.shape[1]))
+        vn = v + 1e-2 * rng.standard_normal(v.shape)
+        rec = Recording(f"hardware_walk{i}", np.arange(len(v)) * dt, qn, vn, u)
+        files.append(write_recording(out / "recordings" / f"hardware_walk{i}.parquet", rec))
+        print(f"walk {i}: {len(v) * dt:.1f} s recorded (fall: {ro.fall_reason[i] or 'none'})")
+    return files
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--simulator", default="simple_gears", choices=("simple_gears",))
+    ap.add_argument("--out", default="docs/results/diagnosis/biped_gap")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    (out / "recordings").mkdir(parents=True, exist_ok=True)
+    files = record_hardware(out)
+    model = out / f"{args.simulator}.xml"
+    model.write_text(build_spec(args.simulator).to_xml())
+    dg = diagnose(model, files[:3], out / "diagnosis", heldout=files[3:], progress=lambda m: print(m, flush=True))
+    print(json.dumps({k: dg[k] for k in ("verdict", "effects", "unexplained", "fit")}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
