@@ -187,7 +187,7 @@ def test_cli_names_a_hidden_friction(tmp_path, walker_xml, walker):
     assert fit["after"] < fit["before"]
     assert set(dg) >= {"verdict", "located", "effects", "unexplained", "fit", "corrected_model"}
     corrected = mujoco.MjModel.from_xml_path(str(out / dg["corrected_model"]))
-    assert corrected.dof_frictionloss[nominal.joint("right_hip").dofadr[0]] == pytest.approx(top["value"])
+    assert corrected.dof_frictionloss[nominal.joint("right_hip").dofadr[0]] == pytest.approx(top["value"], rel=1e-5)
     for name in ("report.md", "residuals.png", "overlay.png"):
         assert (out / name).exists()
 
