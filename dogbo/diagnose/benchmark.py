@@ -154,13 +154,14 @@ def run(subject: Subject, n: int, out: str | os.PathLike, first_seed: int = 0, n
 
 def load(path: str | os.PathLike) -> list[dict]:
     """Rows of a results file (a torn last line from a kill is ignored)."""
-    rows = []
+    rows: dict = {}
     for line in Path(path).read_text().splitlines():
         try:
-            rows.append(json.loads(line))
+            row = json.loads(line)
         except json.JSONDecodeError:
             continue
-    return rows
+        rows[row["seed"]] = row  # a seed run twice (a resumed run): the last one counts
+    return [rows[s] for s in sorted(rows)]
 
 
 # -- scoring -------------------------------------------------------------------------------------

@@ -34,7 +34,9 @@ from dogbo.diagnose.recordings import Recording, load_recordings, split_by_traje
 from dogbo.diagnose.residual import OneStep, dof_names, rollout_error
 
 LOC_Z = 8.0  # a cell is significant above this z-score of its excess power ...
-LOC_EXCESS = 0.25  # ... and this relative excess over the floor
+LOC_EXCESS_ALL = 0.25  # ... and this relative excess over the floor, pooled over phases ...
+LOC_EXCESS_PHASE = 1.5  # ... or this within one contact phase: the floor's split between phases is
+# less exact than its total (clean twins: per-phase excess up to ~1.1, pooled within ±0.02)
 MIN_SHARE = 0.5  # a term with a lower confidence is not named
 COMPLETE_NRMSE = 1.3  # a fit leaving the one-step NRMSE above this is incomplete (confidences shrink)
 ROLLOUT_HORIZON_S = 0.1
@@ -52,9 +54,10 @@ def _cells(excess: np.ndarray, z: np.ndarray, names: list[str], phases: list[str
     out = []
     labels = phases + ["all"]
     for p, ph in enumerate(labels):
+        bar = LOC_EXCESS_ALL if ph == "all" else LOC_EXCESS_PHASE
         for d, dof in enumerate(names):
             out.append({"dof": dof, "phase": ph, "excess": float(excess[p, d]),
-                        "significant": bool(z[p, d] > LOC_Z and excess[p, d] > LOC_EXCESS)})
+                        "significant": bool(z[p, d] > LOC_Z and excess[p, d] > bar)})
     return out
 
 

@@ -144,8 +144,9 @@ class Fitter:
         left = trace[-1]["evidence"] if trace and not trace[-1].get("accepted") else 0.0
         for t in terms:
             t.evidence = evidence.get(f"{t.cand.kind}:{t.cand.target}", t.evidence)
-            # confidence: the term's evidence against the strongest structure still unexplained
-            t.share = float(t.evidence / (t.evidence + left)) if t.evidence + left > 0 else 0.0
+            # confidence: how far the term's evidence stands above the strongest structure still
+            # unexplained (a term barely above the bar, next to a rival barely below it, is not)
+            t.share = float(max(0.0, 1.0 - left / t.evidence)) if t.evidence > 0 else 0.0
         return Selection(terms, sse_nominal, sse_final, self.sse_floor, trace)
 
     def screen(self, accepted: Terms, pool: list[Candidate], base, base_h, wr, fresh: bool) -> list:
@@ -176,21 +177,38 @@ class Fitter:
 
     # -- nonlinear refits --------------------------------------------------------------------
     def refine(self, accepted: Terms, c: Candidate, theta: float) -> tuple[Candidate, float]:
-        """Refit a new term; timing terms are fit as both native models and the better is kept."""
-        if c.kind in TIMING:
+        """Refit a new term; an actuator term is refit as gain, delay and lag, the best kept."""
+        if c.kind in TIMING or c.kind == "actuator_gain":
+            # an actuator's transfer: gain, transport delay and lag compete as native fits
+            # (a long lag also looks like a lower gain to first order)
             lag = next((x for x in self.cands if x.kind == "actuator_lag" and x.target == c.target), None)
             delay = next((x for x in self.cands if x.kind == "actuator_delay" and x.target == c.target), None)
+            gain = next((x for x in self.cands if x.kind == "actuator_gain" and x.target == c.target), None)
+            timed = {a for t, _ in accepted if t.kind in TIMING for a in t.index}
+            if timed.intersection(c.index):
+                lag = delay = None
+            if (gain is not None and c.kind != "actuator_gain"
+                    and any((t.kind, t.target) == ("actuator_gain", c.target) for t, _ in accepted)):
+                gain = None
             fits = []
+            if gain is not None:
+                g_th = self._gauss_newton(accepted, gain, theta if c.kind == "actuator_gain" else 0.0)
+                fits.append((self.sse(accepted + [(gain, g_th)]), gain, g_th))
+            guess_d = {"actuator_delay": theta, "actuator_lag": theta / self.h}.get(c.kind, 1.0)
+            guess_tau = {"actuator_delay": theta * self.h, "actuator_lag": theta}.get(c.kind, 2 * self.h)
             if delay is not None:
-                d, sd, _ = self.fit_delay(accepted, delay, theta if c.kind == "actuator_delay" else theta / self.h)
+                d, sd, _ = self.fit_delay(accepted, delay, guess_d)
                 fits.append((sd, delay, float(d)))
             if lag is not None:
-                tau, sl = self.fit_lag(accepted, lag, theta if c.kind == "actuator_lag" else theta * self.h)
+                tau, sl = self.fit_lag(accepted, lag, guess_tau)
                 fits.append((sl, lag, tau))
             _, cand, th = min(fits, key=lambda x: x[0])
             return cand, th
-        # damped instrumental Gauss-Newton from the current value: the first step is the linear
-        # estimate; a step is halved until the sum of squares improves
+        return c, self._gauss_newton(accepted, c, theta)
+
+    def _gauss_newton(self, accepted: Terms, c: Candidate, theta: float) -> float:
+        """Damped instrumental Gauss-Newton from the current value: the first step is the linear
+        estimate; a step is halved until the sum of squares improves."""
         th = {(t.kind, t.target): v for t, v in accepted}.get((c.kind, c.target), 0.0)
         best = self.sse(accepted + [(c, th)])
         for _ in range(6):
@@ -213,7 +231,7 @@ class Fitter:
                 step /= 2
             if not moved or abs(step) <= 1e-3 * max(abs(th), 1e-9):
                 break
-        return c, th
+        return th
 
     def fit_delay(self, accepted: Terms, c: Candidate, guess: float) -> tuple[int, float, dict[int, float]]:
         """Integer delay (model steps) by local search on the sum of squares."""

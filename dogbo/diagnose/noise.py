@@ -19,7 +19,6 @@ from dogbo.diagnose.residual import OneStep
 MAD_TO_SIGMA = 1.4826
 SMOOTH = 5  # samples of the moving average giving the floor's true states
 VAR_SMOOTH = 9  # samples over which per-sample floor variances are averaged
-BLOCK = 100  # samples per block for batch-means standard errors (residuals are autocorrelated)
 
 
 def _robust_var(x: np.ndarray) -> np.ndarray:
@@ -191,8 +190,10 @@ def cell_power(r: np.ndarray, phase: np.ndarray, nphase: int) -> np.ndarray:
 def cell_excess(r: np.ndarray, floor: Floor, phase: np.ndarray, nphase: int) -> tuple[np.ndarray, np.ndarray]:
     """Excess power over the floor (``P/P_floor - 1``) and its z-score, per phase (+ all) x DoF.
 
-    The z-score compares the whitened residual power with the floor replicates' whitened power,
-    with standard errors from batch means over blocks of consecutive samples.
+    Powers are of residuals whitened by each sample's floor variance. The z-score is against
+    the spread of the same power over the floor replicates: each is a full realisation of the
+    sensor noise on these states, so their spread is the null sampling variability of the cell
+    (heavy tails, serial correlation and all).
     """
     nv = r.shape[1]
     excess = np.zeros((nphase + 1, nv))
@@ -201,15 +202,12 @@ def cell_excess(r: np.ndarray, floor: Floor, phase: np.ndarray, nphase: int) -> 
     we = floor.e ** 2 / floor.var[None]
     for p in range(nphase + 1):
         sel = np.ones(len(phase), bool) if p == nphase else phase == p
-        n = int(sel.sum())
-        if n < 2:
+        if sel.sum() < 2:
             continue
-        obs = wr[sel]
-        ref = we[:, sel].reshape(-1, nv)
-        excess[p] = obs.mean(0) / np.maximum(ref.mean(0), 1e-300) - 1.0
-        nb = max(1, n // BLOCK)
-        blocks = obs[: nb * (n // nb)].reshape(nb, -1, nv).mean(1)
-        rblocks = ref[: nb * (len(ref) // nb)].reshape(nb, -1, nv).mean(1) if len(ref) >= nb else blocks
-        se = np.sqrt(blocks.var(0, ddof=1) / nb + rblocks.var(0, ddof=1) / nb) if nb > 1 else np.full(nv, np.inf)
-        z[p] = (obs.mean(0) - ref.mean(0)) / np.maximum(se, 1e-300)
+        obs = wr[sel].mean(0)
+        reps = we[:, sel].mean(1)  # R x nv
+        ref = reps.mean(0)
+        excess[p] = obs / np.maximum(ref, 1e-300) - 1.0
+        sd = reps.std(0, ddof=1) if len(reps) > 1 else np.full(nv, np.inf)
+        z[p] = (obs - ref) / np.maximum(sd, 1e-12 * np.maximum(ref, 1e-300))
     return excess, z
