@@ -211,3 +211,46 @@ def test_cli_errors_and_atomic_output(tmp_path, walker_xml, walker, capsys):
     assert main(["diagnose", "--model", str(walker_xml), "--recordings", str(files[0]), "--noise-qpos", "1e-4",
                  "--out", str(out), "--quiet"]) == 2
     assert "give both --noise-qpos and --noise-qvel" in capsys.readouterr().err
+
+
+def test_qvel_noise_estimate(walker_xml, walker):
+    from dogbo.diagnose.noise import estimate_qvel_noise
+
+    nominal, m = walker
+    recs = _recs(walker_xml, nominal, twins.Hidden("clean"), n=2, duration=3.0, sq=1e-4, sv=0.01, seed=5)
+    engine = OneStep(nominal, recs)
+    assert estimate_qvel_noise(engine, 1e-4) == pytest.approx(0.01, rel=0.2)
+    engine.close()
+
+
+def test_benchmark_smoke(tmp_path, walker_xml):
+    """Two short walker twins through the blind benchmark's runner and scorer; resumable."""
+    from dogbo.diagnose import benchmark as B
+
+    subject = B.walker_subject()
+    subject.duration_s = 2.0
+    out = tmp_path / "walker.jsonl"
+    rows = B.run(subject, 2, out, first_seed=1000)
+    assert [r["seed"] for r in rows] == [1000, 1001] and len(B.load(out)) == 2
+    assert B.run(subject, 2, out, first_seed=1000) == rows  # resumed: nothing recomputed
+    s = B.score(rows)
+    assert s["twins"] == 2 and "class_accuracy" in s
+    hidden, named, mat = B.confusion(rows)
+    assert mat.sum() == 2
+
+
+def test_biped_subject_walks(tmp_path):
+    """The biped subject's MJCF and 500 Hz controller: 1 s without a fall, teacher forcing exact."""
+    from dogbo.diagnose import benchmark as B
+
+    subject = B.biped_subject(tmp_path)
+    nominal = mujoco.MjModel.from_xml_path(str(subject.xml))
+    m, k, _ = matched_model(nominal, REC_DT)
+    assert k == 2
+    twin = twins.build_twin(str(subject.xml), nominal, twins.Hidden("clean"), float(m.opt.timestep))
+    rec = twins.record(twin, subject.controller(nominal, 0), *subject.start(nominal, 0), 1.0, REC_DT,
+                       np.random.default_rng(0), sigma_qpos=0.0, sigma_qvel=0.0, stop=subject.stop)
+    assert rec.duration_s == pytest.approx(1.0)
+    engine = OneStep(nominal, [rec])  # two model steps per sample, explicit contact pairs, tendons
+    assert np.abs(engine.residual()).max() < 1e-5
+    engine.close()
