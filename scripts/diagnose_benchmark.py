@@ -26,14 +26,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--out", default="docs/results/diagnosis")
     ap.add_argument("--score", metavar="DIR", help="only score existing results in DIR")
+    ap.add_argument("--clean-only", action="store_true",
+                    help="draw clean twins only (false-alarm rate), into OUT/<subject>_clean.jsonl")
     args = ap.parse_args(argv)
     out = Path(args.score or args.out)
     if not args.score:
         for name in args.subject or ("walker", "biped"):
             subject = B.walker_subject() if name == "walker" else B.biped_subject(out / "models")
             t0 = time.perf_counter()
-            B.run(subject, args.twins, out / f"{name}.jsonl", first_seed=args.first_seed,
-                  progress=lambda msg: print(msg, flush=True))
+            B.run(subject, args.twins, out / f"{name}{'_clean' if args.clean_only else ''}.jsonl",
+                  first_seed=args.first_seed, progress=lambda msg: print(msg, flush=True),
+                  classes=("clean",) if args.clean_only else B.twins.CLASSES)
             print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
     scores = {}
     for path in sorted(out.glob("*.jsonl")):

@@ -12,7 +12,7 @@ import pytest
 
 from dogbo.diagnose import candidates as C
 from dogbo.diagnose import twins
-from dogbo.diagnose.diagnose import theta_of
+from dogbo.diagnose.pipeline import theta_of
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.noise import estimate_noise
 from dogbo.diagnose.recordings import Recording, RecordingError, load_recording, write_recording

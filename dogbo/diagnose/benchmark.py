@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 
 from dogbo.diagnose import twins
-from dogbo.diagnose.diagnose import diagnose_recordings
+from dogbo.diagnose.pipeline import diagnose_recordings
 from dogbo.diagnose.residual import matched_model
 
 REC_DT = 0.002  # 500 Hz recordings
@@ -95,10 +95,11 @@ def biped_subject(workdir: str | os.PathLike) -> Subject:
     return Subject("biped", xml, controller, start, stop)
 
 
-def make_twin(subject: Subject, nominal: mujoco.MjModel, seed: int, scales) -> tuple[twins.Twin, list]:
+def make_twin(subject: Subject, nominal: mujoco.MjModel, seed: int, scales,
+              classes: tuple[str, ...] = twins.CLASSES) -> tuple[twins.Twin, list]:
     """The twin of ``seed`` and its four recordings (three training, one held-out)."""
     m, _, _ = matched_model(nominal, REC_DT)
-    hidden = twins.draw_hidden(m, seed, *scales)
+    hidden = twins.draw_hidden(m, seed, *scales, classes=classes)
     twin = twins.build_twin(str(subject.xml), nominal, hidden, float(m.opt.timestep))
     rng = np.random.default_rng(10_000 + seed)
     recs = []
@@ -120,8 +121,11 @@ def pilot(subject: Subject, nominal: mujoco.MjModel):
 
 
 def run(subject: Subject, n: int, out: str | os.PathLike, first_seed: int = 0, nthread: int = 2,
-        progress: Callable[[str], None] | None = None) -> list[dict]:
-    """Diagnose ``n`` twins of ``subject`` (seeds ``first_seed…``), appending to ``out`` (JSONL)."""
+        progress: Callable[[str], None] | None = None, classes: tuple[str, ...] = twins.CLASSES) -> list[dict]:
+    """Diagnose ``n`` twins of ``subject`` (seeds ``first_seed…``), appending to ``out`` (JSONL).
+
+    ``classes``: the hidden-effect classes drawn from (``("clean",)`` measures false alarms).
+    """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     done = {r["seed"]: r for r in load(out)} if out.exists() else {}
@@ -131,7 +135,7 @@ def run(subject: Subject, n: int, out: str | os.PathLike, first_seed: int = 0, n
         if seed in done:
             continue
         t0 = time.perf_counter()
-        twin, recs = make_twin(subject, nominal, seed, scales)
+        twin, recs = make_twin(subject, nominal, seed, scales, classes)
         sim_s = time.perf_counter() - t0
         hidden = twin.hidden
         oracle = None if hidden.kind == "backlash" else ([] if hidden.kind == "clean" else [hidden.as_dict()])
@@ -165,6 +169,36 @@ def load(path: str | os.PathLike) -> list[dict]:
 
 
 # -- scoring -------------------------------------------------------------------------------------
+def relocate(row: dict) -> dict:
+    """A row's ``unexplained`` and ``verdict`` under the current location bars.
+
+    Rows store the cells that were significant when they ran; the bars only ever rose since, and
+    the z-score bar is unchanged, so today's significant cells are a subset that these stored
+    cells determine. The fit and the named effects do not depend on the bars.
+    """
+    from dogbo.diagnose import pipeline as D
+
+    def keep(cells: list[dict]) -> list[dict]:
+        pooled = {c["dof"] for c in cells if c["phase"] == "all" and c["excess"] > D.LOC_EXCESS_ALL}
+        return [c for c in cells if c["dof"] in pooled
+                and c["excess"] > (D.LOC_EXCESS_ALL if c["phase"] == "all" else D.LOC_EXCESS_PHASE)]
+
+    row = dict(row)
+    row["unexplained"] = keep(row["unexplained"])
+    located = keep(row["located"])
+    named = [e for e in row["effects"] if e["confidence"] >= D.MIN_SHARE]
+    if not named and not located and not row["unexplained"]:
+        row["verdict"] = "no_mismatch"
+    elif named and not row["unexplained"]:
+        row["verdict"] = "named"
+    elif named:
+        row["verdict"] = "named_and_unexplained"
+    else:
+        row["verdict"] = "unexplained"
+        row["unexplained"] = row["unexplained"] or located
+    return row
+
+
 def _top(row: dict) -> dict | None:
     eff = [e for e in row["effects"] if e["confidence"] >= MIN_CONFIDENCE]
     return max(eff, key=lambda e: e["confidence"]) if eff else None
@@ -176,6 +210,7 @@ def _change(kind: str, nominal: float, value: float) -> float:
 
 def score(rows: list[dict]) -> dict:
     """The benchmark's numbers (see docs/diagnosis.md for their definitions)."""
+    rows = [relocate(r) for r in rows]
     by = lambda k: [r for r in rows if r["hidden"]["kind"] == k]  # noqa: E731
     clean = by("clean")
     out: dict = {"twins": len(rows)}

@@ -34,9 +34,10 @@ from dogbo.diagnose.recordings import Recording, load_recordings, split_by_traje
 from dogbo.diagnose.residual import OneStep, dof_names, rollout_error
 
 LOC_Z = 8.0  # a cell is significant above this z-score of its excess power ...
-LOC_EXCESS_ALL = 0.25  # ... and this relative excess over the floor, pooled over phases ...
-LOC_EXCESS_PHASE = 1.5  # ... or this within one contact phase: the floor's split between phases is
-# less exact than its total (clean twins: per-phase excess up to ~1.1, pooled within ±0.02)
+LOC_EXCESS_ALL = 1.0  # ... and this relative excess over the floor, pooled over phases; a
+LOC_EXCESS_PHASE = 3.0  # phase cell needs this, and its DoF's pooled row significant. The floor is
+# exact on smooth dynamics but not at contacts: clean twins (calibration seeds) showed pooled excess
+# up to 0.45 at an ankle and single-phase cells up to 6.5 where that pooled row was not significant
 MIN_SHARE = 0.5  # a term with a lower confidence is not named
 COMPLETE_NRMSE = 1.3  # a fit leaving the one-step NRMSE above this is incomplete (confidences shrink)
 ROLLOUT_HORIZON_S = 0.1
@@ -50,14 +51,21 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def significant(excess: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Which (phase + pooled row) x DoF cells are significant (see the LOC_* bars)."""
+    pooled = (z[-1] > LOC_Z) & (excess[-1] > LOC_EXCESS_ALL)
+    out = (z > LOC_Z) & (excess > LOC_EXCESS_PHASE) & pooled[None, :]
+    out[-1] = pooled
+    return out
+
+
 def _cells(excess: np.ndarray, z: np.ndarray, names: list[str], phases: list[str]) -> list[dict]:
     out = []
-    labels = phases + ["all"]
-    for p, ph in enumerate(labels):
-        bar = LOC_EXCESS_ALL if ph == "all" else LOC_EXCESS_PHASE
+    sig = significant(excess, z)
+    for p, ph in enumerate(phases + ["all"]):
         for d, dof in enumerate(names):
-            out.append({"dof": dof, "phase": ph, "excess": float(excess[p, d]),
-                        "significant": bool(z[p, d] > LOC_Z and excess[p, d] > bar)})
+            out.append({"dof": dof, "phase": ph, "excess": float(excess[p, d]), "z": float(z[p, d]),
+                        "significant": bool(sig[p, d])})
     return out
 
 
