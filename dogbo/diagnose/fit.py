@@ -135,8 +135,15 @@ class Fitter:
             if evidence < ACCEPT_EVIDENCE or it == MAX_TERMS:
                 step["accepted"] = False
                 break
+            sse_before = self.sse(accepted)
             c, theta = self.refine(accepted, c, theta)
-            step.update(refit=f"{c.kind}:{c.target}", refit_theta=theta, accepted=True)
+            sse_after = self.sse(accepted + [(c, theta)])
+            step.update(refit=f"{c.kind}:{c.target}", refit_theta=theta)
+            if not sse_after < sse_before:  # the nonlinear refit found no improvement: not a term
+                step["accepted"] = False
+                step["rejected_by_refit"] = True
+                break
+            step["accepted"] = True
             accepted.append((c, theta))
         evidence = {f"{t.get('refit', t['best'])}": t["evidence"] for t in trace}
         terms, sse_final = self.joint_refit(accepted)
