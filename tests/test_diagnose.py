@@ -254,3 +254,17 @@ def test_biped_subject_walks(tmp_path):
     engine = OneStep(nominal, [rec])  # two model steps per sample, explicit contact pairs, tendons
     assert np.abs(engine.residual()).max() < 1e-5
     engine.close()
+
+
+def test_out_dir_with_other_files_is_refused(tmp_path, walker_xml, walker, capsys):
+    from dogbo.apps.cli import main
+
+    nominal, _ = walker
+    files = _write(_recs(walker_xml, nominal, twins.Hidden("clean"), n=2, duration=1.0), tmp_path / "rec")
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep me")
+    assert main(["diagnose", "--model", str(walker_xml), "--recordings", *map(str, files), "--out", str(out),
+                 "--quiet", "--no-report"]) == 2
+    assert "holds other files than an earlier diagnosis" in capsys.readouterr().err
+    assert (out / "notes.txt").read_text() == "keep me" and not list(tmp_path.glob(".mine.*"))

@@ -287,12 +287,16 @@ def diagnose(model_path: str | os.PathLike, recordings: Sequence[str | os.PathLi
             write_report(tmp, diagnosis, extras)
         _write_atomic(tmp / "diagnosis.json", json.dumps(diagnosis, indent=2, default=float))
         if out_dir.exists():
-            for p in out_dir.iterdir():
-                if p.is_file():
-                    p.unlink()
-            os.rmdir(out_dir) if not any(out_dir.iterdir()) else None
-        if out_dir.exists():
-            raise FileExistsError(f"{out_dir} exists and holds directories; choose an empty or new --out")
+            # only an earlier diagnosis is replaced; any other content is left alone
+            ours = {"diagnosis.json", "corrected_model.xml", "report.md", "residuals.png", "overlay.png"}
+            items = list(out_dir.iterdir())
+            if items and ("diagnosis.json" not in {p.name for p in items}
+                          or any(p.name not in ours or not p.is_file() for p in items)):
+                raise FileExistsError(f"{out_dir} exists and holds other files than an earlier diagnosis; "
+                                      "choose an empty or new --out")
+            for p in items:
+                p.unlink()
+            out_dir.rmdir()
         os.replace(tmp, out_dir)
     except BaseException:
         import shutil
