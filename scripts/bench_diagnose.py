@@ -33,9 +33,9 @@ def main(argv: list[str] | None = None) -> int:
             subject.duration_s = args.seconds
             nominal = mujoco.MjModel.from_xml_path(str(subject.xml))
             m, _, _ = matched_model(nominal, B.REC_DT)
-            joint = next(m.joint(j).name for j in twins._joints(m))
+            joint = next(m.joint(j).name for j in twins.hinge_joints(m))
             hidden = twins.Hidden("frictionloss", joint, float(m.dof_frictionloss[m.joint(joint).dofadr[0]]),
-                                  float(m.dof_frictionloss[m.joint(joint).dofadr[0]]) + 0.01 * twins._joint_torque_scale(m, m.joint(joint).id))
+                                  float(m.dof_frictionloss[m.joint(joint).dofadr[0]]) + 0.01 * twins.joint_torque_scale(m, m.joint(joint).id))
             twin = twins.build_twin(str(subject.xml), nominal, hidden, float(m.opt.timestep))
             rng = np.random.default_rng(0)
             files = []

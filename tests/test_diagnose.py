@@ -74,8 +74,9 @@ def test_unreadable_and_wrong_size_recordings(tmp_path, walker):
     bad.write_bytes(b"not parquet")
     with pytest.raises(RecordingError, match="junk.parquet: unreadable parquet"):
         load_recording(bad, nominal)
+    (tmp_path / "x.txt").write_text("a")
     with pytest.raises(RecordingError, match="unknown recording format"):
-        load_recording(tmp_path / "x.txt", nominal) if (tmp_path / "x.txt").write_text("a") else None
+        load_recording(tmp_path / "x.txt", nominal)
     other = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><joint/><geom size='.1'/></body></worldbody></mujoco>")
     path = tmp_path / "small.csv"
     _frame(other).to_csv(path, index=False)
@@ -268,3 +269,17 @@ def test_out_dir_with_other_files_is_refused(tmp_path, walker_xml, walker, capsy
                  "--quiet", "--no-report"]) == 2
     assert "holds other files than an earlier diagnosis" in capsys.readouterr().err
     assert (out / "notes.txt").read_text() == "keep me" and not list(tmp_path.glob(".mine.*"))
+
+
+def test_too_short_recordings_are_refused(tmp_path, walker_xml, walker, capsys):
+    from dogbo.apps.cli import main
+
+    nominal, _ = walker
+    long = _recs(walker_xml, nominal, twins.Hidden("clean"), n=1, duration=1.0)
+    short = _recs(walker_xml, nominal, twins.Hidden("clean"), n=1, duration=0.2)  # 100 samples: loads fine
+    files = _write(long, tmp_path / "a") + _write(short, tmp_path / "b")
+    out = tmp_path / "out"
+    assert main(["diagnose", "--model", str(walker_xml), "--recordings", str(files[1]), "--heldout", str(files[0]),
+                 "--out", str(out), "--quiet"]) == 2
+    assert "r0.csv: 0.2 s long; a training recording needs at least 0.3 s" in capsys.readouterr().err
+    assert not out.exists()

@@ -9,6 +9,7 @@ Results are appended one JSON line per twin, so a killed run resumes where it st
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import importlib.util
 import json
@@ -75,7 +76,7 @@ def biped_subject(workdir: str | os.PathLike) -> Subject:
         x = space.nominal_free() * rng.uniform(0.9, 1.1, space.dim)
         lo, hi = space.bounds
         x = np.clip(x, lo, hi)
-        ctl_model = twins.copy_model(robot.model)
+        ctl_model = copy.copy(robot.model)
         ctl_model.opt.timestep = REC_DT  # the controller runs at the recording rate
         ctl = registry.make("5d", dataclasses.replace(robot, model=ctl_model), x[None])
 
@@ -204,10 +205,6 @@ def _top(row: dict) -> dict | None:
     return max(eff, key=lambda e: e["confidence"]) if eff else None
 
 
-def _change(kind: str, nominal: float, value: float) -> float:
-    return value - nominal
-
-
 def score(rows: list[dict]) -> dict:
     """The benchmark's numbers (see docs/diagnosis.md for their definitions)."""
     rows = [relocate(r) for r in rows]
@@ -232,8 +229,8 @@ def score(rows: list[dict]) -> dict:
                 e, hd = _top(r), r["hidden"]
                 if e["target"] != hd["target"]:
                     continue
-                true = _change(k, hd["nominal"], hd["value"])
-                fit = _change(k, e["nominal"], e["value"])
+                true = hd["value"] - hd["nominal"]
+                fit = e["value"] - e["nominal"]
                 errors.append({"kind": k, "error": abs(fit - true) / abs(true) if true else math.nan,
                                "in_interval": bool(e["interval"][0] <= hd["value"] <= e["interval"][1])})
     out["class_accuracy"] = acc

@@ -67,8 +67,7 @@ class Candidate:
 
     @property
     def unit(self) -> str:
-        u = UNITS[self.kind]
-        return u
+        return UNITS[self.kind]
 
     @property
     def group(self) -> bool:
@@ -97,17 +96,23 @@ def _root_joint(model: mujoco.MjModel, j: int) -> bool:
     return model.body_parentid[model.jnt_bodyid[j]] == 0 or model.jnt_type[j] == int(mujoco.mjtJoint.mjJNT_FREE)
 
 
-def _dof_scales(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float):
-    """Per-DoF inertia (kg m²), rms speed and rms acceleration of the recordings."""
+def dof_inertia(model: mujoco.MjModel, qpos: np.ndarray, nrows: int) -> np.ndarray:
+    """Mean diagonal of the mass matrix (kg m² or kg per DoF) over ``nrows`` states spread over ``qpos``."""
     d = mujoco.MjData(model)
-    inertia = np.zeros(model.nv)
-    rows = np.linspace(0, len(qpos) - 1, min(20, len(qpos))).astype(int)
     full = np.zeros((model.nv, model.nv))
+    inertia = np.zeros(model.nv)
+    rows = np.linspace(0, len(qpos) - 1, min(nrows, len(qpos))).astype(int)
     for r in rows:
         d.qpos[:] = qpos[r]
         mujoco.mj_forward(model, d)
         mujoco.mj_fullM(model, d, full)
         inertia += np.diag(full) / len(rows)
+    return inertia
+
+
+def _dof_scales(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float):
+    """Per-DoF inertia (kg m²), rms speed and rms acceleration of the recordings."""
+    inertia = dof_inertia(model, qpos, 20)
     vrms = np.sqrt(np.mean(qvel ** 2, axis=0)) + 1e-6
     arms = np.sqrt(np.mean((np.diff(qvel, axis=0) / dt) ** 2, axis=0)) + 1e-6
     return inertia, vrms, arms
@@ -197,7 +202,7 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
         cands.append(Candidate("actuator_delay", "all", idx, dofs, 0.0, 1.0))
         cands.append(Candidate("actuator_lag", "all", idx, dofs, 0.0, float(model.opt.timestep)))
     for b in range(1, model.nbody):
-        if model.body_mass[b] > 0 and model.body_dofnum[b] + model.body_parentid[b] > 0:
+        if model.body_mass[b] > 0 and model.body_weldid[b] != 0:  # bodies welded to the world do not move
             cands.append(Candidate("mass", model.body(b).name or f"body{b}", (b,), (), float(model.body_mass[b]), 0.02))
     for g in ground_geoms(model):
         gname = model.geom(g).name or f"geom:{g}"

@@ -12,6 +12,7 @@ import dataclasses
 
 import mujoco
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 
 from dogbo.diagnose.recordings import Recording
 from dogbo.diagnose.residual import OneStep
@@ -148,13 +149,11 @@ def calibrate_floor(engine: OneStep, phase: np.ndarray, nphase: int, sigma_qpos:
 
 
 def _smooth_rows(x: np.ndarray, rec_id: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving average of ``window`` samples along each recording (edges held)."""
     out = np.empty_like(x)
-    kernel = np.ones(window) / window
     for i in np.unique(rec_id):
         sel = rec_id == i
-        block = x[sel]
-        pad = np.pad(block, ((window // 2, window // 2), (0, 0)), mode="edge")
-        out[sel] = np.stack([np.convolve(pad[:, j], kernel, mode="valid") for j in range(x.shape[1])], 1)[: len(block)]
+        out[sel] = uniform_filter1d(x[sel], window, axis=0, mode="nearest")
     return out
 
 
@@ -166,14 +165,7 @@ def smoothed_states(engine: OneStep, window: int) -> tuple[np.ndarray, np.ndarra
     """
     if window <= 1:
         return engine.qpos.copy(), engine.qvel.copy()
-    qs, vs = [], []
-    kernel = np.ones(window) / window
-    for rec in engine.recordings:
-        for arr, out in ((rec.qpos[:-1], qs), (rec.qvel[:-1], vs)):
-            pad = np.pad(arr, ((window // 2, window // 2), (0, 0)), mode="edge")
-            sm = np.stack([np.convolve(pad[:, i], kernel, mode="valid") for i in range(arr.shape[1])], 1)
-            out.append(sm[: len(arr)])
-    return np.concatenate(qs), np.concatenate(vs)
+    return _smooth_rows(engine.qpos, engine.rec_id, window), _smooth_rows(engine.qvel, engine.rec_id, window)
 
 
 def cell_power(r: np.ndarray, phase: np.ndarray, nphase: int) -> np.ndarray:

@@ -70,6 +70,22 @@ def _cells(excess: np.ndarray, z: np.ndarray, names: list[str], phases: list[str
     return out
 
 
+def check_lengths(train: list[Recording], heldout: list[Recording]) -> None:
+    """Training recordings must outlast the unfitted start; held-out ones the rollout horizon."""
+    from dogbo.diagnose.fit import WARMUP_S
+    from dogbo.diagnose.recordings import MIN_SAMPLES, RecordingError
+
+    for rec in train:
+        need = WARMUP_S + MIN_SAMPLES * rec.dt
+        if rec.duration_s < need:
+            raise RecordingError(f"{rec.name}: {rec.duration_s:.3g} s long; a training recording needs at least "
+                                 f"{need:.3g} s (its first {WARMUP_S:g} s only seed the actuator history)")
+    for rec in heldout:
+        if rec.duration_s < 2 * ROLLOUT_HORIZON_S:
+            raise RecordingError(f"{rec.name}: {rec.duration_s:.3g} s long; a held-out recording needs at least "
+                                 f"{2 * ROLLOUT_HORIZON_S:g} s (open-loop windows of {ROLLOUT_HORIZON_S:g} s)")
+
+
 def confidence(dofs: tuple[int, ...], ex_before: np.ndarray, ex_after: np.ndarray, nv: int) -> tuple[float, dict]:
     """Share of the excess power at a term's DoFs that the fit removes, in [0, 1].
 
@@ -121,6 +137,7 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     """
     t0 = time.perf_counter()
     say = progress or (lambda _msg: None)
+    check_lengths(train, heldout)
     nominal = mujoco.MjModel.from_xml_path(str(model_path))
     engine = OneStep(nominal, train, nthread=nthread)
     m = engine.model
@@ -223,14 +240,6 @@ def contact_phases_like(engine: OneStep, phases: list[str]) -> tuple[np.ndarray,
     lookup = {n: (phases.index(n) if n in phases else (phases.index("other") if "other" in phases else 0))
               for n in names}
     return np.array([lookup[names[c]] for c in codes], np.int64), phases
-
-
-def _matched(model: mujoco.MjModel, like: mujoco.MjModel) -> mujoco.MjModel:
-    import copy
-
-    m = copy.copy(model)
-    m.opt.timestep = like.opt.timestep
-    return m
 
 
 def write_corrected(model_path: str | os.PathLike, effects: list[dict], timestep: float, out: Path) -> Path:

@@ -19,7 +19,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from dogbo.diagnose.candidates import _root_joint, ground_geoms, ground_values
+from dogbo.diagnose.candidates import _root_joint, dof_inertia, ground_geoms, ground_values
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.recordings import Recording
 
@@ -49,12 +49,13 @@ def _loguniform(rng: np.random.Generator, lo: float, hi: float) -> float:
     return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
 
 
-def _joints(model: mujoco.MjModel) -> list[int]:
+def hinge_joints(model: mujoco.MjModel) -> list[int]:
+    """Non-root hinge joints: the targets of joint effects and backlash."""
     return [j for j in range(model.njnt) if not _root_joint(model, j)
             and model.jnt_type[j] == int(mujoco.mjtJoint.mjJNT_HINGE)]
 
 
-def _joint_torque_scale(model: mujoco.MjModel, j: int) -> float:
+def joint_torque_scale(model: mujoco.MjModel, j: int) -> float:
     """Peak actuator torque on joint ``j`` (or the model's largest actuator if it is not actuated)."""
     peak = np.abs(model.actuator_gear[:, 0]) * np.abs(model.actuator_ctrlrange).max(1)
     peak = np.where(model.actuator_forcelimited.astype(bool),
@@ -73,12 +74,12 @@ def draw_hidden(model: mujoco.MjModel, seed: int, vrms: np.ndarray, inertia: np.
     if kind == "clean":
         return Hidden("clean")
     if kind in ("frictionloss", "damping", "armature", "backlash"):
-        j = int(rng.choice(_joints(model)))
+        j = int(rng.choice(hinge_joints(model)))
         name, dof = model.joint(j).name, int(model.jnt_dofadr[j])
         if kind == "backlash":
             gap = _loguniform(rng, 0.01, 0.05)
             return Hidden("backlash", name, 0.0, gap, gap / 0.05)
-        scale = _joint_torque_scale(model, j)
+        scale = joint_torque_scale(model, j)
         size = _loguniform(rng, 0.005, 0.05)
         if kind == "frictionloss":
             return Hidden(kind, name, float(model.dof_frictionloss[dof]), float(model.dof_frictionloss[dof] + size * scale), size)
@@ -234,17 +235,4 @@ def pd_gait(model: mujoco.MjModel, seed: int) -> Controller:
 
 def pilot_scales(model: mujoco.MjModel, rec: Recording) -> tuple[np.ndarray, np.ndarray]:
     """Per-DoF rms speed and mean inertia (mass-matrix diagonal) along a clean recording."""
-    d = mujoco.MjData(model)
-    full = np.zeros((model.nv, model.nv))
-    inertia = np.zeros(model.nv)
-    rows = np.linspace(0, len(rec) - 1, 10).astype(int)
-    for r in rows:
-        d.qpos[:] = rec.qpos[r]
-        mujoco.mj_forward(model, d)
-        mujoco.mj_fullM(model, d, full)
-        inertia += np.diag(full) / len(rows)
-    return np.sqrt(np.mean(rec.qvel ** 2, 0)) + 1e-3, inertia
-
-
-def copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
-    return copy.copy(model)
+    return np.sqrt(np.mean(rec.qvel ** 2, 0)) + 1e-3, dof_inertia(model, rec.qpos, 10)
