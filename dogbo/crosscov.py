@@ -15,13 +15,15 @@ __all__ = ["SharedRBF"]
 
 
 class SharedRBF:
-    """Cross-covariances ``k(x, train)`` of an (optionally scaled) ARD RBF kernel, for candidate
-    rows shared by every run: ``c x d -> R x c x n``.
+    """Cross-covariances ``k(train, x)`` of an (optionally scaled) ARD RBF kernel, for candidate
+    rows shared by every run: ``c x d -> R x n x c`` (:meth:`__call__`).
 
-    With ``w_r = ℓ_r⁻²``, ``log k_r(x, z) = log s_r − ½ (x²·w_r − 2 x·(z w_r) + z²·w_r)``. For all
-    runs at once that is one matrix product of ``[x, x²]`` (``c x 2d``) with a ``2d x Rn`` matrix
-    built once from the training inputs, plus a row of constants, so a block costs one GEMM, a
-    clamp and an exp; the generic kernel call instead rescales a copy of the candidates per run.
+    With ``w_r = ℓ_r⁻²``, ``log k_r(z, x) = log s_r − ½ z²·w_r + (z w_r)·x − ½ x²·w_r``. For all runs
+    at once the middle term is one matrix product of the ``Rn x d`` matrix ``z w`` (built once
+    from the training inputs) with the block, and the last an ``R x d`` by ``d x c`` product; add,
+    clamp, exp. The generic kernel call instead rescales a copy of the candidates per run. The
+    result comes out run-major (``R x n x c``, contiguous), the layout in which per-run products
+    such as ``L⁻¹ k`` are plain batched GEMMs.
     """
 
     def __init__(self, lengthscale: torch.Tensor, outputscale: torch.Tensor | None, train: torch.Tensor):
@@ -29,13 +31,13 @@ class SharedRBF:
         train = train.detach()  # prediction only: no graph through the hyperparameters
         w = lengthscale.detach().reshape(-1, d).reciprocal().square().expand(R, d)  # R x d
         self.R, self.n = R, n
-        zw = (train * w.unsqueeze(-2)).reshape(R * n, d)  # Rn x d
-        w_rep = w.repeat_interleave(n, dim=0)  # Rn x d
-        self.weights = torch.cat([zw, -0.5 * w_rep], dim=-1).T.contiguous()  # 2d x Rn
+        self.zw = (train * w.unsqueeze(-2)).reshape(R * n, d).contiguous()  # Rn x d
+        self.half_w = (-0.5 * w).contiguous()  # R x d
         scale = (torch.ones(R, dtype=train.dtype) if outputscale is None
                  else outputscale.detach().reshape(-1).expand(R))
-        self.log_scale = scale.log().repeat_interleave(n)  # Rn: the largest value of log k
-        self.bias = self.log_scale - 0.5 * (train.square() * w.unsqueeze(-2)).sum(-1).reshape(R * n)
+        self.log_scale = scale.log().reshape(R, 1, 1)  # the largest value of log k
+        self.bias = (scale.log().unsqueeze(-1)
+                     - 0.5 * (train.square() * w.unsqueeze(-2)).sum(-1)).reshape(R * n, 1)
         self.scale = scale
 
     @classmethod
@@ -49,10 +51,12 @@ class SharedRBF:
         return cls(kernel.lengthscale, outputscale, train)
 
     def __call__(self, xc: torch.Tensor) -> torch.Tensor:
+        """``k(train_r, x)`` for the rows ``x`` of ``xc`` (``c x d``): ``R x n x c``."""
         c = xc.shape[0]
-        log_k = torch.addmm(self.bias, torch.cat([xc, xc.square()], dim=-1), self.weights)  # c x Rn
+        log_k = torch.addmm(self.bias, self.zw, xc.T).view(self.R, self.n, c)  # R x n x c
+        log_k.add_((self.half_w @ xc.square().T).unsqueeze(1))  # − ½ x²·w_r, shared by run r's n rows
         torch.minimum(log_k, self.log_scale, out=log_k)  # rounding may not push k above s
-        return log_k.exp_().reshape(c, self.R, self.n).transpose(0, 1)  # R x c x n (a view)
+        return log_k.exp_()
 
     def diag(self) -> torch.Tensor:
         return self.scale.reshape(self.R, 1)

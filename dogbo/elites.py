@@ -61,11 +61,11 @@ SHIPPED_PREFIX = "elites_"  # assets/maps/elites_<controller>_<level>.parquet
 _OWN_CODE = ("behaviour.py", "elites.py")  # with maps.CODE_GLOBS: the code that determines a map
 
 
-def code_version() -> str:
-    """sha256 of the simulator and gait sources (as :func:`maps.code_version`) plus this module and
-    the descriptor's."""
+def code_version(controller: str | None = None) -> str:
+    """sha256 of the simulator and gait sources (as :func:`maps.code_version` of ``controller``)
+    plus this module and the descriptor's."""
     root = Path(__file__).resolve().parent
-    h = hashlib.sha256(maps.code_version(root).encode())
+    h = hashlib.sha256(maps.code_version(root, controller).encode())
     for name in _OWN_CODE:
         h.update(name.encode() + b"\0" + (root / name).read_bytes().replace(b"\r\n", b"\n"))
     return h.hexdigest()
@@ -153,7 +153,7 @@ class EliteSpec:
             "descriptor": behaviour.NAMES,
             "model_sha256": maps.model_hash(self.level),
             "param_space": maps._space_dict(self.space),
-            "code_version": code_version(),
+            "code_version": code_version(self.controller),
             "mujoco": mujoco.__version__,
             "ribs": _ribs_version(),
         }

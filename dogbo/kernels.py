@@ -35,15 +35,13 @@ from typing import Any, Callable, List, Optional, Tuple
 
 import gpytorch
 import torch
-from botorch.exceptions.errors import ModelFittingError
 from botorch.exceptions.warnings import InputDataWarning
-from botorch.fit import fit_gpytorch_mll
 from botorch.models import SingleTaskGP
 from botorch.models.transforms.outcome import Standardize
 from gpytorch.kernels import Kernel, RBFKernel
-from gpytorch.mlls import ExactMarginalLogLikelihood
 from torch import Tensor
 
+from dogbo import gpfit
 from dogbo.crosscov import SharedRBF
 from dogbo.features import FeatureMap, FeatureTable
 
@@ -538,7 +536,7 @@ class _MismatchState(_SharedState):
         with torch.no_grad():
             for start in range(0, N, chunk):
                 xc = grid[start:start + chunk].to(torch.float64)
-                out[:, start:start + xc.shape[0]] = mu + (fast(xc) @ alpha).squeeze(-1)
+                out[:, start:start + xc.shape[0]] = mu + (alpha.transpose(-1, -2) @ fast(xc)).squeeze(-2)
         mean = out.reshape(B, m, N).transpose(-1, -2) if m > 1 else out.reshape(B, N, 1)
         return pr["ymean"].reshape(B, 1, m) + pr["ystd"].reshape(B, 1, m) * mean
 
@@ -554,11 +552,8 @@ class _MismatchState(_SharedState):
                 train_Yvar=yvar,
                 outcome_transform=Standardize(m=self.m, batch_shape=self.batch_shape),
             )
-        mll = ExactMarginalLogLikelihood(model.likelihood, model)
-        try:
-            fit_gpytorch_mll(mll)
-        except ModelFittingError as err:  # keep the initial hyperparameters
-            warnings.warn(f"mismatch GP fit failed, using initial hyperparameters: {err}", RuntimeWarning)
+        if not gpfit.fit(model):  # keep the initial hyperparameters
+            warnings.warn("mismatch GP fit failed, using initial hyperparameters", RuntimeWarning)
         model.eval()
         for p in model.parameters():
             p.requires_grad_(False)

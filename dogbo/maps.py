@@ -54,9 +54,11 @@ META_FILE = "meta.json"
 SHIPPED_MAPS_DIR = "maps"  # under the package's assets
 _PARQUET_META_KEY = b"dogbo.map"
 
-# Source files whose text determines the numbers of a map, relative to the dogbo package.
+# Source files whose text determines the numbers of a map, relative to the dogbo package; a
+# controller adds its own files (``registry.sources``). The registry is name-to-module dispatch
+# only: a controller's numbers are in its module, which is hashed.
 CODE_GLOBS = ("sim/*.py", "sim/controllers/*.py", "gait.py")
-CODE_EXCLUDE = ("sim/viz.py",)  # pictures only: they do not change a map's numbers
+CODE_EXCLUDE = ("sim/viz.py", "sim/controllers/registry.py")  # pictures; dispatch
 
 
 # --- fingerprint pieces ---------------------------------------------------------------------------
@@ -65,24 +67,26 @@ def _sha256(data: str | bytes) -> str:
     return hashlib.sha256(data.encode() if isinstance(data, str) else data).hexdigest()
 
 
-def code_files(package_dir: str | Path | None = None) -> list[Path]:
-    """The source files hashed into :func:`code_version`, sorted."""
+def code_files(package_dir: str | Path | None = None, controller: str | None = None) -> list[Path]:
+    """The source files hashed into :func:`code_version` (of ``controller``'s maps), sorted."""
     root = Path(package_dir) if package_dir is not None else Path(__file__).resolve().parent
-    files = sorted({p for g in CODE_GLOBS for p in root.glob(g)
+    globs = CODE_GLOBS + (registry.sources(controller) if controller is not None else ())
+    files = sorted({p for g in globs for p in root.glob(g)
                     if p.is_file() and p.relative_to(root).as_posix() not in CODE_EXCLUDE})
     if not files:
-        raise FileNotFoundError(f"no simulator sources ({', '.join(CODE_GLOBS)}) under {root}")
+        raise FileNotFoundError(f"no simulator sources ({', '.join(globs)}) under {root}")
     return files
 
 
-def code_version(package_dir: str | Path | None = None) -> str:
-    """sha256 of the simulator and gait sources (:data:`CODE_GLOBS`): relative paths and text.
+def code_version(package_dir: str | Path | None = None, controller: str | None = None) -> str:
+    """sha256 of the simulator and gait sources (:data:`CODE_GLOBS`, plus ``controller``'s own
+    files): relative paths and text.
 
     Line endings are normalised, so a checkout with CRLF endings and an installed wheel agree.
     """
     root = Path(package_dir) if package_dir is not None else Path(__file__).resolve().parent
     h = hashlib.sha256()
-    for path in code_files(root):
+    for path in code_files(root, controller):
         text = path.read_bytes().replace(b"\r\n", b"\n")
         h.update(path.relative_to(root).as_posix().encode() + b"\0")
         h.update(_sha256(text).encode() + b"\n")
@@ -174,7 +178,7 @@ class MapSpec:
             "spec": self.to_dict(),
             "model_sha256": model_hash(self.level),
             "param_space": _space_dict(self.space),
-            "code_version": code_version(),
+            "code_version": code_version(controller=self.controller),
             "mujoco": mujoco.__version__,
         }
 

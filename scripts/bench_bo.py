@@ -19,11 +19,24 @@ import warnings
 
 import torch
 from botorch.exceptions.warnings import InputDataWarning
+from botorch.optim.closures import get_loss_closure
+from gpytorch.mlls import ExactMarginalLogLikelihood
 
+from dogbo import gpfit
 from dogbo.bo import acquisition
 from dogbo.bo import methods as registry
 from dogbo.bo.methods import base
 from dogbo.bo.methods.base import SettingData, TrialResult, cost_to_y
+
+
+def mll_per_member(model) -> torch.Tensor:
+    """The exact marginal log likelihood (with priors) per run, divided by n, at the fitted values."""
+    mll = ExactMarginalLogLikelihood(model.likelihood, model)
+    model.train()
+    with torch.no_grad():
+        value = -get_loss_closure(mll)()
+    model.eval()
+    return value
 
 
 def main() -> None:
@@ -80,6 +93,18 @@ def main() -> None:
                 base.fit(model)
                 model.eval()
                 fits[start] = time.perf_counter() - t0
+            gp_line = ""
+            if gpfit.ExactRBFLoss.of(model) is not None:
+                # the same cold fit through GPyTorch's own loss, side by side
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", InputDataWarning)
+                    ref = method.model(X, Y)
+                t0 = time.perf_counter()
+                gpfit.fit(ref, lean=False)
+                t_ref = time.perf_counter() - t0
+                gap = (mll_per_member(model) - mll_per_member(ref)).abs().max().item()
+                gp_line = (f"\n  {'':12s}   GPyTorch's loss: fit cold {t_ref:5.2f} s ({t_ref / fits['cold']:3.1f}x), "
+                           f"largest difference of the fitted MLL (per point): {gap:.1e}")
             t1 = time.perf_counter()
             best = Y.squeeze(-1).max(-1).values
             with base.torch_threads(args.acq_threads):
@@ -88,6 +113,7 @@ def main() -> None:
             line = (f"  {name:12s} run {rep + 1}: observe {t_obs:5.2f} s, fit cold {fits['cold']:5.2f} s / "
                     f"warm {fits['warm']:5.2f} s, acquisition {t_acq:5.2f} s; iteration cold "
                     f"{t_obs + fits['cold'] + t_acq:5.2f} s / warm {t_obs + fits['warm'] + t_acq:5.2f} s")
+            line += gp_line
             if acquisition.SharedRBF.of(model.covar_module, X) is not None:
                 # the same acquisition through the kernel's own call, side by side
                 t2 = time.perf_counter()

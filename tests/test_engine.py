@@ -130,7 +130,7 @@ def test_shared_rbf_fast_path_equals_the_kernel(scaled):
     cand = torch.rand(300, 6, generator=g, dtype=torch.float64)
     fast = acquisition.SharedRBF.of(model.covar_module, X)
     assert fast is not None
-    torch.testing.assert_close(fast(cand), kernel(cand.unsqueeze(0), X).to_dense(), rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(fast(cand), kernel(X, cand.unsqueeze(0)).to_dense(), rtol=1e-10, atol=1e-12)  # R x n x c
     mean, var = acquisition.marginal_posterior(model, cand.unsqueeze(0), chunk=64)
     post = model.posterior(cand.unsqueeze(-2).unsqueeze(-3).expand(300, 5, 1, 6))
     torch.testing.assert_close(mean, post.mean.squeeze(-1).squeeze(-1).T, rtol=1e-8, atol=1e-8)

@@ -60,7 +60,7 @@ def test_key_changes_with_every_spec_field():
 def test_key_changes_with_code_model_params_and_mujoco(monkeypatch):
     base = TINY.key()
     with monkeypatch.context() as m:
-        m.setattr(maps, "code_version", lambda package_dir=None: "0" * 64)
+        m.setattr(maps, "code_version", lambda package_dir=None, controller=None: "0" * 64)
         assert TINY.key() != base
     with monkeypatch.context() as m:
         m.setattr(maps, "model_hash", lambda level: "0" * 64)
@@ -85,6 +85,7 @@ def test_code_version_hashes_the_simulator_sources(tmp_path):
         dst.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(p, dst)
     (tmp_path / "maps.py").write_text("# not simulator code\n")
+    assert "sim/controllers/registry.py" not in rel  # dispatch only: adding a controller keeps others' keys
     assert maps.code_version(tmp_path) == maps.code_version()
     target = tmp_path / "sim" / "controllers" / "reactive.py"
     text = target.read_bytes()
@@ -136,7 +137,7 @@ def test_build_writes_the_map_and_its_meta(ref):
     assert "status" in df.columns and len(df) == 24
     meta = json.loads((d / "meta.json").read_text())
     assert meta["spec"] == TINY.to_dict() and meta["key"] == TINY.key()
-    assert meta["code_version"] == maps.code_version()
+    assert meta["code_version"] == maps.code_version(controller="5d")
     assert meta["sim_steps"] > 0 and meta["wall_s"] > 0 and meta["created"]
     assert meta["walking_fraction"] == pytest.approx(ref.walked.mean())
     assert 0 < meta["walking_fraction"] < 1  # this grid has walkers and fallers
@@ -268,7 +269,7 @@ def test_shipped_map_found_checked_and_stale(ref, tmp_path, monkeypatch):
         maps.shipped_map("5d", "no_boom")
     with pytest.raises(ValueError, match="24 points, not 20000"):
         maps.shipped_map("5d", "hardware", grid_size=20000)
-    monkeypatch.setattr(maps, "code_version", lambda package_dir=None: "f" * 64)
+    monkeypatch.setattr(maps, "code_version", lambda package_dir=None, controller=None: "f" * 64)
     with pytest.raises(ValueError, match=r"stale: the simulator code .* Rebuild it with `dogbo-map "
                                          r"controller=5d simulator=hardware grid_size=24 episode_s=1"):
         maps.shipped_map("5d", "hardware")

@@ -46,8 +46,12 @@ def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAUL
     resid = (train_y - mean_module(train_x)).unsqueeze(-1)
     alpha = torch.cholesky_solve(resid, L)  # R x n x 1
     eye = torch.eye(L.shape[-1], dtype=L.dtype).expand_as(L)
-    Linv_t = torch.linalg.solve_triangular(L, eye, upper=False).transpose(-1, -2).contiguous()  # R x n x n
+    Linv = torch.linalg.solve_triangular(L, eye, upper=False)  # R x n x n
     fast = SharedRBF.of(kernel, train_x) if fast_rbf and X.shape[0] == 1 else None
+    # [αᵀ; L⁻¹] (R x (n+1) x n) against a run-major block k (R x n x c): the mean's k·α and the
+    # variance's L⁻¹k in one batched product
+    A = torch.cat([alpha.transpose(-1, -2), Linv], dim=-2).contiguous()
+    Linv_t = Linv.transpose(-1, -2).contiguous()
     R, N = train_y.shape[0], X.shape[-2]
     mean = torch.empty(R, N, dtype=train_y.dtype)
     variance = torch.empty(R, N, dtype=train_y.dtype)
@@ -55,11 +59,12 @@ def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAUL
         xc = X[..., start:start + chunk, :]
         stop = start + xc.shape[-2]
         if fast is not None:
-            kxs = fast(xc[0])  # R x c x n
-            kdiag = fast.diag()
-        else:
-            kxs = kernel(xc, train_x).to_dense()  # R x c x n
-            kdiag = kernel(xc, xc, diag=True)
+            out = torch.bmm(A, fast(xc[0]))  # R x (n+1) x c
+            mean[:, start:stop] = mean_module(xc) + out[:, 0]
+            variance[:, start:stop] = (fast.diag() - out[:, 1:].square_().sum(1)).clamp_min_(MIN_STD ** 2)
+            continue
+        kxs = kernel(xc, train_x).to_dense()  # R x c x n
+        kdiag = kernel(xc, xc, diag=True)
         mean[:, start:stop] = mean_module(xc) + (kxs @ alpha).squeeze(-1)
         v = kxs @ Linv_t  # R x c x n, rows of (L⁻¹ k)ᵀ
         variance[:, start:stop] = (kdiag - v.square_().sum(-1)).clamp_min_(MIN_STD ** 2)

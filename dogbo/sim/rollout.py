@@ -1,6 +1,7 @@
 """Batched closed-loop episodes: many (controller parameters, robot) pairs on one thread pool.
 
-Every episode starts from the same state s0 (the paper's assumption): mid-stance on the right leg,
+Every episode starts from the same state s0 (the paper's assumption), unless the controller brings
+its own start state (``start_state()``, e.g. a handover state): mid-stance on the right leg,
 hip at 0.90 m, moving forward at 1 m/s, springs preloaded with the stance torques. Each tick the
 numpy controller computes all alive simulations' commands at once; ``mujoco.batch.Batch`` steps
 them on ``nthread`` threads. Fallen or diverged episodes leave the batch and cost nothing more.
@@ -233,7 +234,8 @@ def simulate(
     nrec = nstep // record_every + 1
     batch = Batch(m, nsim, nthread=nthread)
     perturb.apply_factors(batch, robot, factors)
-    q0, v0 = initial_state(robot)
+    start = getattr(ctrl_obj, "start_state", None)  # a controller may bring its own start state
+    q0, v0 = start() if start is not None else initial_state(robot)
     qpos, qvel, ctrl = batch.bind("qpos"), batch.bind("qvel"), batch.bind("ctrl")
     qfrc = batch.bind("qfrc_applied")
     qpos[:] = q0

@@ -20,12 +20,10 @@ import warnings
 from typing import ClassVar
 
 import torch
-from botorch.exceptions.errors import ModelFittingError
-from botorch.exceptions.warnings import InputDataWarning, OptimizationWarning
-from botorch.fit import fit_gpytorch_mll
+from botorch.exceptions.warnings import InputDataWarning
 from botorch.models import SingleTaskGP
-from gpytorch.mlls import ExactMarginalLogLikelihood
 
+from dogbo import gpfit
 from dogbo.bo import acquisition
 
 log = logging.getLogger("dogbo.bo")
@@ -107,16 +105,7 @@ def torch_threads(n: int | None):
 
 def fit(model) -> bool:
     """Fit a GP's hyperparameters by marginal likelihood; False (values kept) if BoTorch gives up."""
-    mll = ExactMarginalLogLikelihood(model.likelihood, model)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", OptimizationWarning)
-        warnings.simplefilter("ignore", InputDataWarning)
-        try:
-            fit_gpytorch_mll(mll)
-            return True
-        except ModelFittingError as err:  # failed even after BoTorch's retries: keep the previous values
-            log.warning("GP fit failed, keeping the previous hyperparameters: %s", err)
-            return False
+    return gpfit.fit(model)
 
 
 class Method:

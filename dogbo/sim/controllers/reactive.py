@@ -186,3 +186,6 @@ class ReactiveController:
         self.u[:, self.robot.act_a] = ua
         self.u[:, self.robot.act_b] = ub
         return self.u
+
+
+Controller = ReactiveController  # what the controller registry builds

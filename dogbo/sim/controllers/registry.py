@@ -1,24 +1,70 @@
-"""Controllers by name: their parameter boxes and constructors."""
+"""Controllers by name: their parameter boxes, constructors and source files.
+
+Controller modules register themselves: every module or subpackage of ``dogbo.sim.controllers``
+that defines
+
+* ``SPACES``: ``{name: ParamSpace}``, the controllers it provides, and
+* ``Controller``: a class built as ``Controller(robot, full_params)`` (``nsim x len(names)``),
+
+is found here, so adding a controller never edits this file (nor the feature maps' keys of the
+others). A module may also define ``SOURCES``: globs, relative to the ``dogbo`` package, of further
+files that determine its simulations (a subpackage's own files); :mod:`dogbo.maps` hashes them into
+the keys of that module's maps only. A controller object may define ``start_state()`` returning
+``(qpos, qvel)`` for its episodes (default: :func:`dogbo.sim.rollout.initial_state`).
+"""
 
 from __future__ import annotations
 
+import importlib
+import pkgutil
+from pathlib import Path
+from types import ModuleType
+
 import numpy as np
 
-from dogbo.sim.controllers import reactive
 from dogbo.sim.controllers.params import ParamSpace
 from dogbo.sim.robot import Robot
 
-CONTROLLERS: dict[str, ParamSpace] = dict(reactive.SPACES)
+_PACKAGE = "dogbo.sim.controllers"
+_NOT_CONTROLLERS = {"registry", "params", "legs"}
+
+
+def _discover() -> dict[str, ModuleType]:
+    found: dict[str, ModuleType] = {}
+    for info in sorted(pkgutil.iter_modules([str(Path(__file__).parent)]), key=lambda i: i.name):
+        if info.name in _NOT_CONTROLLERS:
+            continue
+        module = importlib.import_module(f"{_PACKAGE}.{info.name}")
+        for name in getattr(module, "SPACES", {}):
+            if name in found:
+                raise RuntimeError(f"controller {name!r} is defined by both {found[name].__name__} and {module.__name__}")
+            found[name] = module
+    return found
+
+
+_MODULES = _discover()
+CONTROLLERS: dict[str, ParamSpace] = {name: mod.SPACES[name] for name, mod in _MODULES.items()}
+
+
+def _module(name: str) -> ModuleType:
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
+    return _MODULES[name]
 
 
 def space(name: str) -> ParamSpace:
-    """The parameter box of controller ``name`` (``5d``, ``9d``)."""
-    if name not in CONTROLLERS:
-        raise ValueError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
+    """The parameter box of controller ``name`` (``5d``, ``9d``, ...)."""
+    _module(name)
     return CONTROLLERS[name]
+
+
+def sources(name: str) -> tuple[str, ...]:
+    """Globs (relative to the ``dogbo`` package) of the files only controller ``name`` depends on."""
+    return tuple(getattr(_module(name), "SOURCES", ()))
 
 
 def make(name: str, robot: Robot, params: np.ndarray):
     """A batched controller for ``nsim`` simulations from free parameters ``nsim x d``."""
+    module = _module(name)
     full = space(name).full(params)
-    return reactive.ReactiveController(robot, full)
+    return module.Controller(robot, full)
