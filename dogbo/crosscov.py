@@ -36,6 +36,7 @@ class SharedRBF:
         scale = (torch.ones(R, dtype=train.dtype) if outputscale is None
                  else outputscale.detach().reshape(-1).expand(R))
         self.log_scale = scale.log().reshape(R, 1, 1)  # the largest value of log k
+        self.train, self.w = train, w
         self.bias = (scale.log().unsqueeze(-1)
                      - 0.5 * (train.square() * w.unsqueeze(-2)).sum(-1)).reshape(R * n, 1)
         self.scale = scale
@@ -50,12 +51,39 @@ class SharedRBF:
             return None
         return cls(kernel.lengthscale, outputscale, train)
 
+    @classmethod
+    def of_features(cls, kernel, train_features: torch.Tensor) -> "SharedRBF | None":
+        """The fast form of ``Scale(FeatureKernel(RBF))`` (or without the scale) on the features the
+        inner kernel's RBF sees, for a kernel with a ``base_kernel`` RBF on all its feature columns
+        (``dogbo.kernels.DoGKernel``); None otherwise. ``train_features``: ``R x n x m``."""
+        outputscale = None
+        if type(kernel) is ScaleKernel and kernel.active_dims is None:
+            outputscale, kernel = kernel.outputscale, kernel.base_kernel
+        base = getattr(kernel, "base_kernel", None)
+        if (base is None or type(base) is not RBFKernel or base.active_dims is not None
+                or kernel.active_dims is not None or train_features.ndim != 3):
+            return None
+        return cls(base.lengthscale, outputscale, train_features)
+
     def __call__(self, xc: torch.Tensor) -> torch.Tensor:
         """``k(train_r, x)`` for the rows ``x`` of ``xc`` (``c x d``): ``R x n x c``."""
         c = xc.shape[0]
         log_k = torch.addmm(self.bias, self.zw, xc.T).view(self.R, self.n, c)  # R x n x c
         log_k.add_((self.half_w @ xc.square().T).unsqueeze(1))  # − ½ x²·w_r, shared by run r's n rows
         torch.minimum(log_k, self.log_scale, out=log_k)  # rounding may not push k above s
+        return log_k.exp_()
+
+    def per_run(self, xc: torch.Tensor) -> torch.Tensor:
+        """``k(train_r, x_r)`` for rows that differ per run (``R x c x d``, few columns): ``R x n x c``.
+
+        One broadcast difference per column; meant for low-dimensional features such as
+        [φ_sim, ḡ_r] of the adjusted DoG kernel, where a GEMM buys nothing.
+        """
+        R, c, d = xc.shape
+        log_k = self.log_scale.expand(R, self.n, c).clone()
+        for j in range(d):
+            diff = self.train[:, :, j:j + 1] - xc[:, None, :, j]  # R x n x c
+            log_k.addcmul_(diff.square_(), self.w[:, j, None, None], value=-0.5)
         return log_k.exp_()
 
     def diag(self) -> torch.Tensor:

@@ -35,6 +35,7 @@ from botorch.fit import fit_gpytorch_mll
 from gpytorch.kernels import RBFKernel, ScaleKernel
 from gpytorch.likelihoods import FixedNoiseGaussianLikelihood, GaussianLikelihood
 from gpytorch.mlls import ExactMarginalLogLikelihood
+from gpytorch.priors import LogNormalPrior
 from linear_operator.utils.cholesky import psd_safe_cholesky
 
 __all__ = ["ExactRBFLoss", "fit"]
@@ -56,6 +57,8 @@ class ExactRBFLoss:
         self.model = model
         self.rbf = rbf
         self.scale = scale
+        # the modules and priors do not change during a fit; their values are read on every call
+        self._priors = [(module, prior, closure) for _, module, prior, closure, _ in model.named_priors()]
 
     @classmethod
     def of(cls, model) -> "ExactRBFLoss | None":
@@ -109,10 +112,19 @@ class ExactRBFLoss:
         mean = model.mean_module(X).expand(*batch, n)
         ll = _RBFLogLikelihood.apply(X, ls, scale, noise, mean, y.expand(*batch, n))
         # the priors, as ExactMarginalLogLikelihood adds them: summed per batch member
-        for _, module, prior, closure, _ in model.named_priors():
-            term = prior.log_prob(closure(module))
+        for module, prior, closure in self._priors:
+            term = _log_prior(prior, closure(module))
             ll = ll + term.reshape(*term.shape[:ll.ndim], -1).sum(-1)
         return -ll / n
+
+
+def _log_prior(prior, value: torch.Tensor) -> torch.Tensor:
+    """``prior.log_prob(value)``; a log-normal prior (BoTorch's defaults) in closed form, without
+    the distribution machinery: ``−log x − log σ − ½ log 2π − (log x − μ)² / 2σ²``."""
+    if type(prior) is LogNormalPrior:
+        log_x = value.log()
+        return -log_x - prior.scale.log() - 0.5 * _LOG_2PI - (log_x - prior.loc).square() / (2.0 * prior.scale.square())
+    return prior.log_prob(value)
 
 
 class _RBFLogLikelihood(torch.autograd.Function):

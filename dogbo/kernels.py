@@ -355,10 +355,15 @@ class DoGKernel(Kernel):
         self._cache.clear()
         self._state.bump()
 
-    def features(self, x: Tensor) -> Tensor:
-        """Features the base kernel sees: ``batch_shape x n x d -> batch_shape x n x m`` (cached)."""
+    def features(self, x: Tensor, cache: bool = True) -> Tensor:
+        """Features the base kernel sees: ``batch_shape x n x d -> batch_shape x n x m``.
+
+        Cached by input tensor unless ``cache=False`` (blocks of candidates seen once).
+        """
         if x.dim() < 2:
             raise ValueError(f"expected x of shape batch_shape x n x d, got {tuple(x.shape)}")
+        if not cache:
+            return self._compute_features(x)
         stamp, refs = self._cache_stamp()
         return self._cache.get(x, self._compute_features, stamp, refs)
 

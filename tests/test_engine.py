@@ -95,22 +95,23 @@ def test_marginal_posterior_matches_botorch():
     assert torch.allclose(var, post.variance.squeeze(-1).squeeze(-1).T, atol=1e-8)
 
 
-def test_pruned_acquisition_equals_brute_force():
+@pytest.mark.parametrize("above_best", [0.0, 1.0, 40.0])  # 40: every EI underflows, only LogEI ranks
+def test_pruned_acquisition_equals_brute_force(above_best):
     from botorch.models import SingleTaskGP
 
     g = torch.Generator().manual_seed(2)
-    X = torch.rand(6, 9, D, generator=g, dtype=torch.float64)
+    X = torch.rand(12, 9, D, generator=g, dtype=torch.float64)
     Y = torch.cos(4 * X).sum(-1, keepdim=True)
     model = SingleTaskGP(X, Y, outcome_transform=None).eval()
     cand = torch.rand(3000, D, generator=g, dtype=torch.float64)
-    available = torch.rand(6, 3000, generator=g) > 0.3
-    best = Y.squeeze(-1).max(-1).values
+    available = torch.rand(12, 3000, generator=g) > 0.3
+    best = Y.squeeze(-1).max(-1).values + above_best
     idx, val = acquisition.maximize_discrete_log_ei(model, cand, available, best, chunk=700)
     mean, var = acquisition.marginal_posterior(model, cand.unsqueeze(0))
     brute = acquisition.log_expected_improvement(mean, var, best).masked_fill(~available, float("-inf"))
     assert torch.equal(idx, brute.argmax(-1))
     assert torch.allclose(val, brute.max(-1).values)
-    assert available[torch.arange(6), idx].all()
+    assert available[torch.arange(12), idx].all()
 
 
 @pytest.mark.parametrize("scaled", [False, True])
@@ -168,3 +169,32 @@ def test_setting_key_of_older_settings_is_kept():
     old = {k: v for k, v in dataclasses.asdict(s).items() if k != "warm_start"}
     assert s.key() == hashlib.sha256(json.dumps(old, sort_keys=True, default=str).encode()).hexdigest()[:16]
     assert dataclasses.replace(s, warm_start=True).key() != s.key()
+
+
+@pytest.mark.parametrize("name", ["dog", "adjusted_dog", "adjusted_dog_1d"])
+def test_feature_kernel_fast_path_equals_the_kernel(name):
+    """DoG kernels take the RBF fast path on their features: the same posterior and argmax."""
+    data, evaluate = toy()
+    method = methods.get(name)(data)
+    g = torch.Generator().manual_seed(5)
+    idx = torch.stack([torch.randperm(N, generator=g)[:6] for _ in range(R)])
+    X = data.grid[idx]
+    res = evaluate(X, None)
+    if hasattr(method, "kernel"):  # give the mismatch GP hardware data, so ḡ differs per run
+        for j in range(X.shape[1]):
+            method.observe(X[:, j], TrialResult(cost=res.cost[:, j], walked=res.walked[:, j],
+                                                phi_hw=res.phi_hw[:, j] * (1 + 0.2 * j)))
+    Y = ((50 - res.cost) / 25).unsqueeze(-1)
+    model = method.model(X, Y)
+    fast, _ = acquisition._fast_cross_covariance(model.covar_module, X)
+    assert fast is not None
+    model.eval()
+    mean, var = acquisition.marginal_posterior(model, data.grid.unsqueeze(0), chunk=97)
+    slow_mean, slow_var = acquisition.marginal_posterior(model, data.grid.unsqueeze(0), chunk=97, fast_rbf=False)
+    torch.testing.assert_close(mean, slow_mean, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(var, slow_var, rtol=1e-7, atol=1e-9)
+    available = torch.ones(R, N, dtype=torch.bool)
+    best = Y.squeeze(-1).max(-1).values
+    pick, _ = acquisition.maximize_discrete_log_ei(model, data.grid, available, best)
+    pick_slow, _ = acquisition.maximize_discrete_log_ei(model, data.grid, available, best, fast_rbf=False)
+    assert torch.equal(pick, pick_slow)

@@ -11,8 +11,10 @@ from __future__ import annotations
 import torch
 from botorch.acquisition.analytic import _log_ei_helper
 from botorch.models import SingleTaskGP
+from gpytorch.kernels import ScaleKernel
 
 from dogbo.crosscov import SharedRBF
+from dogbo.kernels import DoGKernel
 
 DEFAULT_CHUNK = 2_000  # small blocks stay in the allocator cache: 1.7x faster than 20k rows here
 MIN_STD = 1e-9
@@ -47,7 +49,7 @@ def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAUL
     alpha = torch.cholesky_solve(resid, L)  # R x n x 1
     eye = torch.eye(L.shape[-1], dtype=L.dtype).expand_as(L)
     Linv = torch.linalg.solve_triangular(L, eye, upper=False)  # R x n x n
-    fast = SharedRBF.of(kernel, train_x) if fast_rbf and X.shape[0] == 1 else None
+    fast, features = _fast_cross_covariance(kernel, train_x) if fast_rbf and X.shape[0] == 1 else (None, None)
     # [αᵀ; L⁻¹] (R x (n+1) x n) against a run-major block k (R x n x c): the mean's k·α and the
     # variance's L⁻¹k in one batched product
     A = torch.cat([alpha.transpose(-1, -2), Linv], dim=-2).contiguous()
@@ -59,7 +61,12 @@ def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAUL
         xc = X[..., start:start + chunk, :]
         stop = start + xc.shape[-2]
         if fast is not None:
-            out = torch.bmm(A, fast(xc[0]))  # R x (n+1) x c
+            if features is None:
+                k = fast(xc[0])
+            else:  # the features of the block: shared by all runs (1 x c x m) or per run (R x c x m)
+                fc = features(xc)
+                k = fast(fc[0]) if fc.shape[0] == 1 else fast.per_run(fc)
+            out = torch.bmm(A, k)  # R x (n+1) x c
             mean[:, start:stop] = mean_module(xc) + out[:, 0]
             variance[:, start:stop] = (fast.diag() - out[:, 1:].square_().sum(1)).clamp_min_(MIN_STD ** 2)
             continue
@@ -69,6 +76,25 @@ def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAUL
         v = kxs @ Linv_t  # R x c x n, rows of (L⁻¹ k)ᵀ
         variance[:, start:stop] = (kdiag - v.square_().sum(-1)).clamp_min_(MIN_STD ** 2)
     return mean, variance
+
+
+def _fast_cross_covariance(kernel, train_x: torch.Tensor):
+    """``(SharedRBF, features)`` for the kernels with a fast cross-covariance, else ``(None, None)``.
+
+    An RBF(-ARD) kernel on x (optionally scaled) needs no features (``features`` is None); a
+    :class:`~dogbo.kernels.DoGKernel` (or the adjusted one) with an RBF base kernel works on its
+    features: ``features(xc)`` maps a ``1 x c x d`` block to ``1 x c x m`` or ``R x c x m``.
+    """
+    fast = SharedRBF.of(kernel, train_x)
+    if fast is not None:
+        return fast, None
+    inner = kernel.base_kernel if type(kernel) is ScaleKernel else kernel
+    if not isinstance(inner, DoGKernel):
+        return None, None
+    fast = SharedRBF.of_features(kernel, inner.features(train_x))
+    if fast is None:
+        return None, None
+    return fast, lambda xc: inner.features(xc, cache=False)
 
 
 @torch.no_grad()
@@ -100,23 +126,34 @@ def maximize_discrete_log_ei(
     if not available.any(-1).all():
         raise ValueError("a run has no candidate left on the grid")
     mean, var = marginal_posterior(model, candidates.unsqueeze(0), chunk=chunk, fast_rbf=fast_rbf)
-    sigma = var.sqrt()
-    # EI grows with both the mean and the standard deviation, so its maximiser is never dominated
-    # in both; evaluating LogEI only on points not dominated by the best-mean or the best-std
-    # point of each run gives the same argmax for a fraction of the cost
-    mean = mean.masked_fill(~available, float("-inf"))
-    sig = sigma.masked_fill(~available, float("-inf"))
+    sigma = var.sqrt_()  # in place: the posterior's buffers are ours
+    mean.masked_fill_(~available, float("-inf"))
     rows = torch.arange(mean.shape[0])
-    a, b = mean.argmax(-1), sig.argmax(-1)
-    keep = available.clone()
-    for j in (a, b):
-        keep &= ~((mean <= mean[rows, j, None]) & (sig <= sig[rows, j, None]))
+    a = mean.argmax(-1)
+    b = sigma.masked_fill(~available, float("-inf")).argmax(-1)
+    # Only candidates that may beat the better of a (best mean) and b (best std) are evaluated:
+    # - EI grows with both the mean and the std, so a point dominated by a or b in both loses;
+    # - EI(μ, σ) ≤ max(μ − f, 0) + σ φ(0), so a point whose bound is below EI(a or b) loses.
+    # Both rules are exact: the argmax is that of LogEI over every available point (tested).
+    pivots = torch.stack([a, b], -1)  # R x 2
+    m_p, s_p = mean.gather(-1, pivots), sigma.gather(-1, pivots)
+    best = best_f.unsqueeze(-1)
+    ei_p = _log_ei(m_p, s_p, best).max(-1, keepdim=True).values.exp()  # R x 1 (0 if it underflows)
+    keep = (mean - best).clamp_min_(0.0).add_(sigma * _PHI0) >= ei_p * (1.0 - _BOUND_SLACK)
+    keep &= available
+    for j in range(2):
+        keep &= ~((mean <= m_p[:, j:j + 1]) & (sigma <= s_p[:, j:j + 1]))
     keep[rows, a] = True
     keep[rows, b] = True
+    r_idx, c_idx = keep.nonzero(as_tuple=True)
     acq = torch.full_like(mean, float("-inf"))
-    acq[keep] = _log_ei(mean[keep], sigma[keep], best_f.unsqueeze(-1).expand_as(mean)[keep])
+    acq[r_idx, c_idx] = _log_ei(mean[r_idx, c_idx], sigma[r_idx, c_idx], best_f[r_idx])
     value, index = acq.max(-1)
     return index, value
+
+
+_PHI0 = 0.3989422804014327  # standard normal density at 0
+_BOUND_SLACK = 1e-9  # rounding room in the EI bound, so a pivot never prunes itself
 
 
 def _log_ei(mean: torch.Tensor, sigma: torch.Tensor, best_f: torch.Tensor) -> torch.Tensor:
