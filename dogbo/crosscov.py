@@ -36,7 +36,6 @@ class SharedRBF:
         scale = (torch.ones(R, dtype=train.dtype) if outputscale is None
                  else outputscale.detach().reshape(-1).expand(R))
         self.log_scale = scale.log().reshape(R, 1, 1)  # the largest value of log k
-        self.train, self.w = train, w
         self.bias = (scale.log().unsqueeze(-1)
                      - 0.5 * (train.square() * w.unsqueeze(-2)).sum(-1)).reshape(R * n, 1)
         self.scale = scale
@@ -74,16 +73,16 @@ class SharedRBF:
         return log_k.exp_()
 
     def per_run(self, xc: torch.Tensor) -> torch.Tensor:
-        """``k(train_r, x_r)`` for rows that differ per run (``R x c x d``, few columns): ``R x n x c``.
+        """``k(train_r, x_r)`` for rows that differ per run (``R x c x d``): ``R x n x c``.
 
-        One broadcast difference per column; meant for low-dimensional features such as
-        [φ_sim, ḡ_r] of the adjusted DoG kernel, where a GEMM buys nothing.
+        The same expansion per run: ``log k = bias_r + (z w)_r x_rᵀ − ½ x_r²·w_r``, as one batched
+        GEMM (for low-dimensional features such as [φ_sim, ḡ_r] of the adjusted DoG kernel).
         """
         R, c, d = xc.shape
-        log_k = self.log_scale.expand(R, self.n, c).clone()
-        for j in range(d):
-            diff = self.train[:, :, j:j + 1] - xc[:, None, :, j]  # R x n x c
-            log_k.addcmul_(diff.square_(), self.w[:, j, None, None], value=-0.5)
+        zw = self.zw.view(R, self.n, d)
+        quad = torch.bmm(self.half_w.unsqueeze(1), xc.square().transpose(-1, -2))  # R x 1 x c
+        log_k = torch.baddbmm(self.bias.view(R, self.n, 1) + quad, zw, xc.transpose(-1, -2))
+        torch.minimum(log_k, self.log_scale, out=log_k)
         return log_k.exp_()
 
     def diag(self) -> torch.Tensor:

@@ -51,6 +51,9 @@ __all__ = ["DoGKernel", "AdjustedDoGKernel"]
 MEAN_CHUNK_ROWS = 10_000
 #: Element budget of one ``P x m x rows x k`` cross-covariance block in the chunked means.
 _MEAN_CHUNK_ELEMENTS = 1 << 23
+#: A table lookup of at least this many rows per member computes ḡ on the whole grid (once per
+#: refit); smaller ones (training rows) are computed directly.
+GRID_LAZY_ROWS = 512
 #: Grid rows per block of :meth:`_MismatchState.grid_mean`: small blocks stay in cache (measured
 #: 0.9 s at 2,000 rows against 2.0 s at 8,000 for 50 runs x 200,000 rows x 20 points x 50-D)
 GRID_CHUNK_ROWS = 2_000
@@ -455,8 +458,25 @@ class _MismatchState(_SharedState):
         self.targets: Optional[Tensor] = None  # d, *bs x k x m
         self.scale_B = torch.full((self.B, 1, 1), self.scale0, dtype=torch.float64)  # s per member
         self.const_B: Optional[Tensor] = None  # B x 1 x m, used with exactly one observation
-        self.gbar_grid: Optional[Tensor] = None  # B x N x m, for a FeatureTable
+        self._gbar_grid: Optional[Tensor] = None  # B x N x m, for a FeatureTable (see gbar_grid)
+        self._grid_pending = False
         self._pred: Optional[dict] = None
+
+    @property
+    def gbar_grid(self) -> Optional[Tensor]:
+        """ḡ on every row of a FeatureTable map, ``B x N x m`` (None for other maps or < 2 points).
+
+        Computed on first use after a refit, not in the refit: the first large request is the
+        acquisition's sweep over the grid, which runs where many threads pay off.
+        """
+        if self._grid_pending:
+            grid = self.feature_map.grid.to(device=self.targets.device)
+            fast = self.grid_mean(grid)
+            if fast is None:
+                fast = self.mean_rows(grid.expand(self.B, *grid.shape), None)
+            self._gbar_grid = fast.cpu().contiguous()
+            self._grid_pending = False
+        return self._gbar_grid
 
     def add(self, X: Tensor, phi_hw: Tensor) -> None:
         bs, m = self.batch_shape, self.m
@@ -515,13 +535,7 @@ class _MismatchState(_SharedState):
             return
         self.model = self._fit_gp(X.to(torch.float64), d)
         self._pred = self._prediction_pieces(self.model)
-        fm = self.feature_map
-        if isinstance(fm, FeatureTable):
-            grid = fm.grid.to(device=d.device)
-            fast = self.grid_mean(grid)
-            if fast is None:
-                fast = self.mean_rows(grid.expand(B, *grid.shape), None)
-            self.gbar_grid = fast.cpu().contiguous()  # B x N x m
+        self._grid_pending = isinstance(self.feature_map, FeatureTable)  # see gbar_grid
 
     def grid_mean(self, grid: Tensor) -> Optional[Tensor]:
         r"""Posterior mean of :math:`g` on rows ``N x d`` shared by all members, ``B x N x m``
@@ -643,7 +657,8 @@ class _MismatchState(_SharedState):
         if k == 1:
             c = self.const_B.to(x.device)[ids].reshape(*kbs, 1, m)
             return c.expand(*full, n, m)
-        if idx is not None and self.gbar_grid is not None:
+        if idx is not None and (self._gbar_grid is not None
+                                or (self._grid_pending and idx.shape[-1] >= GRID_LAZY_ROWS)):
             # numpy gather (no torch thread-pool overhead); broadcast(kbs x 1, ... x n) x m
             sel = self.gbar_grid.numpy()[ids.cpu().numpy().reshape(*kbs, 1), idx.cpu().numpy()]
             return torch.from_numpy(sel).to(x.device)
