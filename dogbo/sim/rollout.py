@@ -98,7 +98,7 @@ class Rollout:
     """Result of :func:`simulate` for ``nsim`` episodes."""
 
     level: str
-    params: np.ndarray  # nsim x 9, all controller parameters (physical units)
+    params: np.ndarray  # nsim x len(space.names): all the controller's parameters (its own units)
     factors: np.ndarray  # nsim x nfactor perturbation scale factors
     signals: gait.GaitSignals
     outcome: gait.GaitOutcome
@@ -201,8 +201,8 @@ def simulate(
 
     Args:
       level: fidelity level name (``hardware``, ``simple_gears``, ``no_boom``) or a Robot.
-      controller: controller name (``5d``, ``9d``).
-      params: ``nsim x d`` free parameters in physical units (validated against the bounds).
+      controller: controller name (``registry.CONTROLLERS``: ``5d``, ``9d``, ...).
+      params: ``nsim x d`` free parameters in the controller's units (validated against its box).
       duration_s: nominal episode length T, s (maps 5 s, hardware trials 30 s).
       perturbation: p of the per-robot scale factors in [1-p, 1+p].
       seeds: one seed per simulation for the perturbation draw (default 0..nsim-1).
