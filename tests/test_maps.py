@@ -317,3 +317,23 @@ def test_app_bad_names(tmp_path):
     res = run_app(tmp_path, "simulator=moon", f"hydra.run.dir={tmp_path / 'run'}")
     assert res.returncode != 0 and "Available options in 'simulator'" in res.stdout
     assert all(s in res.stdout for s in ("hardware", "simple_gears", "no_boom"))
+
+
+def test_a_controllers_own_sources_enter_only_its_keys(tmp_path, monkeypatch):
+    pkg = Path(maps.__file__).parent
+    for p in maps.code_files():
+        dst = tmp_path / p.relative_to(pkg)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(p, dst)
+    base = maps.code_version(tmp_path, "5d")
+    assert registry.sources("5d") == ()  # the reactive controller is all in sim/controllers/*.py
+    assert base == maps.code_version(tmp_path)
+    own = tmp_path / "sim" / "controllers" / "newctl"
+    own.mkdir()
+    (own / "law.py").write_text("GAIN = 1.0\n")
+    monkeypatch.setattr(registry, "sources", lambda name: ("sim/controllers/newctl/*.py",) if name == "9d" else ())
+    assert maps.code_version(tmp_path, "5d") == base  # another controller's files: key unchanged
+    with_own = maps.code_version(tmp_path, "9d")
+    assert with_own != base
+    (own / "law.py").write_text("GAIN = 2.0\n")
+    assert maps.code_version(tmp_path, "9d") != with_own
