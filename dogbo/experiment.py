@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 import time
 from pathlib import Path
 from typing import Callable
@@ -29,6 +30,8 @@ from dogbo.sim.robot import check_level
 
 #: fields added after results were first written, with their defaults: a setting at the default
 #: keeps the key (and the results file) it had before the field existed
+log = logging.getLogger("dogbo.experiment")
+
 _ADDED_FIELDS = {"warm_start": False}
 
 
@@ -130,8 +133,15 @@ def run(
     setting.check()
     results_dir = Path(results_dir)
     path = results_dir / f"{setting.method}-{setting.controller}-{setting.simulator}-p{setting.perturbation:g}-{setting.key()}.parquet"
+    map_key = feature_map.meta.get("key", "")
     if path.exists():
-        return path, pd.read_parquet(path)
+        done = pd.read_parquet(path)
+        stored = str(done["map_key"].iloc[0]) if "map_key" in done.columns and len(done) else ""
+        if stored == map_key:
+            return path, done
+        # made on another map (the simulator, its model or the grid changed since): not reused
+        log.warning("%s was computed on feature map %s, not on the current map %s: running the setting again",
+                    path.name, stored or "(unknown)", map_key)
     data = setting_data(setting, feature_map)
     cfg = engine.EngineConfig(method=setting.method, nruns=setting.runs, ntrials=setting.trials,
                               ninit=setting.ninit, seed=setting.seed, refit_gate=setting.refit_gate,
@@ -143,7 +153,7 @@ def run(
         if field.name not in ("method", "method_options"):
             df[field.name] = getattr(setting, field.name)
     df["setting_key"] = setting.key()
-    df["map_key"] = feature_map.meta.get("key", "")
+    df["map_key"] = map_key
     df["wall_s"] = time.perf_counter() - t0
     results_dir.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")

@@ -91,6 +91,20 @@ def test_finished_setting_is_not_rerun(tmp_path, monkeypatch):
     pd.testing.assert_frame_equal(first, again)
 
 
+def test_a_result_made_on_another_map_is_run_again(tmp_path, monkeypatch):
+    spec = maps.MapSpec(controller="5d", level="hardware", grid_size=16, episode_s=0.3)
+    fmap = maps.build_map(spec, tmp_path / "maps", progress=False, nthread=1)
+    setting = experiment.Setting(method="se", runs=2, trials=3, hardware_episode_s=0.3)
+    path, first = experiment.run(setting, fmap, tmp_path / "res", nthread=1)
+    old = first.assign(map_key="0123456789abcdef")  # as if made before the simulator changed
+    old.to_parquet(path, index=False)
+    path2, again = experiment.run(setting, fmap, tmp_path / "res", nthread=1)
+    assert path2 == path and (again["map_key"] == fmap.meta["key"]).all()
+    pd.testing.assert_frame_equal(pd.read_parquet(path), again)
+    pd.testing.assert_frame_equal(again.drop(columns=["wall_s", "fit_s", "acq_s", "eval_s"]),
+                                  first.drop(columns=["wall_s", "fit_s", "acq_s", "eval_s"]))  # same config, same numbers
+
+
 def test_map_for_another_controller_is_refused(tmp_path):
     spec = maps.MapSpec(controller="9d", level="hardware", grid_size=16, episode_s=0.3)
     fmap = maps.build_map(spec, tmp_path / "maps", progress=False, nthread=1)
