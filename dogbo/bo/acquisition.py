@@ -18,6 +18,8 @@ from dogbo.kernels import DoGKernel
 
 DEFAULT_CHUNK = 2_000  # small blocks stay in the allocator cache: 1.7x faster than 20k rows here
 MIN_STD = 1e-9
+_PHI0 = 0.3989422804014327  # standard normal density at 0
+_BOUND_SLACK = 1e-9  # rounding room in the EI bound, so a pivot never prunes itself
 
 
 @torch.no_grad()
@@ -150,10 +152,6 @@ def maximize_discrete_log_ei(
     acq[r_idx, c_idx] = _log_ei(mean[r_idx, c_idx], sigma[r_idx, c_idx], best_f[r_idx])
     value, index = acq.max(-1)
     return index, value
-
-
-_PHI0 = 0.3989422804014327  # standard normal density at 0
-_BOUND_SLACK = 1e-9  # rounding room in the EI bound, so a pivot never prunes itself
 
 
 def _log_ei(mean: torch.Tensor, sigma: torch.Tensor, best_f: torch.Tensor) -> torch.Tensor:
