@@ -55,7 +55,7 @@ SHIPPED_MAPS_DIR = "maps"  # under the package's assets
 _PARQUET_META_KEY = b"dogbo.map"
 
 # Source files whose text determines the numbers of a map, relative to the dogbo package.
-CODE_GLOBS = ("sim/*.py", "sim/controllers/*.py", "gait.py")
+CODE_GLOBS = ("sim/*.py", "sim/controllers/*.py", "sim/controllers/vnmc/*.py", "gait.py")
 CODE_EXCLUDE = ("sim/viz.py",)  # pictures only: they do not change a map's numbers
 
 

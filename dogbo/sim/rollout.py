@@ -233,7 +233,8 @@ def simulate(
     nrec = nstep // record_every + 1
     batch = Batch(m, nsim, nthread=nthread)
     perturb.apply_factors(batch, robot, factors)
-    q0, v0 = initial_state(robot)
+    # a controller may supply its own start state (the VNMC's handover); else s0
+    q0, v0 = ctrl_obj.initial_state() if hasattr(ctrl_obj, "initial_state") else initial_state(robot)
     qpos, qvel, ctrl = batch.bind("qpos"), batch.bind("qvel"), batch.bind("ctrl")
     qfrc = batch.bind("qfrc_applied")
     qpos[:] = q0
