@@ -2,7 +2,7 @@
 
 **Virtual leg.** ATRIAS's leg has a leg angle and a leg length but no knee of its own; the VNMC
 drives a virtual human-like leg with the same hip-to-foot line: two segments of
-``L_v = 0.462 m`` (the virtual leg is straight at ``2 L_v = 0.924 m``). With ``φ`` the leg angle
+``L_v = 0.48 m`` (the virtual leg is straight at ``2 L_v = 0.96 m``, just above the 0.95 m leg-length limit of the reactive controller). With ``φ`` the leg angle
 relative to the torso (foot backward positive) and ``l`` the leg length (``l = 2·0.5·cos(knee/2)``,
 ``φ = thigh + knee/2``), the virtual joint angles (180° straight, extension positive) are
 
@@ -24,7 +24,7 @@ These are the desired spring torques of the series-elastic actuators; the spring
 The leg length is clipped to ``2 L_v cos 1°`` before the mapping and ``|F_l|`` to 3000 N near the
 straight virtual leg.
 
-**Sensing.** Foot contact from the foot height (kinematics), leg load from the spring
+**Sensing.** Foot contact from the foot height (kinematics; on the boom each hip's own height), leg load from the spring
 deflections (axial spring force over ``m g``), trunk pitch and rate, CoM speed low-passed with a
 0.1 s time constant (as the reactive controller).
 
@@ -40,14 +40,16 @@ from dogbo.sim.controllers import legs
 from dogbo.sim.controllers.vnmc import muscle as mu
 from dogbo.sim.controllers.vnmc import params as P
 from dogbo.sim.controllers.vnmc import reflex
-from dogbo.sim.robot import GRAVITY_MPS2, SPRING_STIFFNESS_NM_PER_RAD, PlanarState, Robot
+from dogbo.sim.robot import (
+    BOOM_RADIUS_M, GRAVITY_MPS2, LEG_SIDES, PIVOT_HEIGHT_M, SPRING_STIFFNESS_NM_PER_RAD, PlanarState, Robot,
+)
 
-VIRTUAL_SEGMENT_M = 0.462
+VIRTUAL_SEGMENT_M = 0.48
 MIN_DELTA_RAD = 1.0 * np.pi / 180.0
 MAX_AXIAL_N = 3000.0
 KNEE_DELAY_S = 0.005
 VELOCITY_FILTER_S = 0.1
-CONTACT_ON_M = 0.0  # foot bottom at or below the ground: touchdown
+CONTACT_ON_M = 0.002  # foot bottom within 2 mm of the ground: touchdown
 CONTACT_OFF_M = 0.005  # foot bottom above 5 mm: lift-off
 MIN_SWING_S = 0.1  # a swing lasts at least this long before a touchdown counts
 KNEE_MUSCLES = (reflex.VAS, reflex.BFSH)
@@ -141,6 +143,9 @@ class VNMController:
         self.knee_delay = DelayLine(nd, self.stim[..., KNEE_MUSCLES])
         self.fvas_delay = DelayLine(nd, self.f_mtu[..., reflex.VAS] / self.mp.f_max[reflex.VAS])
         self.u = np.zeros((n, robot.model.nu))
+        # on the boom: hip height of each leg = z - Δr sin(β), sin(β) = (pivot - z) / R
+        dr = np.array([-robot.model.body(f"hip_{side}").pos[1] for side in LEG_SIDES])
+        self.hip_dz = -dr / BOOM_RADIUS_M
 
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
         """The handover state ``(qpos, qvel)`` (the reactive controller after 10 steps)."""
@@ -163,7 +168,10 @@ class VNMController:
         a_a = pitch + s.thigh
         a_b = a_a + s.knee
         px, pz = legs.foot_position(a_a, a_b)
-        foot_h = s.z[:, None] + pz - legs.FOOT_RADIUS_M
+        # hip height per leg: on the boom the two hips sit at different radii, so a pitched boom
+        # holds them at different heights (mm, but enough to miss a touchdown)
+        hip_z = s.z[:, None] + self.hip_dz * (PIVOT_HEIGHT_M - s.z[:, None]) if self.robot.boom else s.z[:, None]
+        foot_h = hip_z + pz - legs.FOOT_RADIUS_M
         half = 0.5 * s.knee
         length = 2 * legs.L_SEG * np.cos(half)
         dlength = -legs.L_SEG * np.sin(half) * s.kneed
@@ -235,6 +243,7 @@ class VNMController:
         self.f_mtu = f_se
         tau_h, tau_k = mu.joint_torques(f_se, phi_k)
         tau_a, tau_b = segment_torques(tau_h, tau_k, delta, s.knee)
+        self._debug = (tau_h, tau_k, tau_a, tau_b, phi_k, tau_sa, tau_sb)
 
         # --- series-elastic torque loop
         ua = legs.spring_torque_command(tau_a, s.rotor_a - s.thigh, s.rotor_ad - s.thighd)

@@ -1,0 +1,78 @@
+"""Tune the VNMC's nominal values with CMA-ES (how the shipped nominals were found).
+
+Searches log-multipliers of all 50 nominal values (far outside the BO box [0.75, 1.25]) for a
+controller that survives ``--seconds`` from the handover on the given levels; the fitness is the
+lost survival time plus the speed error. Prints the best multipliers; folding them into
+``dogbo/sim/controllers/vnmc/params.py`` makes them the new nominal (documented in
+docs/simulation.md). Needs the ``cma`` package (``pip install cma``).
+
+    python scripts/tune_vnmc.py --levels no_boom hardware --seconds 5 --popsize 32 --iters 40
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+
+import numpy as np
+
+from dogbo.sim import rollout
+from dogbo.sim.controllers import registry
+from dogbo.sim.controllers.vnmc import params as P
+
+
+def fitness(r: rollout.Rollout, seconds: float) -> np.ndarray:
+    o = r.outcome
+    lost = seconds - o.duration_s
+    speed = np.where(np.isfinite(o.mean_speed), o.mean_speed, 0.0)
+    return 10.0 * lost / seconds + np.abs(speed - 1.0) + 5.0 * (o.status != "walked")
+
+
+def main() -> None:
+    import cma
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--levels", nargs="+", default=["no_boom"])
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--popsize", type=int, default=32)
+    ap.add_argument("--iters", type=int, default=40)
+    ap.add_argument("--sigma", type=float, default=0.3)
+    ap.add_argument("--start", type=str, default="", help="JSON file of start multipliers (50)")
+    ap.add_argument("--fix", nargs="*", default=[], help="parameter names kept at their start value")
+    ap.add_argument("--out", type=str, default="tune_vnmc.json")
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+    # a wide box for the search only; the registered 50d box stays [0.75, 1.25]
+    registry.CONTROLLERS["50d"] = dataclasses.replace(P.SPACE, lower=np.full(50, 0.02), upper=np.full(50, 50.0))
+    x0 = np.zeros(50) if not args.start else np.log(np.array(json.load(open(args.start))["mult"]))
+    free = np.array([n not in args.fix for n in P.NAMES])
+    es = cma.CMAEvolutionStrategy(x0[free], args.sigma, {"popsize": args.popsize, "seed": args.seed, "verbose": -9})
+    best = (np.inf, x0)
+    for it in range(args.iters):
+        t0 = time.perf_counter()
+        xs = es.ask()
+        full = np.tile(x0, (len(xs), 1))
+        full[:, free] = np.array(xs)
+        mult = np.clip(np.exp(full), 0.02, 50.0)
+        f = np.zeros(len(xs))
+        info = []
+        for lev in args.levels:
+            r = rollout.simulate(lev, "50d", mult, duration_s=args.seconds, nthread=1)
+            f += fitness(r, args.seconds)
+            info.append(f"{lev}: walk {r.outcome.walked.mean():.2f} t {r.outcome.duration_s.mean():.2f}")
+        es.tell(xs, list(f))
+        i = int(np.argmin(f))
+        if f[i] < best[0]:
+            best = (float(f[i]), full[i].copy())
+            json.dump({"fitness": best[0], "mult": np.exp(best[1]).tolist(),
+                       "names": list(P.NAMES)}, open(args.out, "w"), indent=1)
+        print(f"iter {it}: best {f.min():.3f} mean {f.mean():.3f} overall {best[0]:.3f} | {' | '.join(info)} "
+              f"| {time.perf_counter() - t0:.0f} s", flush=True)
+    print(json.dumps(dict(zip(P.NAMES, np.round(np.exp(best[1]), 3).tolist()))))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
