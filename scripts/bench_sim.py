@@ -2,14 +2,16 @@
 
 Measured side by side in one run, on the same model (``hardware``) and thread count:
 
-* closed-loop throughput of the batched 5-D reactive controller (simulation steps per second),
+* closed-loop throughput of a batched controller (``--controller``: the 5-D reactive controller, or
+  the 50-D VNMC from its handover state) in simulation steps per second,
 * open-loop ``mujoco.rollout`` throughput from the same start state, replaying the commands the
   controller sent (so contacts and joint motion are the same kind),
-* their ratio (goal >= 0.7),
-* the projected wall time of the 20,000-point 5-D map of 5 s episodes (goal <= 10 min) from a
-  Sobol sample simulated exactly as the map builder does, and the peak memory (goal <= 2 GB).
+* their ratio (goal >= 0.7 for 5-D, >= 0.5 for the VNMC),
+* the projected wall time of the controller's map of 5 s episodes (5-D: 20,000 points, goal <= 10
+  min; 50-D: 200,000 points, goal <= 60 min) from a Sobol sample simulated exactly as the map
+  builder does, and the peak memory (goal <= 2 GB).
 
-    python scripts/bench_sim.py [--nsim 1024] [--nthread 2] [--map-sample 2000]
+    python scripts/bench_sim.py [--controller 5d|50d] [--nsim 1024] [--nthread 2] [--map-sample 2000]
 """
 
 from __future__ import annotations
@@ -30,16 +32,20 @@ from dogbo.sim.controllers import registry
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--controller", default="5d", choices=["5d", "9d", "50d"])
     ap.add_argument("--nsim", type=int, default=1024)
     ap.add_argument("--nthread", type=int, default=2)
     ap.add_argument("--seconds", type=float, default=1.0, help="simulated time per episode of the throughput test")
     ap.add_argument("--map-sample", type=int, default=2000, help="Sobol points simulated for the map projection")
-    ap.add_argument("--map-size", type=int, default=20000)
+    ap.add_argument("--map-size", type=int, default=0, help="grid of the map to project (default: 5d 20,000, "
+                    "9d 100,000, 50d 200,000)")
     ap.add_argument("--chunk", type=int, default=1000)
     ap.add_argument("--repeat", type=int, default=3, help="interleaved closed/open throughput runs")
     args = ap.parse_args()
 
-    level, ctrl = "hardware", "5d"  # the map builder's case
+    level, ctrl = "hardware", args.controller  # the map builder's case
+    map_size = args.map_size or {"5d": 20000, "9d": 100000, "50d": 200000}[ctrl]
+    goals = {"5d": (0.7, 10.0), "9d": (0.7, 50.0), "50d": (0.5, 60.0)}[ctrl]
     robot = rollout.get_robot(level)
     m = robot.model
     space = registry.space(ctrl)
@@ -60,10 +66,11 @@ def main() -> None:
         walked += int(r.outcome.walked.sum())
     wall = time.perf_counter() - t0
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-    projected = wall * args.map_size / args.map_sample
+    projected = wall * map_size / args.map_sample
     print(f"map sample: {args.map_sample} points in {wall:.1f} s ({steps / wall:,.0f} steps/s, "
           f"{walked / args.map_sample:.1%} walked)")
-    print(f"projected {args.map_size}-point 5-D map of 5 s episodes: {projected / 60:.1f} min (goal <= 10 min)")
+    print(f"projected {map_size}-point {ctrl} map of 5 s episodes on {args.nthread} threads: "
+          f"{projected / 60:.1f} min (goal <= {goals[1]:g} min)")
     print(f"peak memory (process RSS): {peak_gb:.2f} GB (goal <= 2 GB)")
 
     # warm-up (imports, first-call costs)
@@ -72,7 +79,8 @@ def main() -> None:
     # the commands of one closed-loop episode, replayed open loop in every simulation
     rec = rollout.simulate(robot, ctrl, x[:1], duration_s=args.seconds, nthread=1, keep_ctrl=True)
     controls = rec.ctrl[:1]
-    q0, v0 = rollout.initial_state(robot)
+    start = registry.make(ctrl, robot, x[:1])  # the VNMC starts from its handover state
+    q0, v0 = start.initial_state() if hasattr(start, "initial_state") else rollout.initial_state(robot)
     d = mujoco.MjData(m)
     d.qpos[:], d.qvel[:] = q0, v0
     mujoco.mj_forward(m, d)
@@ -108,7 +116,7 @@ def main() -> None:
         ratios.append(c / o)
         print(f"  run {rep + 1}: closed-loop batched (dogbo) {c:10,.0f} steps/s | open-loop mujoco.rollout "
               f"{o:10,.0f} steps/s | ratio {c / o:.3f}")
-    print(f"ratio closed / open (median of {args.repeat}): {np.median(ratios):.3f}   (goal >= 0.7)")
+    print(f"ratio closed / open (median of {args.repeat}): {np.median(ratios):.3f}   (goal >= {goals[0]:g})")
 
 
 if __name__ == "__main__":

@@ -44,6 +44,8 @@ def main() -> None:
     ap.add_argument("--fix", nargs="*", default=[], help="parameter names kept at their start value")
     ap.add_argument("--out", type=str, default="tune_vnmc.json")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--robust", type=int, default=0,
+                    help="also score each candidate by K fixed multipliers in [0.75, 1.25] around it (first level)")
     args = ap.parse_args()
     # a wide box for the search only; the registered 50d box stays [0.75, 1.25]
     registry.CONTROLLERS["50d"] = dataclasses.replace(P.SPACE, lower=np.full(50, 0.02), upper=np.full(50, 50.0))
@@ -51,6 +53,10 @@ def main() -> None:
     free = np.array([n not in args.fix for n in P.NAMES])
     es = cma.CMAEvolutionStrategy(x0[free], args.sigma, {"popsize": args.popsize, "seed": args.seed, "verbose": -9})
     best = (np.inf, x0)
+    if args.robust:
+        from scipy.stats import qmc
+
+        box = 0.75 + 0.5 * qmc.Sobol(50, scramble=True, seed=args.seed).random(args.robust)
     for it in range(args.iters):
         t0 = time.perf_counter()
         xs = es.ask()
@@ -63,6 +69,13 @@ def main() -> None:
             r = rollout.simulate(lev, "50d", mult, duration_s=args.seconds, nthread=1)
             f += fitness(r, args.seconds)
             info.append(f"{lev}: walk {r.outcome.walked.mean():.2f} t {r.outcome.duration_s.mean():.2f}")
+        if args.robust:
+            k = args.robust
+            pert = np.repeat(mult, k, axis=0) * np.tile(box, (len(xs), 1))
+            r = rollout.simulate(args.levels[0], "50d", pert, duration_s=args.seconds, nthread=1)
+            fr = fitness(r, args.seconds).reshape(len(xs), k).mean(1)
+            f += 2.0 * fr
+            info.append(f"box walk {r.outcome.walked.mean():.3f}")
         es.tell(xs, list(f))
         i = int(np.argmin(f))
         if f[i] < best[0]:

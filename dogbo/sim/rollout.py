@@ -1,7 +1,9 @@
 """Batched closed-loop episodes: many (controller parameters, robot) pairs on one thread pool.
 
 Every episode starts from the same state s0 (the paper's assumption): mid-stance on the right leg,
-hip at 0.90 m, moving forward at 1 m/s, springs preloaded with the stance torques. Each tick the
+hip at 0.90 m, moving forward at 1 m/s, springs preloaded with the stance torques. A controller
+with an ``initial_state()`` method supplies its own start instead (the VNMC: the state the
+reactive controller reaches after 10 steps). Each tick the
 numpy controller computes all alive simulations' commands at once; ``mujoco.batch.Batch`` steps
 them on ``nthread`` threads. Fallen or diverged episodes leave the batch and cost nothing more.
 """
@@ -97,7 +99,7 @@ class Rollout:
     """Result of :func:`simulate` for ``nsim`` episodes."""
 
     level: str
-    params: np.ndarray  # nsim x 9, all controller parameters (physical units)
+    params: np.ndarray  # nsim x 9 (5d/9d: all parameters, physical units) or nsim x 50 (50d: multipliers)
     factors: np.ndarray  # nsim x nfactor perturbation scale factors
     signals: gait.GaitSignals
     outcome: gait.GaitOutcome
@@ -200,8 +202,9 @@ def simulate(
 
     Args:
       level: fidelity level name (``hardware``, ``simple_gears``, ``no_boom``) or a Robot.
-      controller: controller name (``5d``, ``9d``).
-      params: ``nsim x d`` free parameters in physical units (validated against the bounds).
+      controller: controller name (``5d``, ``9d``, ``50d``).
+      params: ``nsim x d`` free parameters in physical units (validated against the bounds;
+        for ``50d`` the multipliers on the VNMC's nominal values).
       duration_s: nominal episode length T, s (maps 5 s, hardware trials 30 s).
       perturbation: p of the per-robot scale factors in [1-p, 1+p].
       seeds: one seed per simulation for the perturbation draw (default 0..nsim-1).

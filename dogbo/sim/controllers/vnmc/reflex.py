@@ -53,9 +53,8 @@ class Gains:
 
     def __init__(self, phys: np.ndarray):
         self.phys = phys
-
-    def __getattr__(self, name: str) -> np.ndarray:
-        return self.phys[:, INDEX[name], None]
+        for name, i in INDEX.items():  # column views, no copies
+            setattr(self, name, phys[:, i:i + 1])
 
 
 def stimulations(g: Gains, s: dict[str, np.ndarray], ph: dict[str, np.ndarray],
