@@ -141,7 +141,6 @@ class VNMController:
         self.f_mtu = rep(h.force)
         nd = int(round(KNEE_DELAY_S / self.dt))
         self.knee_delay = DelayLine(nd, self.stim[..., KNEE_MUSCLES])
-        self.fvas_delay = DelayLine(nd, self.f_mtu[..., reflex.VAS] / self.mp.f_max[reflex.VAS])
         self.u = np.zeros((n, robot.model.nu))
         # on the boom: hip height of each leg = z - Δr sin(β), sin(β) = (pivot - z) / R
         dr = np.array([-robot.model.body(f"hip_{side}").pos[1] for side in LEG_SIDES])
@@ -158,7 +157,6 @@ class VNMController:
             setattr(self, name, getattr(self, name)[keep])
         self.g = reflex.Gains(self.g.phys[keep])
         self.knee_delay.select(keep)
-        self.fvas_delay.select(keep)
         self.rows = np.arange(self.params.shape[0])
 
     def control(self, s: PlanarState) -> np.ndarray:
@@ -230,7 +228,7 @@ class VNMController:
                     load=load, load_c=load_c)
         phases = dict(stance=stance, trail=trail, csw=csw, clear=self.clear & swing, hold_k=self.hold_k & swing,
                       stop_l=self.stop_l & swing, prep=self.prep & swing)
-        f_vas = self.fvas_delay.push(self.f_mtu[..., reflex.VAS] / self.mp.f_max[reflex.VAS])
+        f_vas = self.f_mtu[..., reflex.VAS] / self.mp.f_max[reflex.VAS]
         stim = reflex.stimulations(g, sens, phases, self.stim, f_vas)
         self.stim = stim
         applied = stim.copy()
