@@ -29,7 +29,8 @@ deflections (axial spring force over ``m g``), trunk pitch and rate, CoM speed l
 0.1 s time constant (as the reactive controller).
 
 **Delays.** The knee muscles' (VAS, BFSH) stimulations reach them ``5 ms`` late (a ring buffer
-of ticks); hip and biarticular muscles act without delay.
+of ticks), which delays every knee reflex loop by exactly that; hip and biarticular muscles act
+without delay.
 """
 
 from __future__ import annotations
@@ -241,7 +242,6 @@ class VNMController:
         self.f_mtu = f_se
         tau_h, tau_k = mu.joint_torques(f_se, phi_k)
         tau_a, tau_b = segment_torques(tau_h, tau_k, delta, s.knee)
-        self._debug = (tau_h, tau_k, tau_a, tau_b, phi_k, tau_sa, tau_sb)
 
         # --- series-elastic torque loop
         ua = legs.spring_torque_command(tau_a, s.rotor_a - s.thigh, s.rotor_ad - s.thighd)

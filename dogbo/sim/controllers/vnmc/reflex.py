@@ -7,7 +7,7 @@ All stimulations are clipped to [0.01, 1].
 Stance (leg on the ground):
 
 * pre-stimulations;
-* compliant leg: ``S_VAS += G_VAS · F_VAS(t - Δ) / F_max,VAS`` (delayed by the knee delay);
+* compliant leg: ``S_VAS += G_VAS · F_VAS / F_max,VAS`` (positive force feedback);
 * knee over-extension guard beyond ``φ_K0``: ``S_VAS -= k_VAS (φ_K - φ_K0)+``,
   ``S_BFSH += k_BFSH (φ_K - φ_K0)+``;
 * trunk balance, scaled by the leg's load: ``S_HFL += load·[-k_p (θ - θ_ref) - k_d θ̇]+``,
@@ -58,7 +58,7 @@ class Gains:
 
 
 def stimulations(g: Gains, s: dict[str, np.ndarray], ph: dict[str, np.ndarray],
-                 stim_prev: np.ndarray, f_vas_delayed: np.ndarray) -> np.ndarray:
+                 stim_prev: np.ndarray, f_vas: np.ndarray) -> np.ndarray:
     """Stimulations ``(nsim, 2, 6)`` of both legs.
 
     ``s`` holds per-leg sensor arrays ``(nsim, 2)``: ``theta``, ``dtheta`` (trunk pitch and rate,
@@ -67,7 +67,7 @@ def stimulations(g: Gains, s: dict[str, np.ndarray], ph: dict[str, np.ndarray],
     ``load_c`` (the other leg's load). ``ph`` holds boolean phase arrays ``(nsim, 2)``: ``stance``,
     ``trail`` (stance, trailing in double support), ``csw`` (the other leg swings), ``clear``,
     ``hold_k``, ``stop_l``, ``prep``. ``stim_prev`` are last tick's stimulations (for the
-    swing-leg compensation); ``f_vas_delayed`` the VAS force per F_max, delayed.
+    swing-leg compensation); ``f_vas`` the VAS force per F_max.
     """
     st = ph["stance"].astype(np.float64)
     sw = 1.0 - st
@@ -87,7 +87,7 @@ def stimulations(g: Gains, s: dict[str, np.ndarray], ph: dict[str, np.ndarray],
     st_glu = g.st_pre_glu + ext * bal_glu + csw * (g.st_glu_chfl * c[..., HFL] + g.st_glu_crf * c[..., RF])
     st_ham = g.st_pre_ham + ext * g.st_glu_ham * bal_glu
     st_rf = g.st_pre_rf + 0.0 * s["load"]
-    st_vas = g.st_pre_vas + ext * g.st_vas_force * f_vas_delayed - g.st_guard_vas * guard
+    st_vas = g.st_pre_vas + ext * g.st_vas_force * f_vas - g.st_guard_vas * guard
     st_bfsh = g.st_pre_bfsh + g.st_guard_bfsh * guard
 
     # --- swing reflexes (also the trailing stance leg, weighted by swin)
