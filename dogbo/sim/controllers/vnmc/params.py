@@ -1,7 +1,7 @@
 """The 50 parameters of the VNMC: multipliers in [0.75, 1.25] on named nominal values (SPEC §3.2).
 
-``NOMINAL`` holds the values a multiplier of 1 stands for (SPEC §3.2's values except the ten
-marked ``tuned`` in ``SPEC_VALUE``, see docs/simulation.md), in the units of ``UNITS`` (angles in
+``NOMINAL`` holds the values a multiplier of 1 stands for: SPEC §3.2's values (``SPEC_VALUE``)
+times the tuning factors ``TUNING`` found for this robot (see docs/simulation.md), in the units of ``UNITS`` (angles in
 radians, angular rates in rad/s, stimulations dimensionless, reflex gains in stimulation per unit of
 the sensed quantity). ``GROUPS`` gives the SPEC's grouping (1 + 3 + 1 + 19 + 24 + 2).
 """
@@ -14,14 +14,14 @@ from dogbo.sim.controllers.params import ParamSpace
 
 DEG = np.pi / 180.0
 
-# (name, nominal, unit, meaning)
+# (name, SPEC §3.2 value, unit, meaning)
 TABLE: tuple[tuple[str, float, str, str], ...] = (
     # balance (1)
-    ("theta_ref", 0.5 * DEG, "rad", "trunk lean reference (forward positive)"),
+    ("theta_ref", 10.0 * DEG, "rad", "trunk lean reference (forward positive)"),
     # foot placement (3): alpha_tgt = alpha0 + alpha_cd d + alpha_cv v
-    ("alpha0", 73.5 * DEG, "rad", "swing-leg target angle from the forward horizontal"),
+    ("alpha0", 70.0 * DEG, "rad", "swing-leg target angle from the forward horizontal"),
     ("alpha_cd", -5.0 * DEG, "rad/m", "target-angle gain on the stance-foot-to-CoM distance"),
-    ("alpha_cv", -10.0 * DEG, "rad s/m", "target-angle gain on the CoM forward speed"),
+    ("alpha_cv", -5.0 * DEG, "rad s/m", "target-angle gain on the CoM forward speed"),
     # swing-leg clearance (1)
     ("l_clr", 2 * 0.462, "m", "clearance length: the swing knee flexes until the leg is shorter than 0.85 l_clr"),
     # stance (19)
@@ -31,14 +31,14 @@ TABLE: tuple[tuple[str, float, str, str], ...] = (
     ("st_pre_rf", 0.01, "1", "stance pre-stimulation RF"),
     ("st_pre_vas", 0.08, "1", "stance pre-stimulation VAS"),
     ("st_pre_bfsh", 0.02, "1", "stance pre-stimulation BFSH"),
-    ("st_vas_force", 1.155, "1/F_max", "compliant leg: VAS positive force feedback gain (per F_max of VAS)"),
+    ("st_vas_force", 1.1, "1/F_max", "compliant leg: VAS positive force feedback gain (per F_max of VAS)"),
     ("st_knee_guard", 175.0 * DEG, "rad", "knee over-extension guard: virtual knee angle where it starts"),
     ("st_guard_vas", 10.0, "1/rad", "knee guard: VAS inhibition per rad beyond the guard angle"),
     ("st_guard_bfsh", 5.0, "1/rad", "knee guard: BFSH excitation per rad beyond the guard angle"),
-    ("st_hfl_theta", 10.0, "1/rad", "trunk balance: HFL gain on the trunk pitch error"),
-    ("st_hfl_dtheta", 1.5, "s/rad", "trunk balance: HFL gain on the trunk pitch rate"),
-    ("st_glu_theta", 10.0, "1/rad", "trunk balance: GLU gain on the trunk pitch error"),
-    ("st_glu_dtheta", 1.5, "s/rad", "trunk balance: GLU gain on the trunk pitch rate"),
+    ("st_hfl_theta", 1.0, "1/rad", "trunk balance: HFL gain on the trunk pitch error"),
+    ("st_hfl_dtheta", 0.3, "s/rad", "trunk balance: HFL gain on the trunk pitch rate"),
+    ("st_glu_theta", 1.0, "1/rad", "trunk balance: GLU gain on the trunk pitch error"),
+    ("st_glu_dtheta", 0.3, "s/rad", "trunk balance: GLU gain on the trunk pitch rate"),
     ("st_glu_ham", 1.0, "1", "trunk balance: HAM copy of the GLU balance stimulation"),
     ("st_hfl_cglu", 0.1, "1", "swing-leg compensation: HFL from the swing leg's GLU stimulation"),
     ("st_hfl_cham", 0.1, "1", "swing-leg compensation: HFL from the swing leg's HAM stimulation"),
@@ -54,9 +54,9 @@ TABLE: tuple[tuple[str, float, str, str], ...] = (
     ("sw_alpha_del", 25.0 * DEG, "rad", "phase: the leg-stop phase starts when alpha < alpha_tgt + alpha_del"),
     ("sw_dalpha_del", -180.0 * DEG, "rad/s", "phase: stance preparation starts in leg stop once d(alpha)/dt > this"),
     ("sw_hfl_alpha", 3.0, "1/rad", "hip reflex: HFL gain on the leg-angle error alpha - alpha_tgt"),
-    ("sw_hfl_dalpha", 0.15, "s/rad", "hip reflex: HFL gain on the leg-angle rate"),
+    ("sw_hfl_dalpha", 0.5, "s/rad", "hip reflex: HFL gain on the leg-angle rate"),
     ("sw_glu_alpha", 0.5, "1/rad", "hip reflex: GLU gain on the leg-angle overshoot alpha_tgt - alpha"),
-    ("sw_glu_dalpha", 0.15, "s/rad", "hip reflex: GLU gain on the forward leg-angle rate"),
+    ("sw_glu_dalpha", 0.5, "s/rad", "hip reflex: GLU gain on the forward leg-angle rate"),
     ("sw_bfsh_knee", 1.0, "1/rad", "knee reflex: BFSH flexion gain on the knee angle above clearance"),
     ("sw_rf_dknee", 0.1, "s/rad", "knee reflex: RF gain on the knee flexion rate in knee hold"),
     ("sw_rf_thr", 0.1, "rad/s", "knee reflex: flexion-rate threshold of the RF reflex"),
@@ -74,15 +74,24 @@ TABLE: tuple[tuple[str, float, str, str], ...] = (
     ("tr_swing", 1.0, "1", "double support: swing hip/knee reflexes of the trailing leg grow with the leading leg's load"),
 )
 
-# SPEC §3.2's value where the nominal above was tuned for this robot (same units)
-SPEC_VALUE = {
-    "theta_ref": 10.0 * DEG, "alpha0": 70.0 * DEG, "alpha_cv": -5.0 * DEG, "st_vas_force": 1.1,
-    "st_hfl_theta": 1.0, "st_hfl_dtheta": 0.3, "st_glu_theta": 1.0, "st_glu_dtheta": 0.3,
-    "sw_hfl_dalpha": 0.5, "sw_glu_dalpha": 0.5,
-}
-
 NAMES = tuple(t[0] for t in TABLE)
-NOMINAL = np.array([t[1] for t in TABLE])
+SPEC_VALUE = np.array([t[1] for t in TABLE])
+
+# Tuning of the nominal for this robot, as factors on SPEC's values (docs/simulation.md, 'The 50
+# parameters'): a hand-tuned stage (10 values) times a CMA-ES stage (scripts/tune_vnmc.py) that
+# scored candidates by their own 5 s walks on hardware and no_boom and by a Sobol sample of the
+# [0.75, 1.25] box around them.
+HAND_TUNING = {"theta_ref": 0.05, "alpha0": 1.05, "alpha_cv": 2.0, "st_vas_force": 1.05,
+               "st_hfl_theta": 10.0, "st_hfl_dtheta": 5.0, "st_glu_theta": 10.0, "st_glu_dtheta": 5.0,
+               "sw_hfl_dalpha": 0.3, "sw_glu_dalpha": 0.3}
+CMA_TUNING = np.array([
+    1.204, 1.060, 0.875, 1.049, 0.857, 0.678, 0.878, 1.079, 1.063, 0.951, 0.904, 1.069, 1.194,
+    0.894, 0.948, 1.415, 1.604, 1.041, 1.039, 0.719, 0.922, 0.889, 1.507, 1.321, 1.010, 0.849,
+    0.843, 1.228, 1.468, 0.662, 1.142, 0.833, 0.799, 1.042, 1.000, 0.999, 1.272, 0.943, 1.301,
+    0.874, 1.186, 1.229, 0.668, 0.937, 0.986, 1.196, 1.276, 0.987, 1.452, 1.036,
+])
+TUNING = np.array([HAND_TUNING.get(t[0], 1.0) for t in TABLE]) * CMA_TUNING
+NOMINAL = SPEC_VALUE * TUNING
 UNITS = tuple(t[2] for t in TABLE)
 MEANING = tuple(t[3] for t in TABLE)
 GROUPS = {"balance": 1, "foot placement": 3, "swing-leg clearance": 1, "stance": 19, "swing": 24,
