@@ -103,8 +103,8 @@ def test_key_is_stable_across_processes():
 
 
 def test_bad_spec():
-    with pytest.raises(ValueError, match="unknown controller '50d'; allowed: 5d, 9d"):
-        maps.MapSpec("50d", "hardware", 10)
+    with pytest.raises(ValueError, match="unknown controller '7d'; allowed: 5d, 9d, 50d"):
+        maps.MapSpec("7d", "hardware", 10)
     with pytest.raises(ValueError, match="hardware"):
         maps.MapSpec("5d", "moon", 10)
     for kw in ({"grid_size": 0}, {"grid_size": 2.5}, {"episode_s": 0.0}, {"episode_s": float("nan")},
@@ -227,7 +227,7 @@ def test_check_for_controller_and_size(ref, tmp_path):
         ref.check_for("9d")
     with pytest.raises(ValueError, match="24 points, not 25"):
         ref.check_for("5d", grid_size=25)
-    with pytest.raises(ValueError, match="unknown controller '50d'"):
+    with pytest.raises(ValueError, match="'5d' controller, not '50d'"):
         ref.check_for("50d")
     # meta data that claims another controller than the grid has columns for
     meta = {**ref.meta, "spec": {**ref.meta["spec"], "controller": "9d"}}
@@ -311,8 +311,8 @@ def test_app_multirun_over_levels(tmp_path):
 
 
 def test_app_bad_names(tmp_path):
-    res = run_app(tmp_path, "controller=50d", f"hydra.run.dir={tmp_path / 'run'}")
-    assert res.returncode != 0 and "unknown controller '50d'; allowed: 5d, 9d" in res.stdout
+    res = run_app(tmp_path, "controller=7d", f"hydra.run.dir={tmp_path / 'run'}")
+    assert res.returncode != 0 and "Available options in 'controller'" in res.stdout
     res = run_app(tmp_path, "simulator=moon", f"hydra.run.dir={tmp_path / 'run'}")
     assert res.returncode != 0 and "Available options in 'simulator'" in res.stdout
     assert all(s in res.stdout for s in ("hardware", "simple_gears", "no_boom"))

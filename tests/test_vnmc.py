@@ -176,3 +176,12 @@ def test_nominal_walks_short(level):
 def test_nominal_walks_30s(level):
     r = R.simulate(level, "50d", NOMINAL[None], duration_s=R.HARDWARE_EPISODE_S, nthread=1)
     assert r.outcome.status[0] == "walked", r.fall_reason
+
+
+def test_map_of_the_50d_controller(tmp_path):
+    from dogbo import maps
+
+    data = maps.build_map(maps.MapSpec("50d", "no_boom", 4, episode_s=0.3), tmp_path, nthread=1, progress=False)
+    assert data.grid.shape == (4, 50)
+    assert data.check_for("50d") is data
+    assert np.all(data.x() >= 0.75) and np.all(data.x() <= 1.25)
