@@ -3,9 +3,8 @@
 Every episode starts from the same state s0 (the paper's assumption): mid-stance on the right leg,
 hip at 0.90 m, moving forward at 1 m/s, springs preloaded with the stance torques. A controller
 with an ``initial_state()`` method supplies its own start instead (the VNMC: the state the
-reactive controller reaches after 10 steps). Each tick the
-numpy controller computes all alive simulations' commands at once; ``mujoco.batch.Batch`` steps
-them on ``nthread`` threads. Fallen or diverged episodes leave the batch and cost nothing more.
+reactive controller reaches after 10 steps). Each tick the numpy controller computes all alive
+simulations' commands at once; ``mujoco.batch.Batch`` steps them on ``nthread`` threads. Fallen or diverged episodes leave the batch and cost nothing more.
 """
 
 from __future__ import annotations

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from dogbo.sim.controllers import reactive
-from dogbo.sim.controllers.vnmc import params as vnmc_params
 from dogbo.sim.controllers.params import ParamSpace
+from dogbo.sim.controllers.vnmc import params as vnmc_params
 from dogbo.sim.robot import Robot
 
 CONTROLLERS: dict[str, ParamSpace] = {**reactive.SPACES, "50d": vnmc_params.SPACE}
