@@ -56,7 +56,7 @@ def main() -> None:
         warnings.simplefilter("ignore", UserWarning)
         u = qmc.Sobol(space.dim, scramble=True, seed=0).random(args.map_sample)
     xs = space.from_unit(u)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     steps = 0
     walked = 0
     for i in range(0, args.map_sample, args.chunk):
@@ -64,13 +64,18 @@ def main() -> None:
                              nthread=args.nthread)
         steps += r.sim_steps
         walked += int(r.outcome.walked.sum())
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     projected = wall * map_size / args.map_sample
     print(f"map sample: {args.map_sample} points in {wall:.1f} s ({steps / wall:,.0f} steps/s, "
           f"{walked / args.map_sample:.1%} walked)")
     print(f"projected {map_size}-point {ctrl} map of 5 s episodes on {args.nthread} threads: "
           f"{projected / 60:.1f} min (goal <= {goals[1]:g} min)")
+    # on a shared machine the wall time also counts other processes; the CPU time (all threads)
+    # does not: a free 2-core machine needs between cpu/2 (all parallel) and cpu (all serial)
+    print(f"map sample CPU time (all threads): {cpu:.1f} s -> projected {map_size}-point map: "
+          f"{cpu * map_size / args.map_sample / 60:.1f} CPU-min, i.e. {cpu * map_size / args.map_sample / 120:.1f}-"
+          f"{cpu * map_size / args.map_sample / 60:.1f} min on {args.nthread} free threads")
     print(f"peak memory (process RSS): {peak_gb:.2f} GB (goal <= 2 GB)")
 
     # warm-up (imports, first-call costs)
