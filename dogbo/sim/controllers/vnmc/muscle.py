@@ -135,7 +135,7 @@ def ce_step(a: np.ndarray, l_ce: np.ndarray, l_mtu: np.ndarray, p: MuscleParams,
     v, f_se, lam = ce_velocity(a, l_ce, l_mtu, p)
     l_new = l_ce + dt * v / (1.0 + dt * lam)
     # the CE cannot be longer than the whole unit minus a slack tendon, nor shorter than 1 % of l_opt
-    l_new = np.clip(l_new, 0.01 * p.l_opt, l_mtu - 0.5 * p.l_slack)
+    l_new = np.minimum(np.maximum(l_new, 0.01 * p.l_opt), l_mtu - 0.5 * p.l_slack)
     return l_new, v, f_se
 
 
@@ -179,22 +179,30 @@ def leg_muscles(mass_kg: float) -> MuscleParams:
                         l_slack=L_SLACK.copy(), v_max=np.full(6, VMAX_LOPT))
 
 
+_HIP = slice(0, 4)  # HFL, GLU, HAM, RF span the hip
+_KNEE = slice(2, 6)  # HAM, RF, VAS, BFSH span the knee
+_HIP_DL = -(HIP_SIGN * HIP_RHO * HIP_ARM)[_HIP]  # MTU length change per rad of hip angle
+_KNEE_DL = -(KNEE_SIGN * KNEE_RHO * KNEE_ARM)[_KNEE]
+_KNEE_SIN_REF = np.sin(KNEE_REF - KNEE_MAX)[_KNEE]
+_HIP_TAU = (HIP_SIGN * HIP_ARM)[_HIP]
+_KNEE_TAU = (KNEE_SIGN * KNEE_ARM)[_KNEE]
+
+
 def mtu_length(phi_hip: np.ndarray, phi_knee: np.ndarray, p: MuscleParams) -> np.ndarray:
     """Muscle-tendon lengths ``(..., 6)`` from virtual hip and knee angles ``(...)`` (rad, 180° straight).
 
     Each unit has ``l_opt + l_slack`` at its reference angles; an extensor shortens as its joint
     extends, by ``rho`` times the moment arm integrated over the angle.
     """
-    h = phi_hip[..., None]
-    k = phi_knee[..., None]
-    dh = -HIP_SIGN * HIP_RHO * HIP_ARM * (h - HIP_REF)
-    dk = -KNEE_SIGN * KNEE_RHO * KNEE_ARM * (np.sin(k - KNEE_MAX) - np.sin(KNEE_REF - KNEE_MAX))
-    return p.l_opt + p.l_slack + dh + dk
+    out = np.empty(np.shape(phi_hip) + (6,))
+    out[...] = p.l_opt + p.l_slack
+    out[..., _HIP] += _HIP_DL * (phi_hip[..., None] - HIP_REF[_HIP])
+    out[..., _KNEE] += _KNEE_DL * (np.sin(phi_knee[..., None] - KNEE_MAX[_KNEE]) - _KNEE_SIN_REF)
+    return out
 
 
 def joint_torques(force: np.ndarray, phi_knee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Virtual hip and knee torques (N m, extension positive) of muscle forces ``(..., 6)``."""
-    tau_h = (HIP_SIGN * HIP_ARM * force).sum(-1)
-    r_k = KNEE_ARM * np.cos(phi_knee[..., None] - KNEE_MAX)
-    tau_k = (KNEE_SIGN * r_k * force).sum(-1)
+    tau_h = (_HIP_TAU * force[..., _HIP]).sum(-1)
+    tau_k = (_KNEE_TAU * np.cos(phi_knee[..., None] - KNEE_MAX[_KNEE]) * force[..., _KNEE]).sum(-1)
     return tau_h, tau_k
