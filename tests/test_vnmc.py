@@ -185,3 +185,22 @@ def test_map_of_the_50d_controller(tmp_path):
     assert data.grid.shape == (4, 50)
     assert data.check_for("50d") is data
     assert np.all(data.x() >= 0.75) and np.all(data.x() <= 1.25)
+
+
+def test_vnmc_sources_enter_only_the_50d_keys():
+    from dogbo import maps
+
+    own = set(maps.code_files(controller="50d")) - set(maps.code_files(controller="5d"))
+    assert {p.name for p in own} == {"controller.py", "muscle.py", "reflex.py", "params.py", "handover.py", "__init__.py"}
+    assert all(p.parent.name == "vnmc" for p in own)
+
+
+def test_bo_run_with_the_50d_controller(tmp_path):
+    from dogbo import experiment, maps
+
+    fmap = maps.build_map(maps.MapSpec("50d", "hardware", 8, episode_s=0.3), tmp_path / "maps", nthread=1,
+                          progress=False)
+    setting = experiment.Setting(controller="50d", method="adjusted_dog", runs=2, trials=3, hardware_episode_s=0.5)
+    _, df = experiment.run(setting, fmap, tmp_path / "res", nthread=1)
+    assert len(df) == 2 * 3 and {"x_0", "x_49", "phi_hw_0", "g_bar_0"} <= set(df.columns)
+    assert df["x_0"].between(0.0, 1.0).all()
