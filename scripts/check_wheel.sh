@@ -123,6 +123,12 @@ print(f"simulate(hardware, 5d, nominal, 0.05 s): status={status} "
       f"fall_reason={str(out.fall_reason[0])!r} sim_steps={out.sim_steps}")
 assert status in ("walked", "fell", "diverged"), f"unexpected status {status!r}"
 assert out.sim_steps > 0, "the rollout took no MuJoCo steps"
+
+# controllers are found in the installed package (the VNMC is a subpackage)
+assert set(registry.CONTROLLERS) >= {"5d", "9d", "50d"}, f"controllers found: {sorted(registry.CONTROLLERS)}"
+from dogbo import maps
+shipped = maps.shipped_map("5d", "hardware")  # its key must hold with the installed sources
+print(f"controllers {', '.join(registry.CONTROLLERS)}; shipped 5d hardware map valid (key {shipped.meta['key']})")
 EOF
 
 step "wheel check passed"
