@@ -204,3 +204,18 @@ def test_bo_run_with_the_50d_controller(tmp_path):
     _, df = experiment.run(setting, fmap, tmp_path / "res", nthread=1)
     assert len(df) == 2 * 3 and {"x_0", "x_49", "phi_hw_0", "g_bar_0"} <= set(df.columns)
     assert df["x_0"].between(0.0, 1.0).all()
+
+
+@pytest.mark.parametrize("level", ["hardware", "no_boom"])
+def test_handover_is_the_batched_rollouts_state(level):
+    """The handover's one-simulation loop repeats the rollout's actuation (motor envelope, gear
+    breakaway): it must reach exactly the state the batched 5-D rollout reaches at that time."""
+    from dogbo.sim.controllers import reactive
+    from dogbo.sim.controllers.vnmc import handover
+
+    robot = R.get_robot(level)
+    h = handover.handover(robot)
+    k = int(round(h.t_s / robot.dt))
+    x = reactive.SPACES["5d"].nominal_free()[None]
+    r = R.simulate(robot, "5d", x, duration_s=h.t_s + 0.01, keep_qpos_every=1, nthread=1)
+    np.testing.assert_allclose(r.qpos[0, k], h.qpos, rtol=0, atol=1e-9)
