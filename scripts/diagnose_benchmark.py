@@ -3,6 +3,9 @@
     python scripts/diagnose_benchmark.py --subject walker --twins 60 --out docs/results/diagnosis
     python scripts/diagnose_benchmark.py --subject biped --twins 60 --out docs/results/diagnosis
     python scripts/diagnose_benchmark.py --score docs/results/diagnosis   # tables and figures only
+    # per-class supplement: classes cycled by seed, into OUT/<subject>_classes.jsonl
+    python scripts/diagnose_benchmark.py --subject biped --twins 48 --first-seed 5000 \
+        --classes frictionloss,damping,armature,mass,actuator_gain,ground_stiffness,ground_damping,ground_friction
 
 Results are appended per twin to ``OUT/<subject>.jsonl`` (a killed run resumes); ``--score``
 writes ``OUT/score.json``, the confusion matrices and the detection-limit curves.
@@ -28,15 +31,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--score", metavar="DIR", help="only score existing results in DIR")
     ap.add_argument("--clean-only", action="store_true",
                     help="draw clean twins only (false-alarm rate), into OUT/<subject>_clean.jsonl")
+    ap.add_argument("--nthread", type=int, default=2, help="threads of the batched one-step replays")
+    ap.add_argument("--classes", help="comma-separated hidden-effect classes, cycled by seed (a per-class "
+                    "supplement), into OUT/<subject>_classes.jsonl")
     args = ap.parse_args(argv)
+    classes = tuple(args.classes.split(",")) if args.classes else None
+    if classes:
+        unknown = [k for k in classes if k not in B.twins.CLASSES]
+        if unknown:
+            ap.error(f"unknown classes {unknown}; choose from {', '.join(B.twins.CLASSES)}")
+        if args.clean_only:
+            ap.error("--classes and --clean-only exclude each other")
     out = Path(args.score or args.out)
     if not args.score:
         for name in args.subject or ("walker", "biped"):
             subject = B.walker_subject() if name == "walker" else B.biped_subject(out / "models")
             t0 = time.perf_counter()
-            B.run(subject, args.twins, out / f"{name}{'_clean' if args.clean_only else ''}.jsonl",
+            suffix = "_clean" if args.clean_only else "_classes" if classes else ""
+            B.run(subject, args.twins, out / f"{name}{suffix}.jsonl",
                   first_seed=args.first_seed, progress=lambda msg: print(msg, flush=True),
-                  classes=("clean",) if args.clean_only else B.twins.CLASSES)
+                  classes=("clean",) if args.clean_only else classes or B.twins.CLASSES,
+                  stratified=bool(classes), nthread=args.nthread)
             print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
     scores = {}
     for path in sorted(out.glob("*.jsonl")):

@@ -283,3 +283,72 @@ def test_too_short_recordings_are_refused(tmp_path, walker_xml, walker, capsys):
                  "--out", str(out), "--quiet"]) == 2
     assert "r0.csv: 0.2 s long; a training recording needs at least 0.3 s" in capsys.readouterr().err
     assert not out.exists()
+
+
+# -- root joints, mass aliases, stratified twins ----------------------------------------------
+_TREE = """
+<mujoco>
+  <worldbody>
+    <geom name="floor" type="plane" size="5 5 0.1"/>
+    <body name="static"><geom type="box" size=".1 .1 .1" contype="0" conaffinity="0"/>
+      <body name="base" pos="0 0 1">
+        <joint name="bx" type="slide" axis="1 0 0"/><joint name="bz" type="slide" axis="0 0 1"/>
+        <joint name="by" type="hinge" axis="0 1 0"/>
+        <geom type="box" size=".2 .1 .1" mass="5"/>
+        <body name="side_l" pos="0 .2 0"><geom type="sphere" size=".05" mass="1"/></body>
+        <body name="side_r" pos="0 -.2 0"><geom type="sphere" size=".05" mass="1"/></body>
+        <body name="front" pos=".2 0 0"><geom type="sphere" size=".05" mass="1"/></body>
+        <body name="leg"><joint name="hip" axis="0 1 0"/><geom type="capsule" fromto="0 0 0 0 0 -.5" size=".04"/></body>
+      </body>
+    </body>
+    <body name="arm" pos="2 0 1"><joint name="shoulder" axis="0 1 0"/><geom type="capsule" fromto="0 0 0 .5 0 0" size=".04"/></body>
+    <body name="pendulum" pos="-2 0 1"><joint name="pivot" axis="0 1 0"/><geom type="capsule" fromto="0 0 0 .5 0 0" size=".04"/></body>
+  </worldbody>
+  <actuator><motor joint="hip"/><motor joint="shoulder"/></actuator>
+</mujoco>
+"""
+
+
+def test_root_joints_are_the_floating_base():
+    """The unactuated multi-joint base under static bodies is the root; actuated or single hinges are not."""
+    m = mujoco.MjModel.from_xml_string(_TREE)
+    roots = [m.joint(j).name for j in range(m.njnt) if C._root_joint(m, j)]
+    assert roots == ["bx", "bz", "by"]
+    assert [m.joint(j).name for j in twins.hinge_joints(m)] == ["hip", "shoulder", "pivot"]
+    # an actuator on a base joint makes it a driven joint, not a floating base
+    driven = mujoco.MjModel.from_xml_string(_TREE.replace('<motor joint="hip"/>', '<motor joint="bx"/>'))
+    assert not any(C._root_joint(driven, j) for j in range(driven.njnt))
+
+
+def test_mirrored_welded_bodies_are_one_mass_candidate():
+    """Two bodies welded at mirror positions of a planar model are aliases; a third elsewhere is not."""
+    m = mujoco.MjModel.from_xml_string(_TREE)
+    rng = np.random.default_rng(0)
+    qpos = 0.3 * rng.standard_normal((20, m.nq))
+    qvel = rng.standard_normal((20, m.nv))
+    mass = {c.target: c.aliases for c in C.library(m, qpos, qvel, 0.002) if c.kind == "mass"}
+    assert mass["side_l"] == ("side_r",) and "side_r" not in mass
+    assert mass["front"] == () and mass["base"] == ()
+    # the oracle of a hidden change of the alias body maps onto the named candidate, in kg
+    cands = C.library(m, qpos, qvel, 0.002)
+    c, theta = theta_of(cands, {"kind": "mass", "target": "side_r", "nominal": 1.0, "value": 1.2}, 0.002)
+    assert c.target == "side_l" and theta == pytest.approx(0.2)
+
+
+def test_alias_counts_as_located():
+    from dogbo.diagnose import benchmark as B
+
+    e = {"kind": "mass", "target": "hip_left", "aliases": ["hip_right"]}
+    assert B._located(e, {"target": "hip_right"}) and B._located(e, {"target": "hip_left"})
+    assert not B._located(e, {"target": "torso"})
+    assert not B._located({"kind": "mass", "target": "hip_left"}, {"target": "hip_right"})
+
+
+def test_stratified_twins_cycle_the_classes(walker):
+    _, m = walker
+    vrms, inertia = np.ones(m.nv), np.ones(m.nv)
+    classes = ("damping", "mass", "ground_friction")
+    kinds = [twins.draw_hidden(m, s, vrms, inertia, classes=classes, stratified=True).kind for s in range(6)]
+    assert kinds == list(classes) * 2
+    a = twins.draw_hidden(m, 7, vrms, inertia, classes=classes, stratified=True)
+    assert a == twins.draw_hidden(m, 7, vrms, inertia, classes=classes, stratified=True)  # seeded

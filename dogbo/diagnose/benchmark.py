@@ -97,10 +97,10 @@ def biped_subject(workdir: str | os.PathLike) -> Subject:
 
 
 def make_twin(subject: Subject, nominal: mujoco.MjModel, seed: int, scales,
-              classes: tuple[str, ...] = twins.CLASSES) -> tuple[twins.Twin, list]:
+              classes: tuple[str, ...] = twins.CLASSES, stratified: bool = False) -> tuple[twins.Twin, list]:
     """The twin of ``seed`` and its four recordings (three training, one held-out)."""
     m, _, _ = matched_model(nominal, REC_DT)
-    hidden = twins.draw_hidden(m, seed, *scales, classes=classes)
+    hidden = twins.draw_hidden(m, seed, *scales, classes=classes, stratified=stratified)
     twin = twins.build_twin(str(subject.xml), nominal, hidden, float(m.opt.timestep))
     rng = np.random.default_rng(10_000 + seed)
     recs = []
@@ -122,10 +122,12 @@ def pilot(subject: Subject, nominal: mujoco.MjModel):
 
 
 def run(subject: Subject, n: int, out: str | os.PathLike, first_seed: int = 0, nthread: int = 2,
-        progress: Callable[[str], None] | None = None, classes: tuple[str, ...] = twins.CLASSES) -> list[dict]:
+        progress: Callable[[str], None] | None = None, classes: tuple[str, ...] = twins.CLASSES,
+        stratified: bool = False) -> list[dict]:
     """Diagnose ``n`` twins of ``subject`` (seeds ``first_seed…``), appending to ``out`` (JSONL).
 
-    ``classes``: the hidden-effect classes drawn from (``("clean",)`` measures false alarms).
+    ``classes``: the hidden-effect classes drawn from (``("clean",)`` measures false alarms);
+    ``stratified``: cycle through them by seed instead of drawing the class.
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -136,7 +138,7 @@ def run(subject: Subject, n: int, out: str | os.PathLike, first_seed: int = 0, n
         if seed in done:
             continue
         t0 = time.perf_counter()
-        twin, recs = make_twin(subject, nominal, seed, scales, classes)
+        twin, recs = make_twin(subject, nominal, seed, scales, classes, stratified)
         sim_s = time.perf_counter() - t0
         hidden = twin.hidden
         oracle = None if hidden.kind == "backlash" else ([] if hidden.kind == "clean" else [hidden.as_dict()])
@@ -205,6 +207,11 @@ def _top(row: dict) -> dict | None:
     return max(eff, key=lambda e: e["confidence"]) if eff else None
 
 
+def _located(effect: dict, hidden: dict) -> bool:
+    """The named target is the hidden one, or a body no recording can tell from it (an alias)."""
+    return effect["target"] == hidden["target"] or hidden["target"] in effect.get("aliases", ())
+
+
 def score(rows: list[dict]) -> dict:
     """The benchmark's numbers (see docs/diagnosis.md for their definitions)."""
     rows = [relocate(r) for r in rows]
@@ -224,10 +231,10 @@ def score(rows: list[dict]) -> dict:
         acc[k] = (float(np.mean(hits)), len(rs))
         right = [r for r, h in zip(rs, hits) if h]
         if right:
-            loc[k] = (float(np.mean([_top(r)["target"] == r["hidden"]["target"] for r in right])), len(right))
+            loc[k] = (float(np.mean([_located(_top(r), r["hidden"]) for r in right])), len(right))
             for r in right:
                 e, hd = _top(r), r["hidden"]
-                if e["target"] != hd["target"]:
+                if not _located(e, hd):
                     continue
                 true = hd["value"] - hd["nominal"]
                 fit = e["value"] - e["nominal"]

@@ -18,7 +18,13 @@ ground_damping      ground geom                  relative change        solref d
 ground_friction     ground geom                  relative change        sliding friction
 ==================  ===========================  =====================  ===================
 
-Joint terms exclude root joints (joints of bodies attached to the world: the free/planar base).
+Joint terms exclude root joints: free joints, and the unactuated joints of a multi-joint floating
+base (the first moving body below the world, possibly through static bodies, carrying two or more
+joints none of which an actuator drives: the planar slide-slide-hinge base of a walker). A single
+unactuated hinge on the world (a pendulum) is an ordinary joint: its friction is real physics.
+Mass terms exclude bodies welded to the world, and bodies whose mass changes the dynamics exactly
+as another's does (two bodies welded to each other at the same place in a planar model) are one
+candidate, named for the first, with the others as its ``aliases``: no recording can tell them apart.
 Ground terms scale the parameter on the ground geom *and* on every geom that can touch it, so the
 contact's mixed value (MuJoCo takes the max of the frictions and the solmix average of solref)
 scales by exactly the same factor.
@@ -64,6 +70,7 @@ class Candidate:
     step: float
     floor: float = -math.inf  # model-specific lower bound of theta (e.g. MuJoCo's 2-step solref limit)
     pairs: tuple[int, ...] = ()  # ground terms: explicit contact pairs edited (besides the geoms)
+    aliases: tuple[str, ...] = ()  # mass terms: bodies with exactly the same effect on the dynamics
 
     @property
     def unit(self) -> str:
@@ -92,8 +99,64 @@ class Candidate:
         return max(-0.9, self.floor)
 
 
+def _actuated_dofs(model: mujoco.MjModel) -> set[int]:
+    """DoFs driven by a joint-transmission actuator."""
+    return {int(model.jnt_dofadr[model.actuator_trnid[a, 0]]) for a in range(model.nu)
+            if model.actuator_trntype[a] in (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))}
+
+
 def _root_joint(model: mujoco.MjModel, j: int) -> bool:
-    return model.body_parentid[model.jnt_bodyid[j]] == 0 or model.jnt_type[j] == int(mujoco.mjtJoint.mjJNT_FREE)
+    """Whether joint ``j`` is (part of) the floating base: see the module docstring."""
+    if model.jnt_type[j] == int(mujoco.mjtJoint.mjJNT_FREE):
+        return True
+    b = int(model.jnt_bodyid[j])
+    if model.body_weldid[model.body_parentid[b]] != 0 or model.body_jntnum[b] < 2:
+        return False
+    first = int(model.body_jntadr[b])
+    dofs = {int(model.jnt_dofadr[k]) for k in range(first, first + int(model.body_jntnum[b]))}
+    return not dofs & _actuated_dofs(model)
+
+
+def mass_aliases(model: mujoco.MjModel, bodies: list[int], qpos: np.ndarray, qvel: np.ndarray,
+                 nrows: int = 8) -> list[list[int]]:
+    """``bodies`` grouped into classes whose mass (scaled with inertia) changes the dynamics identically.
+
+    Compares the derivatives of the mass matrix and the bias forces (gravity, Coriolis) at ``nrows``
+    recorded states: two bodies are aliases when these are exactly proportional (cosine > 1 − 1e-9)
+    and they belong to the same rigid (welded) group.
+    """
+    d = mujoco.MjData(model)
+    full = np.zeros((model.nv, model.nv))
+    rows = np.linspace(0, len(qpos) - 1, min(nrows, len(qpos))).astype(int)
+
+    def signature(m: mujoco.MjModel) -> np.ndarray:
+        out = []
+        for r in rows:
+            d.qpos[:], d.qvel[:] = qpos[r], qvel[r]
+            mujoco.mj_forward(m, d)
+            mujoco.mj_fullM(m, d, full)
+            out += [full.ravel().copy(), d.qfrc_bias.copy()]
+        return np.concatenate(out)
+
+    base = signature(model)
+    sig = {}
+    for b in bodies:
+        m = copy.copy(model)
+        m.body_mass[b] *= 1.01
+        m.body_inertia[b] *= 1.01
+        v = signature(m) - base
+        n = np.linalg.norm(v)
+        sig[b] = v / n if n > 0 else v
+    classes: list[list[int]] = []
+    for b in bodies:
+        for cl in classes:
+            a = cl[0]
+            if model.body_weldid[a] == model.body_weldid[b] and abs(float(sig[a] @ sig[b])) > 1.0 - 1e-9:
+                cl.append(b)
+                break
+        else:
+            classes.append([b])
+    return classes
 
 
 def dof_inertia(model: mujoco.MjModel, qpos: np.ndarray, nrows: int) -> np.ndarray:
@@ -201,9 +264,14 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
         cands.append(Candidate("actuator_gain", "all", idx, dofs, 1.0, 0.02))
         cands.append(Candidate("actuator_delay", "all", idx, dofs, 0.0, 1.0))
         cands.append(Candidate("actuator_lag", "all", idx, dofs, 0.0, float(model.opt.timestep)))
-    for b in range(1, model.nbody):
-        if model.body_mass[b] > 0 and model.body_weldid[b] != 0:  # bodies welded to the world do not move
-            cands.append(Candidate("mass", model.body(b).name or f"body{b}", (b,), (), float(model.body_mass[b]), 0.02))
+    def bname(b: int) -> str:
+        return model.body(b).name or f"body{b}"
+
+    moving = [b for b in range(1, model.nbody) if model.body_mass[b] > 0 and model.body_weldid[b] != 0]
+    for cl in mass_aliases(model, moving, qpos, qvel):
+        b = cl[0]
+        cands.append(Candidate("mass", bname(b), (b,), (), float(model.body_mass[b]), 0.02,
+                               aliases=tuple(bname(o) for o in cl[1:])))
     for g in ground_geoms(model):
         gname = model.geom(g).name or f"geom:{g}"
         idx = (g, *_touching(model, g))

@@ -122,6 +122,9 @@ def theta_of(cands: list, effect: dict, timestep: float) -> tuple:
             if c.kind == "actuator_lag":
                 return c, v
             return c, v / c.nominal - 1.0
+    for c in cands:  # a body that is an alias of a mass candidate: the same change in kg
+        if c.kind == "mass" == effect["kind"] and effect["target"] in c.aliases:
+            return c, (float(effect["value"]) - float(effect["nominal"])) / c.nominal
     raise ValueError(f"no candidate {effect['kind']}:{effect['target']} in the library")
 
 
@@ -183,7 +186,7 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
         lo, hi = sorted((c.value(t.lo, h), c.value(t.hi, h)))
         effects.append({"kind": c.kind, "target": c.target, "nominal": c.value(0.0, h) if c.kind not in cand_mod.TIMING else 0.0,
                         "value": c.value(t.theta, h), "unit": c.unit, "interval": [lo, hi],
-                        "confidence": round(t.share, 3)})
+                        "confidence": round(t.share, 3), "aliases": list(c.aliases)})
     if not effects and not any_located and not unexplained:
         verdict = "no_mismatch"
     elif effects and not unexplained:

@@ -66,10 +66,17 @@ def joint_torque_scale(model: mujoco.MjModel, j: int) -> float:
 
 
 def draw_hidden(model: mujoco.MjModel, seed: int, vrms: np.ndarray, inertia: np.ndarray,
-                classes: tuple[str, ...] = CLASSES) -> Hidden:
-    """Draw a twin's hidden effect from ``seed`` (``vrms``, ``inertia``: per-DoF scales of the model)."""
+                classes: tuple[str, ...] = CLASSES, stratified: bool = False) -> Hidden:
+    """Draw a twin's hidden effect from ``seed`` (``vrms``, ``inertia``: per-DoF scales of the model).
+
+    The class is drawn uniformly from ``classes``, or, when ``stratified``, is ``classes[seed %
+    len(classes)]`` (equal counts per class over consecutive seeds); target and magnitude are
+    drawn from the seed either way.
+    """
     rng = np.random.default_rng(seed)
     kind = str(rng.choice(classes))
+    if stratified:
+        kind = classes[seed % len(classes)]
     h = float(model.opt.timestep)
     if kind == "clean":
         return Hidden("clean")
