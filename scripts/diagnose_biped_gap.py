@@ -10,8 +10,13 @@ files. What `hardware` adds over `simple_gears` (dogbo/sim/robot.py): gear Coulo
 viscous damping on the four rotor joints, a breakaway torque applied as a velocity-dependent
 generalised force, a 2 ms actuator transport delay and the DC-motor torque-speed envelope.
 The envelope clips the command before it is logged, so it is not in these recordings.
-(`no_boom` has other joints than the recordings — a planar root instead of the boom — and
-cannot be compared DoF by DoF; it is not run here.)
+
+With ``--simulator no_boom`` the recordings are written in the planar model's coordinates, as a
+motion-capture system would give them: ``root_x`` the hip's arc length on the boom circle
+(``R·yaw``), ``root_z`` its height change (``−R·sin(boom pitch)``), the torso pitch and every leg
+joint as recorded; velocities are the differences of these positions. What the boom adds — its
+mass and inertia carried along x and z, the counterweight, the roll it imposes — has no planar
+counterpart, so the diagnosis can only locate it (or mis-name it).
 """
 
 from __future__ import annotations
@@ -25,23 +30,24 @@ import numpy as np
 
 from dogbo.diagnose import Recording, diagnose, write_recording
 from dogbo.sim.controllers import registry
-from dogbo.sim.robot import build_spec
+from dogbo.sim.robot import BOOM_RADIUS_M, build_robot, build_spec
 from dogbo.sim.rollout import simulate
 
 
-def record_hardware(out: Path, n: int = 4, duration_s: float = 6.0, seed: int = 0) -> list[Path]:
+def record_hardware(out: Path, simulator: str, n: int = 4, duration_s: float = 6.0, seed: int = 0) -> list[Path]:
     space = registry.space("5d")
     rng = np.random.default_rng(seed)
     lo, hi = space.bounds
     x = np.clip(space.nominal_free()[None] * rng.uniform(0.9, 1.1, (n, space.dim)), lo, hi)
     ro = simulate("hardware", "5d", x, duration_s=duration_s, keep_qpos_every=1, keep_ctrl=True)
+    to_model = coordinates(simulator)
     dt = 0.001
     files = []
     for i in range(n):
         q = ro.qpos[i]
         ok = np.isfinite(q).all(1)
         end = int(ok.sum()) if not ok.all() else len(q)
-        q = q[:end]
+        q = to_model(q[:end])
         # row j: the state after j + 1 steps and the command computed from it (tick j + 1)
         rows = min(len(q) - 1, ro.ctrl.shape[1] - 1)
         v = (np.diff(q, axis=0) / dt)[:rows]
@@ -54,14 +60,36 @@ def record_hardware(out: Path, n: int = 4, duration_s: float = 6.0, seed: int = 
     return files
 
 
+def coordinates(simulator: str):
+    """``hardware`` qpos (``T x nq``) → the simulator's qpos, matched by joint name."""
+    hw, sim = build_robot("hardware").model, build_robot(simulator).model
+    hw_names = [hw.joint(j).name for j in range(hw.njnt)]
+    sim_names = [sim.joint(j).name for j in range(sim.njnt)]
+    yaw, beta = hw_names.index("boom_yaw"), hw_names.index("boom_pitch")
+
+    def convert(q: np.ndarray) -> np.ndarray:
+        out = np.empty((len(q), sim.nq))
+        for j, name in enumerate(sim_names):
+            if name == "root_x":
+                out[:, j] = BOOM_RADIUS_M * q[:, yaw]
+            elif name == "root_z":
+                out[:, j] = -BOOM_RADIUS_M * np.sin(q[:, beta])
+            else:
+                out[:, j] = q[:, hw_names.index(name)]
+        return out
+
+    assert hw.nq == hw.njnt and sim.nq == sim.njnt  # hinges and slides only
+    return convert
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--simulator", default="simple_gears", choices=("simple_gears",))
-    ap.add_argument("--out", default="docs/results/diagnosis/biped_gap")
+    ap.add_argument("--simulator", default="simple_gears", choices=("simple_gears", "no_boom"))
+    ap.add_argument("--out", help="default docs/results/diagnosis/biped_gap (simple_gears) or biped_gap_no_boom")
     args = ap.parse_args(argv)
-    out = Path(args.out)
+    out = Path(args.out or "docs/results/diagnosis/biped_gap" + ("" if args.simulator == "simple_gears" else "_no_boom"))
     (out / "recordings").mkdir(parents=True, exist_ok=True)
-    files = record_hardware(out)
+    files = record_hardware(out, args.simulator)
     model = out / f"{args.simulator}.xml"
     model.write_text(build_spec(args.simulator).to_xml())
     dg = diagnose(model, files[:3], out / "diagnosis", heldout=files[3:], progress=lambda m: print(m, flush=True))
