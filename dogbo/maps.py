@@ -19,12 +19,14 @@ This module knows nothing of GPs or torch.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import datetime as _dt
 import hashlib
 import json
 import logging
 import math
+import multiprocessing
 import os
 import time
 import warnings
@@ -516,18 +518,42 @@ def _simulate_shard(spec: MapSpec, grid: np.ndarray, start: int, stop: int, nthr
     }
 
 
+def _shards(spec: MapSpec, grid: np.ndarray, bounds: list[tuple[int, int]], ids: list[int], nthread: int,
+            workers: int):
+    """Yield ``(id, shard)`` as shards finish: in this process, or in ``workers`` processes."""
+    if workers == 1 or len(bounds) <= 1:
+        for i, (a, b) in zip(ids, bounds):
+            yield i, _simulate_shard(spec, grid, a, b, nthread)
+        return
+    # spawn, not fork: the parent may hold threads (torch, MuJoCo's pool) that fork would copy
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(min(workers, len(bounds)), mp_context=ctx) as pool:
+        futures = {pool.submit(_simulate_shard, spec, grid, a, b, nthread): i for i, (a, b) in zip(ids, bounds)}
+        try:
+            for fut in concurrent.futures.as_completed(futures):
+                yield futures[fut], fut.result()
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+
+
 def build_map(spec: MapSpec, cache_dir: str | Path, shard_size: int = 1000, nthread: int = 2,
-              progress: bool = True) -> FeatureMapData:
+              progress: bool = True, workers: int = 1) -> FeatureMapData:
     """Simulate (or load) the map of ``spec`` under ``cache_dir/<key>/``.
 
     If ``map.parquet`` exists for the key it is loaded without simulating. Otherwise the grid is
     simulated ``shard_size`` rows at a time (seeds = grid row indices), each shard written
     atomically and skipped if already there, so an interrupted build redoes only missing shards;
     then ``meta.json`` and ``map.parquet`` are written (atomically, the parquet last).
+
+    ``workers`` > 1 simulates shards in that many processes, each with ``nthread`` MuJoCo threads
+    (``workers=2, nthread=1`` on two cores keeps both busy while the numpy controller runs, which
+    one process with two MuJoCo threads cannot). The values do not depend on it.
     """
-    shard_size, nthread = int(shard_size), int(nthread)
-    if shard_size < 1 or nthread < 1:
-        raise ValueError(f"shard_size and nthread must be >= 1; got {shard_size}, {nthread}")
+    shard_size, nthread, workers = int(shard_size), int(nthread), int(workers)
+    if shard_size < 1 or nthread < 1 or workers < 1:
+        raise ValueError(f"shard_size, nthread and workers must be >= 1; got {shard_size}, {nthread}, {workers}")
     t0 = time.perf_counter()
     fingerprint = spec.fingerprint()
     key = spec.key()
@@ -552,9 +578,8 @@ def build_map(spec: MapSpec, cache_dir: str | Path, shard_size: int = 1000, nthr
              len(bounds), map_dir)
     with tqdm(total=n, initial=done, unit="pt", desc=f"map {spec.controller}/{spec.level}",
               disable=not progress, smoothing=0.1) as bar:
-        for i in todo:
+        for i, s in _shards(spec, grid, [bounds[i] for i in todo], todo, nthread, workers):
             a, b = bounds[i]
-            s = _simulate_shard(spec, grid, a, b, nthread)
             _atomic_write(shard_path(map_dir, i), lambda f: np.savez(f, **s))
             shards[i] = s
             bar.update(b - a)
@@ -574,6 +599,7 @@ def build_map(spec: MapSpec, cache_dir: str | Path, shard_size: int = 1000, nthr
                     "cost", "status", "fall_reason"],
         "shard_size": shard_size,
         "nthread": nthread,
+        "workers": workers,
         "shards": len(bounds),
         "shards_simulated_now": len(todo),
         "sim_steps": int(sum(int(s["sim_steps"]) for s in shards)),

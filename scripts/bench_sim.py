@@ -9,15 +9,20 @@ Measured side by side in one run, on the same model (``hardware``) and thread co
 * their ratio (goal >= 0.7 for 5-D, >= 0.5 for the VNMC),
 * the projected wall time of the controller's map of 5 s episodes (5-D: 20,000 points, goal <= 10
   min; 50-D: 200,000 points, goal <= 60 min) from a Sobol sample simulated exactly as the map
-  builder does, and the peak memory (goal <= 2 GB).
+  builder does, and the peak memory (goal <= 2 GB);
+* with ``--workers N``: the same sample built by ``maps.build_map`` in one process with ``--nthread``
+  MuJoCo threads and in N processes with one thread each, alternated ``--repeat`` times, and the
+  map time projected from each.
 
     python scripts/bench_sim.py [--controller 5d|50d] [--nsim 1024] [--nthread 2] [--map-sample 2000]
+                                [--workers 2]
 """
 
 from __future__ import annotations
 
 import argparse
 import resource
+import tempfile
 import time
 import warnings
 
@@ -26,8 +31,36 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 from scipy.stats import qmc
 
+from dogbo import maps
 from dogbo.sim import rollout
 from dogbo.sim.controllers import registry
+
+
+def compare_workers(ctrl: str, level: str, args, map_size: int, goal_min: float) -> None:
+    """Build the same Sobol sample as a map in one process and in ``args.workers``, alternately."""
+    spec = maps.MapSpec(ctrl, level, grid_size=args.map_sample, episode_s=rollout.MAP_EPISODE_S)
+    configs = [(1, args.nthread), (args.workers, 1)]
+    walls: dict[tuple[int, int], list[float]] = {c: [] for c in configs}
+    ref = None
+    for rep in range(args.repeat):
+        for workers, nthread in configs if rep % 2 == 0 else configs[::-1]:
+            with tempfile.TemporaryDirectory() as cache:
+                t0 = time.perf_counter()
+                data = maps.build_map(spec, cache, shard_size=args.chunk, nthread=nthread, workers=workers,
+                                      progress=False)
+                walls[(workers, nthread)].append(time.perf_counter() - t0)
+            if ref is None:
+                ref = data
+            elif not (np.array_equal(ref.dog, data.dog) and np.array_equal(ref.cost, data.cost)):
+                raise SystemExit("map values differ between worker configurations")
+    for (workers, nthread), w in walls.items():
+        med = float(np.median(w))
+        print(f"map build, {workers} process(es) x {nthread} MuJoCo thread(s): {args.map_sample} points in "
+              f"{', '.join(f'{x:.1f}' for x in w)} s (median {med:.1f}) -> projected {map_size}-point map "
+              f"{med * map_size / args.map_sample / 60:.1f} min (goal <= {goal_min:g} min)")
+    a, b = (float(np.median(walls[c])) for c in configs)
+    print(f"speed-up of {args.workers} processes x 1 thread over 1 process x {args.nthread} threads: "
+          f"{a / b:.2f} (median of {args.repeat}, alternated; values identical)")
 
 
 def main() -> None:
@@ -41,6 +74,8 @@ def main() -> None:
                     "9d 100,000, 50d 200,000)")
     ap.add_argument("--chunk", type=int, default=1000)
     ap.add_argument("--repeat", type=int, default=3, help="interleaved closed/open throughput runs")
+    ap.add_argument("--workers", type=int, default=0, help="also compare map builds in this many processes")
+    ap.add_argument("--skip-throughput", action="store_true", help="only the map projections")
     args = ap.parse_args()
 
     level, ctrl = "hardware", args.controller  # the map builder's case
@@ -77,6 +112,11 @@ def main() -> None:
           f"{cpu * map_size / args.map_sample / 60:.1f} CPU-min, i.e. {cpu * map_size / args.map_sample / 120:.1f}-"
           f"{cpu * map_size / args.map_sample / 60:.1f} min on {args.nthread} free threads")
     print(f"peak memory (process RSS): {peak_gb:.2f} GB (goal <= 2 GB)")
+
+    if args.workers:
+        compare_workers(ctrl, level, args, map_size, goals[1])
+    if args.skip_throughput:
+        return
 
     # warm-up (imports, first-call costs)
     rollout.simulate(robot, ctrl, x[:8], duration_s=0.05, nthread=args.nthread)

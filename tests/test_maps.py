@@ -157,6 +157,15 @@ def test_same_spec_same_map_whatever_the_shards_and_threads(ref, tmp_path, monke
     assert same(again, ref) and again.meta["created"] == other.meta["created"]
 
 
+def test_worker_processes_give_the_same_map(ref, tmp_path):
+    """Shards simulated in two spawned processes: the same values, every shard written."""
+    other = maps.build_map(TINY, tmp_path, shard_size=6, nthread=1, workers=2, progress=False)
+    assert same(other, ref) and other.meta["workers"] == 2
+    assert len(list((tmp_path / TINY.key()).glob("shard_*.npz"))) == 4
+    with pytest.raises(ValueError, match="workers"):
+        maps.build_map(TINY, tmp_path / "x", workers=0, progress=False)
+
+
 def test_killed_build_resumes_missing_shards_only(ref, tmp_path, monkeypatch):
     killer = CountingSimulate(kill_at=2)
     monkeypatch.setattr(rollout, "simulate", killer)

@@ -27,7 +27,7 @@ def run(cfg: DictConfig, out: Path | None = None) -> maps.FeatureMapData:
     log.info("feature map of %s; key %s; cache %s", spec.describe(), key, cache_dir)
     t0 = time.perf_counter()
     data = maps.build_map(spec, cache_dir, shard_size=cfg.shard_size, nthread=cfg.nthread,
-                          progress=cfg.progress)
+                          progress=cfg.progress, workers=cfg.get("workers", 1))
     wall = time.perf_counter() - t0
     meta = data.meta
     if cached:
