@@ -86,13 +86,17 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--simulator", default="simple_gears", choices=("simple_gears", "no_boom"))
     ap.add_argument("--out", help="default docs/results/diagnosis/biped_gap (simple_gears) or biped_gap_no_boom")
+    ap.add_argument("--extra-terms", nargs="+", default=[], choices=["contact_offset"],
+                    help="opt-in candidates (as `dogbo diagnose --extra-terms`); the output gets a suffix")
     args = ap.parse_args(argv)
     out = Path(args.out or "docs/results/diagnosis/biped_gap" + ("" if args.simulator == "simple_gears" else "_no_boom"))
     (out / "recordings").mkdir(parents=True, exist_ok=True)
     files = record_hardware(out, args.simulator)
     model = out / f"{args.simulator}.xml"
     model.write_text(build_spec(args.simulator).to_xml())
-    dg = diagnose(model, files[:3], out / "diagnosis", heldout=files[3:], progress=lambda m: print(m, flush=True))
+    name = "diagnosis" + "".join(f"_{k}" for k in args.extra_terms)
+    dg = diagnose(model, files[:3], out / name, heldout=files[3:], progress=lambda m: print(m, flush=True),
+                  extra_terms=args.extra_terms)
     print(json.dumps({k: dg[k] for k in ("verdict", "effects", "unexplained", "fit")}, indent=1))
     return 0
 

@@ -352,3 +352,48 @@ def test_stratified_twins_cycle_the_classes(walker):
     assert kinds == list(classes) * 2
     a = twins.draw_hidden(m, 7, vrms, inertia, classes=classes, stratified=True)
     assert a == twins.draw_hidden(m, 7, vrms, inertia, classes=classes, stratified=True)  # seeded
+
+
+# -- opt-in contact offsets ----------------------------------------------------------------------
+def test_contact_offset_is_opt_in_and_edits_like_the_spec(walker_xml, walker):
+    nominal, _ = walker
+    qpos, qvel = np.tile(nominal.qpos0, (3, 1)), np.ones((3, nominal.nv))
+    assert not [c for c in C.library(nominal, qpos, qvel, REC_DT) if c.kind == "contact_offset"]
+    with pytest.raises(ValueError, match="unknown extra candidate kinds"):
+        C.library(nominal, qpos, qvel, REC_DT, extra=("foot_size",))
+    lib = C.library(nominal, qpos, qvel, REC_DT, extra=("contact_offset",))
+    offsets = {c.target: c for c in lib if c.kind == "contact_offset"}
+    assert {"right_foot", "left_foot"} <= set(offsets)
+    assert offsets["right_foot"].lower() == pytest.approx(0.0)  # geom contacts: the larger margin wins
+    effect = {"kind": "other", "physics": "contact_offset", "target": "right_foot", "value": 0.004}
+    edited, _ = C.apply(nominal, [theta_of(lib, effect, REC_DT)])
+    spec = mujoco.MjSpec.from_file(str(walker_xml))
+    apply_effect(spec, nominal, "contact_offset", "right_foot", 0.004)
+    np.testing.assert_allclose(spec.compile().geom_margin, edited.geom_margin)
+    # explicit pairs: the pair's margin, either sign
+    m = mujoco.MjModel.from_xml_string(_TREE.replace("</worldbody>", "</worldbody><contact><pair geom1='floor' "
+                                                     "geom2='toe'/></contact>").replace(
+        '<geom type="capsule" fromto="0 0 0 0 0 -.5" size=".04"/></body>',
+        '<geom name="toe" type="capsule" fromto="0 0 0 0 0 -.5" size=".04"/></body>'))
+    lib = C.library(m, np.tile(m.qpos0, (3, 1)), np.ones((3, m.nv)), REC_DT, extra=("contact_offset",))
+    toe = next(c for c in lib if c.kind == "contact_offset" and c.target == "toe")
+    assert toe.pairs == (0,) and toe.lower() < 0
+    edited, _ = C.apply(m, [(toe, -0.003)])
+    assert edited.pair_margin[0] == pytest.approx(-0.003)
+
+
+def test_diagnose_names_a_hidden_contact_offset(tmp_path, walker_xml, walker):
+    """A walker whose right foot meets the ground 4 mm early: named with the opt-in term, close in value."""
+    from dogbo.diagnose import diagnose_recordings
+
+    nominal, m = walker
+    recs = _recs(walker_xml, nominal, twins.Hidden("contact_offset", "right_foot", 0.0, 0.004), n=4,
+                 duration=3.0, sq=1e-4, sv=1e-2)
+    dg, _ = diagnose_recordings(walker_xml, recs[:3], recs[3:], extra_terms=("contact_offset",))
+    top = max(dg["effects"], key=lambda e: e["confidence"])
+    assert (top["kind"], top.get("physics"), top["target"]) == ("other", "contact_offset", "right_foot")
+    assert top["value"] == pytest.approx(0.004, rel=0.05)
+    # the floor is recalibrated on the corrected contacts: nothing is left over, nothing else named
+    assert dg["verdict"] == "named" and len(dg["effects"]) == 1
+    one = dg["fit"]["heldout_one_step_nrmse"]
+    assert one["after"] < 1.3 < one["before"]

@@ -23,7 +23,8 @@ def _diagnose(args: argparse.Namespace) -> int:
 
     try:
         dg = diagnose(args.model, args.recordings, args.out, heldout=args.heldout, noise_qpos=args.noise_qpos,
-                      noise_qvel=args.noise_qvel, nthread=args.threads, report=not args.no_report, progress=say)
+                      noise_qvel=args.noise_qvel, nthread=args.threads, report=not args.no_report, progress=say,
+                      extra_terms=args.extra_terms or ())
     except (RecordingError, ValueError, FileNotFoundError, FileExistsError) as err:
         print(f"dogbo diagnose: error: {err}", file=sys.stderr)
         return 2
@@ -49,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--noise-qvel", type=float, metavar="SIGMA", help="sensor noise of qvel (rad/s or m/s)")
     d.add_argument("--out", required=True, metavar="DIR", help="output directory (diagnosis.json, report.md, …)")
     d.add_argument("--threads", type=int, default=2, help="MuJoCo rollout threads (default 2)")
+    d.add_argument("--extra-terms", nargs="+", choices=["contact_offset"], metavar="KIND",
+                   help="opt-in candidates beyond the default library: contact_offset (a geom meeting the "
+                        "ground earlier or later than modelled; reported as kind 'other')")
     d.add_argument("--no-report", action="store_true", help="skip the pictures and report.md")
     d.add_argument("--quiet", action="store_true", help="no progress messages")
     d.set_defaults(func=_diagnose)

@@ -16,7 +16,15 @@ mass                body                         relative change        kg
 ground_stiffness    ground geom                  relative change        solref timeconst, s
 ground_damping      ground geom                  relative change        solref dampratio
 ground_friction     ground geom                  relative change        sliding friction
+contact_offset      geom touching the ground     added m                contact margin, m
 ==================  ===========================  =====================  ===================
+
+``contact_offset`` is opt-in (``library(..., extra=("contact_offset",))``; reported as kind
+``other`` with ``physics: contact_offset``): a geom meeting the ground earlier (+) or later (−)
+than modelled — a sole or foot radius error, uneven ground, or a roll the model has no joint for.
+It edits the ``margin`` of the explicit contact pairs between that geom and the ground (any sign),
+or, for contacts by contype/conaffinity, the geom's own ``margin``, which MuJoCo mixes with the
+ground's by taking the larger: then only offsets above the ground geom's margin take effect.
 
 Joint terms exclude root joints: free joints, and the unactuated joints of a multi-joint floating
 base (the first moving body below the world, possibly through static bodies, carrying two or more
@@ -44,12 +52,18 @@ from dogbo.diagnose.residual import Timing, dof_names
 ADDITIVE = ("frictionloss", "damping", "damping_quadratic", "armature")
 RELATIVE = ("actuator_gain", "mass", "ground_stiffness", "ground_damping", "ground_friction")
 TIMING = ("actuator_delay", "actuator_lag")
-KINDS = ADDITIVE + RELATIVE + TIMING
+OPTIONAL = ("contact_offset",)  # not in the default library (not benchmarked blind)
+KINDS = ADDITIVE + RELATIVE + TIMING + OPTIONAL
+MAX_OFFSET_M = 0.02  # contact offsets are searched within ±2 cm
+# a secant, not a tangent: a contact that is millimetres away in the model is untouched by a tiny
+# margin change, so the screening step is a typical offset (the refit then finds the value)
+OFFSET_STEP_M = 2e-3
 UNITS = {"frictionloss": "N m", "damping": "N m s/rad", "damping_quadratic": "N m s^2/rad^2",
          "armature": "kg m^2", "actuator_gain": "ratio", "actuator_delay": "s", "actuator_lag": "s",
          "mass": "kg", "ground_stiffness": "solref[0]: s (time constant), or -stiffness 1/s^2 if negative",
          "ground_damping": "solref[1]: damping ratio, or -damping 1/s if negative",
-         "ground_friction": "sliding friction coefficient"}
+         "ground_friction": "sliding friction coefficient",
+         "contact_offset": "m (contact margin; + = the geom meets the ground earlier)"}
 MAX_DELAY_STEPS = 60
 
 
@@ -82,7 +96,7 @@ class Candidate:
 
     def value(self, theta: float, timestep: float) -> float:
         """The reported physical value for ``theta``."""
-        if self.kind in ADDITIVE:
+        if self.kind in ADDITIVE or self.kind == "contact_offset":
             return self.nominal + theta
         if self.kind == "actuator_delay":
             return theta * timestep
@@ -94,6 +108,8 @@ class Candidate:
         """Smallest admissible ``theta``."""
         if self.kind in ADDITIVE:
             return -self.nominal
+        if self.kind == "contact_offset":
+            return -MAX_OFFSET_M if self.pairs else max(-self.nominal, self.floor)
         if self.kind in TIMING:
             return 0.0
         return max(-0.9, self.floor)
@@ -218,8 +234,25 @@ def _touching(model: mujoco.MjModel, g: int) -> list[int]:
     return out
 
 
-def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float) -> list[Candidate]:
-    """All candidate terms of ``model``; steps scaled from the recordings (``qpos``, ``qvel``)."""
+def contact_pairs(model: mujoco.MjModel, o: int) -> list[int]:
+    """Explicit contact pairs between geom ``o`` and a world geom."""
+    out = []
+    for p in range(model.npair):
+        g1, g2 = int(model.pair_geom1[p]), int(model.pair_geom2[p])
+        if o in (g1, g2) and model.geom_bodyid[g2 if g1 == o else g1] == 0:
+            out.append(p)
+    return out
+
+
+def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float,
+            extra: tuple[str, ...] = ()) -> list[Candidate]:
+    """All candidate terms of ``model``; steps scaled from the recordings (``qpos``, ``qvel``).
+
+    ``extra``: opt-in kinds of :data:`OPTIONAL` to add.
+    """
+    unknown = [k for k in extra if k not in OPTIONAL]
+    if unknown:
+        raise ValueError(f"unknown extra candidate kinds {unknown}; allowed: {', '.join(OPTIONAL)}")
     names = dof_names(model)
     inertia, vrms, arms = _dof_scales(model, qpos, qvel, dt)
     force = inertia * arms  # typical generalised force per DoF
@@ -282,6 +315,20 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
                                floor=2.0 * float(model.opt.timestep) / tc - 1.0 if tc > 0 else -0.9, pairs=pairs))
         cands.append(Candidate("ground_damping", gname, idx, (), dr, 0.05, pairs=pairs))
         cands.append(Candidate("ground_friction", gname, idx, (), mu, 0.05, pairs=pairs))
+    if "contact_offset" in extra:
+        seen: set[int] = set()
+        for g in ground_geoms(model):
+            others = [int(model.pair_geom2[p] if model.pair_geom1[p] == g else model.pair_geom1[p])
+                      for p in ground_pairs(model, g)] + _touching(model, g)
+            for o in others:
+                if o in seen:
+                    continue
+                seen.add(o)
+                pairs = tuple(contact_pairs(model, o))
+                nominal = float(model.pair_margin[pairs[0]] if pairs else model.geom_margin[o])
+                floor = -math.inf if pairs else float(model.geom_margin[g]) - nominal
+                cands.append(Candidate("contact_offset", model.geom(o).name or f"geom:{o}", (o,), (), nominal,
+                                       OFFSET_STEP_M, floor=floor, pairs=pairs))
     return cands
 
 
@@ -317,6 +364,11 @@ def apply(nominal: mujoco.MjModel, terms: list[tuple[Candidate, float]]) -> tupl
         elif c.kind == "ground_friction":
             m.geom_friction[idx, 0] = nominal.geom_friction[idx, 0] * (1.0 + theta)
             m.pair_friction[list(c.pairs), :2] = nominal.pair_friction[list(c.pairs), :2] * (1.0 + theta)
+        elif c.kind == "contact_offset":
+            if c.pairs:
+                m.pair_margin[list(c.pairs)] = nominal.pair_margin[list(c.pairs)] + theta
+            else:
+                m.geom_margin[idx] = nominal.geom_margin[idx] + theta
         else:  # pragma: no cover - the library only makes the kinds above
             raise ValueError(f"unknown candidate kind {c.kind!r}")
     return m, timing

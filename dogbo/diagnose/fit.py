@@ -23,7 +23,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Callable
 
+import mujoco
 import numpy as np
 from scipy.optimize import minimize_scalar
 
@@ -34,6 +36,8 @@ from dogbo.diagnose.residual import OneStep
 ACCEPT_EVIDENCE = 100.0  # a term must reach T > 100 (10 sigma): calibrated on clean twins
 MAX_TERMS = 8
 RESCREEN = 6  # front runners re-linearised in each later screen
+SIGNED_SECANT = ("contact_offset",)  # screened with secants of several reaches on both sides, the best kept
+SECANTS = (1.0, -1.0, 2.5, -2.5)  # multiples of the candidate's step
 WARMUP_S = 0.2  # the first 0.2 s of each recording is not fitted (actuator history, filter state)
 Z95 = 1.959964
 
@@ -66,22 +70,40 @@ Terms = list[tuple[Candidate, float]]
 class Fitter:
     """Fits terms of ``cands`` to ``engine``'s one-step residuals against ``floor``."""
 
-    def __init__(self, engine: OneStep, cands: list[Candidate], floor: Floor, progress=None):
-        self.engine, self.cands, self.floor = engine, cands, floor
+    def __init__(self, engine: OneStep, cands: list[Candidate], floor: Floor, progress=None,
+                 refloor: Callable[[mujoco.MjModel], Floor] | None = None):
+        """``refloor(model)``: the noise floor calibrated on ``model``; called after accepting a
+        term that changes which contacts exist (a contact offset), whose noise gain differs."""
+        self.engine, self.cands = engine, cands
         self.nominal = engine.model
         self.h = float(engine.model.opt.timestep)
         self.progress = progress
+        self.refloor = refloor
         self.qh, self.vh, valid = engine.instrument_states()
         # the first samples of each recording only seed the actuator history (delay, lag)
         t0 = np.concatenate([[0], np.flatnonzero(engine.rec_id[1:] != engine.rec_id[:-1]) + 1])
         start = np.repeat(engine.t_index[t0], np.diff(np.r_[t0, engine.n]))
         valid &= engine.t_index - start >= int(round(WARMUP_S / engine.recordings[0].dt))
-        self.w = np.where(valid[:, None], 1.0 / floor.var, 0.0)
-        self.target = engine.qvel_next - floor.bias
+        self.valid = valid
+        self._cols: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
+        self._secant: dict[tuple[str, str], float] = {}
+        self.set_floor(floor)
+
+    def set_floor(self, floor: Floor) -> None:
+        """Weights, target and null levels from ``floor``."""
+        self.floor = floor
+        self.w = np.where(self.valid[:, None], 1.0 / floor.var, 0.0)
+        self.target = self.engine.qvel_next - floor.bias
         self.floor_e = floor.e - floor.bias[None]
         self.sse_floor = float(np.mean([(self.w * e * e).sum() for e in self.floor_e]))
         self.kappa: dict[tuple[str, str], float] = {}
-        self._cols: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
+
+    def _secant_at(self, c: Candidate, theta: float) -> float:
+        """Step multiplier of ``c``'s columns near ``theta``: the screened reach, toward theta's side."""
+        if c.kind not in SIGNED_SECANT:
+            return 1.0
+        reach = abs(self._secant.get((c.kind, c.target), 1.0))
+        return -reach if theta < 0 else reach
 
     # -- evaluation ---------------------------------------------------------------------------
     def predict(self, terms: Terms, instrument: bool = False) -> np.ndarray:
@@ -94,10 +116,14 @@ class Fitter:
         r = self.target - self.predict(terms)
         return float((self.w * r * r).sum())
 
-    def columns(self, terms: Terms, c: Candidate, base: np.ndarray, base_h: np.ndarray):
-        """Sensitivity ``s`` (at the recorded states) and instrument ``z`` of ``c`` at ``terms``."""
+    def columns(self, terms: Terms, c: Candidate, base: np.ndarray, base_h: np.ndarray, sign: float = 1.0):
+        """Sensitivity ``s`` (at the recorded states) and instrument ``z`` of ``c`` at ``terms``.
+
+        ``sign`` scales the finite-difference step: negative takes the secant on the negative side,
+        larger reaches further (contact offsets: a contact millimetres away is one-sided).
+        """
         cur = {(t.kind, t.target): th for t, th in terms}.get((c.kind, c.target), 0.0)
-        step = 1.0 if c.kind == "actuator_delay" else c.step
+        step = sign * (1.0 if c.kind == "actuator_delay" else c.step)
         moved = [(t, th) for t, th in terms if (t.kind, t.target) != (c.kind, c.target)] + [(c, cur + step)]
         s = (self.predict(moved) - base) / step
         z = (self.predict(moved, instrument=True) - base_h) / step
@@ -145,6 +171,9 @@ class Fitter:
                 break
             step["accepted"] = True
             accepted.append((c, theta))
+            if c.kind in SIGNED_SECANT and self.refloor is not None:
+                self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
+                step["floor_recalibrated"] = True
         evidence = {f"{t.get('refit', t['best'])}": t["evidence"] for t in trace}
         terms, sse_final = self.joint_refit(accepted)
         # what is left: the best evidence of the last (rejected) screen
@@ -167,6 +196,13 @@ class Fitter:
             key = (c.kind, c.target)
             if fresh or key not in self._cols:
                 s, z = self.columns(accepted, c, base, base_h)
+                if c.kind in SIGNED_SECANT:  # the secant (side and reach) that fits best
+                    best = -1.0
+                    for k in SECANTS:
+                        s2, z2 = self.columns(accepted, c, base, base_h, sign=k)
+                        fit = float((z2 * wr).sum()) ** 2 / max(float((self.w * z2 * z2).sum()), 1e-300)
+                        if fit > best:
+                            best, s, z, self._secant[key] = fit, s2, z2, k
                 self._cols[key] = (s.astype(np.float32), z.astype(np.float32))
             s, z = self._cols[key]
             wz = self.w * z
@@ -221,7 +257,7 @@ class Fitter:
         for _ in range(6):
             terms = accepted + [(c, th)]
             base, base_h = self.predict(terms), self.predict(terms, instrument=True)
-            s, z = self.columns(terms, c, base, base_h)
+            s, z = self.columns(terms, c, base, base_h, sign=self._secant_at(c, th or theta))
             zs = float((self.w * z * s).sum())
             if zs == 0:
                 break

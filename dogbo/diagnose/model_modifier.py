@@ -11,7 +11,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from dogbo.diagnose.candidates import KINDS, _root_joint, _touching, ground_geoms, ground_pairs, ground_values
+from dogbo.diagnose.candidates import (KINDS, _root_joint, _touching, contact_pairs, ground_geoms, ground_pairs,
+                                       ground_values)
 
 
 def _joint_targets(model: mujoco.MjModel, target: str) -> list[str]:
@@ -99,6 +100,14 @@ def apply_effect(spec: mujoco.MjSpec, model: mujoco.MjModel, kind: str, target: 
         body.iquat = model.body_iquat[b].copy()
         body.inertia = model.body_inertia[b] * ratio
         body.fullinertia = np.full(6, np.nan)
+        return
+    if kind == "contact_offset":
+        o = _geom_id(model, target)
+        pairs = contact_pairs(model, o)
+        for p in pairs:
+            spec.pairs[p].margin = float(value)
+        if not pairs:
+            spec.geoms[o].margin = float(value)
         return
     # ground terms: the ground geom and every geom that can touch it, scaled alike
     g = _geom_id(model, target)

@@ -112,10 +112,11 @@ def _nrmse(engine: OneStep, floor, phase: np.ndarray, model, timing) -> float:
 
 def theta_of(cands: list, effect: dict, timestep: float) -> tuple:
     """The library candidate and parameter reproducing an effect given in reported units."""
+    kind = effect.get("physics", effect["kind"])
     for c in cands:
-        if c.kind == effect["kind"] and c.target == effect["target"]:
+        if c.kind == kind and c.target == effect["target"]:
             v = float(effect["value"])
-            if c.kind in cand_mod.ADDITIVE:
+            if c.kind in cand_mod.ADDITIVE or c.kind == "contact_offset":
                 return c, v - c.nominal
             if c.kind == "actuator_delay":
                 return c, round(v / timestep)
@@ -131,12 +132,13 @@ def theta_of(cands: list, effect: dict, timestep: float) -> tuple:
 def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], heldout: list[Recording],
                         noise_qpos: float | None = None, noise_qvel: float | None = None, nthread: int = 2,
                         progress: Callable[[str], None] | None = None, oracle: list[dict] | None = None,
-                        ) -> tuple[dict, dict]:
+                        extra_terms: Sequence[str] = ()) -> tuple[dict, dict]:
     """Diagnose ``model_path`` against recordings; return ``(diagnosis, extras)``.
 
     ``diagnosis`` is the content of ``diagnosis.json`` without ``corrected_model``; ``extras``
     holds arrays for the report. ``oracle``: the true effects as ``{kind, target, value}`` (blind
-    benchmarks only), to fill ``fit.heldout_one_step_nrmse.oracle``.
+    benchmarks only), to fill ``fit.heldout_one_step_nrmse.oracle``. ``extra_terms``: opt-in
+    candidate kinds (:data:`dogbo.diagnose.candidates.OPTIONAL`, e.g. ``contact_offset``).
     """
     t0 = time.perf_counter()
     say = progress or (lambda _msg: None)
@@ -157,15 +159,21 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     r0 = engine.residual()
     ex0, z0 = cell_excess(r0, floor, phase, len(phases))
     located = _cells(ex0, z0, names, phases)
-    cands = cand_mod.library(m, engine.qpos, engine.qvel, train[0].dt)
-    fitter = Fitter(engine, cands, floor, progress=say)
+    cands = cand_mod.library(m, engine.qpos, engine.qvel, train[0].dt, extra=tuple(extra_terms))
+    fitter = Fitter(engine, cands, floor, progress=say,
+                    refloor=lambda model: calibrate_floor(engine, phase, len(phases), sq, sv, model=model))
     sel: Selection = fitter.select()
     # completeness: does the fitted model bring the training residual down to the noise floor?
     # An effect outside the library (backlash) is fitted by several nearest names and leaves the
     # residual far above it; then no name is confident.
     all_after, timing_all = cand_mod.apply(m, [(t.cand, t.theta) for t in sel.terms])
     r_all = engine.residual(all_after, timing_all)
-    nr_after = float(math.sqrt(np.mean(r_all ** 2 / np.maximum(floor.power[phase], 1e-300))))
+    # a contact offset changes which contacts exist, and contacts carry sensor noise with a larger
+    # gain: the fitter then recalibrated the floor on the corrected contacts, the floor to reach
+    floor_after = floor
+    if fitter.floor is not floor:  # recalibrated at acceptance; again at the jointly refitted values
+        floor_after = calibrate_floor(engine, phase, len(phases), sq, sv, model=all_after)
+    nr_after = float(math.sqrt(np.mean(r_all ** 2 / np.maximum(floor_after.power[phase], 1e-300))))
     complete = float(min(1.0, (COMPLETE_NRMSE ** 2 - 1.0) / max(nr_after ** 2 - 1.0, 1e-12)))
     for t in sel.terms:
         t.share *= complete
@@ -176,7 +184,7 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     terms = [(t.cand, t.theta) for t in named]
     after, timing = cand_mod.apply(m, terms)
     r1 = engine.residual(after, timing)
-    ex1, z1 = cell_excess(r1, floor, phase, len(phases))
+    ex1, z1 = cell_excess(r1, floor_after, phase, len(phases))
     unexplained = [{k: c[k] for k in ("dof", "phase", "excess")} for c in _cells(ex1, z1, names, phases) if c["significant"]]
     any_located = any(c["significant"] for c in located)
     h = float(m.opt.timestep)
@@ -184,9 +192,11 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     for t in named:
         c = t.cand
         lo, hi = sorted((c.value(t.lo, h), c.value(t.hi, h)))
-        effects.append({"kind": c.kind, "target": c.target, "nominal": c.value(0.0, h) if c.kind not in cand_mod.TIMING else 0.0,
+        effects.append({"kind": "other" if c.kind in cand_mod.OPTIONAL else c.kind, "target": c.target, "nominal": c.value(0.0, h) if c.kind not in cand_mod.TIMING else 0.0,
                         "value": c.value(t.theta, h), "unit": c.unit, "interval": [lo, hi],
                         "confidence": round(t.share, 3), "aliases": list(c.aliases)})
+        if c.kind in cand_mod.OPTIONAL:
+            effects[-1]["physics"] = c.kind
     if not effects and not any_located and not unexplained:
         verdict = "no_mismatch"
     elif effects and not unexplained:
@@ -202,7 +212,11 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     hphase, hphases = contact_phases_like(held, phases)
     hfloor = calibrate_floor(held, hphase, len(phases), sq, sv, seed=1)
     before = _nrmse(held, hfloor, hphase, held.model, None)
-    after_h = _nrmse(held, hfloor, hphase, after, timing)
+    if floor_after is not floor:  # contacts changed: the corrected model's own floor is 1.0
+        after_h = _nrmse(held, calibrate_floor(held, hphase, len(phases), sq, sv, seed=1, model=after), hphase,
+                         after, timing)
+    else:
+        after_h = _nrmse(held, hfloor, hphase, after, timing)
     oracle_v = None
     if oracle is not None:
         om, ot = cand_mod.apply(m, [theta_of(cands, e, h) for e in oracle])
@@ -250,7 +264,7 @@ def write_corrected(model_path: str | os.PathLike, effects: list[dict], timestep
     spec = mujoco.MjSpec.from_file(str(model_path))
     model = spec.compile()
     for e in effects:
-        apply_effect(spec, model, e["kind"], e["target"], e["value"])
+        apply_effect(spec, model, e.get("physics", e["kind"]), e["target"], e["value"])
     spec.option.timestep = timestep
     spec.compile()
     _write_atomic(out, spec.to_xml())
@@ -260,8 +274,10 @@ def write_corrected(model_path: str | os.PathLike, effects: list[dict], timestep
 def diagnose(model_path: str | os.PathLike, recordings: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
              heldout: Sequence[str | os.PathLike] | None = None, noise_qpos: float | None = None,
              noise_qvel: float | None = None, nthread: int = 2, report: bool = True,
-             progress: Callable[[str], None] | None = None) -> dict:
+             progress: Callable[[str], None] | None = None, extra_terms: Sequence[str] = ()) -> dict:
     """Diagnose ``model_path`` against recording files; write ``out_dir/diagnosis.json`` and the rest.
+
+    ``extra_terms``: opt-in candidate kinds added to the library (``contact_offset``).
 
     Everything is written to a temporary directory beside ``out_dir`` and moved into place at the
     end, so an interrupted run leaves nothing half-written.
@@ -285,7 +301,8 @@ def diagnose(model_path: str | os.PathLike, recordings: Sequence[str | os.PathLi
             raise ValueError(f"held-out recordings have step {held[0].dt:.6g} s; training recordings {train[0].dt:.6g} s")
     else:
         train, held = split_by_trajectory(recs)
-    diagnosis, extras = diagnose_recordings(model_path, train, held, noise_qpos, noise_qvel, nthread, progress)
+    diagnosis, extras = diagnose_recordings(model_path, train, held, noise_qpos, noise_qvel, nthread, progress,
+                                            extra_terms=extra_terms)
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}."))
