@@ -12,8 +12,8 @@ grid_size: ${controller.grid_size}   # Sobol points (SPEC §6: 20,000 / 100,000 
 episode_s: 5.0            # map episodes are 5 s (hardware trials 30 s)
 seed: 0                   # Sobol scramble seed
 shard_size: 1000          # points simulated (and saved) at a time
-nthread: 2                # MuJoCo batch threads (per worker)
-workers: 1                # processes simulating shards in parallel (2 workers x 1 thread on 2 cores)
+nthread: 1                # MuJoCo batch threads per worker
+workers: 2                # processes simulating shards in parallel (2 x 1 thread: 1.32x faster than 1 x 2 on 2 cores)
 cache_dir: ${oc.env:DOGBO_CACHE,${oc.env:HOME}/.cache/dogbo}/maps
 export: null              # directory to export the finished map into, e.g. assets/maps
 progress: true            # tqdm progress bar over points
