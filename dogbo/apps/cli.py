@@ -28,7 +28,8 @@ def _diagnose(args: argparse.Namespace) -> int:
     except (RecordingError, ValueError, FileNotFoundError, FileExistsError) as err:
         print(f"dogbo diagnose: error: {err}", file=sys.stderr)
         return 2
-    names = ", ".join(f"{e['kind']} {e['target']} = {e['value']:.4g} {e['unit']}" for e in dg["effects"]) or "none"
+    names = ", ".join(f"{e.get('physics', e['kind'])} {e['target']} = {e['value']:.4g} {e['unit']}"
+                      for e in dg["effects"]) or "none"
     one = dg["fit"]["heldout_one_step_nrmse"]
     print(f"verdict: {dg['verdict']}; effects: {names}; held-out one-step NRMSE {one['before']:.3f} -> "
           f"{one['after']:.3f}; written to {args.out}")

@@ -74,7 +74,7 @@ def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
     if diagnosis["effects"]:
         lines += ["| kind | target | nominal | fitted | 95 % interval | unit | confidence |", "|---|---|---|---|---|---|---|"]
         for e in diagnosis["effects"]:
-            lines.append(f"| {e['kind']} | {e['target']} | {e['nominal']:.4g} | {e['value']:.4g} | "
+            lines.append(f"| {e.get('physics', e['kind'])} | {e['target']} | {e['nominal']:.4g} | {e['value']:.4g} | "
                          f"[{e['interval'][0]:.4g}, {e['interval'][1]:.4g}] | {e['unit']} | {e['confidence']:.2f} |")
     else:
         lines.append("None.")
@@ -97,7 +97,7 @@ def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
 
 def benchmark_figures(rows: list[dict], out: Path, name: str) -> None:
     """Confusion matrix and detection-limit curve of a benchmark's rows."""
-    from dogbo.diagnose.benchmark import _top, confusion
+    from dogbo.diagnose.benchmark import _located, _top, confusion
 
     hidden, named, mat = confusion(rows)
     fig, ax = plt.subplots(figsize=(9, 5))
@@ -119,8 +119,7 @@ def benchmark_figures(rows: list[dict], out: Path, name: str) -> None:
     for k in kinds:
         rs = sorted([r for r in rows if r["hidden"]["kind"] == k], key=lambda r: r["hidden"]["size"])
         size = np.array([r["hidden"]["size"] for r in rs])
-        ok = np.array([(_top(r) or {}).get("kind") == k and (_top(r) or {}).get("target") == r["hidden"]["target"]
-                       for r in rs], float)
+        ok = np.array([(_top(r) or {}).get("kind") == k and _located(_top(r), r["hidden"]) for r in rs], float)
         ax.plot(size, ok + np.random.default_rng(0).uniform(-0.04, 0.04, len(ok)), "o", ms=4, label=k)
     ax.set_xscale("log")
     ax.set_xlabel("effect size (relative to its scale, see docs)")
