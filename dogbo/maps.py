@@ -503,13 +503,14 @@ def _read_shard(path: Path, start: int, stop: int, grid: np.ndarray) -> dict[str
     return s
 
 
-def _simulate_shard(spec: MapSpec, grid: np.ndarray, start: int, stop: int, nthread: int) -> dict:
-    x = spec.space.from_unit(grid[start:stop])
+def _simulate_shard(spec: MapSpec, rows: np.ndarray, start: int, stop: int, nthread: int) -> dict:
+    """Simulate grid rows ``start:stop`` (``rows``, unit cube) into a shard's arrays."""
+    x = spec.space.from_unit(rows)
     r = rollout.simulate(spec.level, spec.controller, x, duration_s=spec.episode_s,
                          seeds=range(start, stop), nthread=nthread)
     o = r.outcome
     return {
-        "start": np.int64(start), "stop": np.int64(stop), "grid": grid[start:stop],
+        "start": np.int64(start), "stop": np.int64(stop), "grid": rows,
         "dog": np.asarray(o.dog, np.float64), "dog4": np.asarray(o.dog4, np.float64),
         "cost": np.asarray(o.cost, np.float64),
         "status": np.array([STATUSES.index(s) for s in o.status], np.int8),
@@ -523,12 +524,13 @@ def _shards(spec: MapSpec, grid: np.ndarray, bounds: list[tuple[int, int]], ids:
     """Yield ``(id, shard)`` as shards finish: in this process, or in ``workers`` processes."""
     if workers == 1 or len(bounds) <= 1:
         for i, (a, b) in zip(ids, bounds):
-            yield i, _simulate_shard(spec, grid, a, b, nthread)
+            yield i, _simulate_shard(spec, grid[a:b], a, b, nthread)
         return
     # spawn, not fork: the parent may hold threads (torch, MuJoCo's pool) that fork would copy
     ctx = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(min(workers, len(bounds)), mp_context=ctx) as pool:
-        futures = {pool.submit(_simulate_shard, spec, grid, a, b, nthread): i for i, (a, b) in zip(ids, bounds)}
+        # each task carries only its own rows (the whole 200,000 x 50 grid would be pickled per shard)
+        futures = {pool.submit(_simulate_shard, spec, grid[a:b], a, b, nthread): i for i, (a, b) in zip(ids, bounds)}
         try:
             for fut in concurrent.futures.as_completed(futures):
                 yield futures[fut], fut.result()

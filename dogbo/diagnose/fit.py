@@ -116,14 +116,14 @@ class Fitter:
         r = self.target - self.predict(terms)
         return float((self.w * r * r).sum())
 
-    def columns(self, terms: Terms, c: Candidate, base: np.ndarray, base_h: np.ndarray, sign: float = 1.0):
+    def columns(self, terms: Terms, c: Candidate, base: np.ndarray, base_h: np.ndarray, scale: float = 1.0):
         """Sensitivity ``s`` (at the recorded states) and instrument ``z`` of ``c`` at ``terms``.
 
-        ``sign`` scales the finite-difference step: negative takes the secant on the negative side,
+        ``scale`` multiplies the finite-difference step: negative takes the secant on the negative side,
         larger reaches further (contact offsets: a contact millimetres away is one-sided).
         """
         cur = {(t.kind, t.target): th for t, th in terms}.get((c.kind, c.target), 0.0)
-        step = sign * (1.0 if c.kind == "actuator_delay" else c.step)
+        step = scale * (1.0 if c.kind == "actuator_delay" else c.step)
         moved = [(t, th) for t, th in terms if (t.kind, t.target) != (c.kind, c.target)] + [(c, cur + step)]
         s = (self.predict(moved) - base) / step
         z = (self.predict(moved, instrument=True) - base_h) / step
@@ -199,7 +199,7 @@ class Fitter:
                 if c.kind in SIGNED_SECANT:  # the secant (side and reach) that fits best
                     best = -1.0
                     for k in SECANTS:
-                        s2, z2 = self.columns(accepted, c, base, base_h, sign=k)
+                        s2, z2 = self.columns(accepted, c, base, base_h, scale=k)
                         fit = float((z2 * wr).sum()) ** 2 / max(float((self.w * z2 * z2).sum()), 1e-300)
                         if fit > best:
                             best, s, z, self._secant[key] = fit, s2, z2, k
@@ -257,7 +257,7 @@ class Fitter:
         for _ in range(6):
             terms = accepted + [(c, th)]
             base, base_h = self.predict(terms), self.predict(terms, instrument=True)
-            s, z = self.columns(terms, c, base, base_h, sign=self._secant_at(c, th or theta))
+            s, z = self.columns(terms, c, base, base_h, scale=self._secant_at(c, th or theta))
             zs = float((self.w * z * s).sum())
             if zs == 0:
                 break
