@@ -28,17 +28,25 @@ import logging
 import math
 import warnings
 
+import numpy as np
 import torch
 from botorch.exceptions.errors import ModelFittingError
 from botorch.exceptions.warnings import InputDataWarning, OptimizationWarning
 from botorch.fit import fit_gpytorch_mll
+from botorch.optim.batched_lbfgs_b import fmin_l_bfgs_b_batched
+from botorch.optim.core import OptimizationResult, OptimizationStatus
+from botorch.optim.fit import fit_gpytorch_mll_scipy
+from botorch.optim.utils import get_parameters_and_bounds
+from botorch.optim.utils.common import _handle_numerical_errors
+from botorch.optim.utils.numpy_utils import get_per_element_bounds
 from gpytorch.kernels import RBFKernel, ScaleKernel
 from gpytorch.likelihoods import FixedNoiseGaussianLikelihood, GaussianLikelihood
 from gpytorch.mlls import ExactMarginalLogLikelihood
 from gpytorch.priors import LogNormalPrior
-from linear_operator.utils.cholesky import psd_safe_cholesky
+from linear_operator import settings as lo_settings
+from linear_operator.utils.warnings import NumericalWarning
 
-__all__ = ["ExactRBFLoss", "fit"]
+__all__ = ["ExactRBFLoss", "fit", "fit_lbfgsb_per_member"]
 
 log = logging.getLogger("dogbo.gpfit")
 
@@ -53,10 +61,11 @@ class ExactRBFLoss:
     :meth:`of`, which returns None for a model outside the recognised family.
     """
 
-    def __init__(self, model, rbf: RBFKernel, scale: ScaleKernel | None):
+    def __init__(self, model, rbf: RBFKernel, scale: ScaleKernel | None, features=None):
         self.model = model
         self.rbf = rbf
         self.scale = scale
+        self.features = features  # a DoG kernel whose (untrained) features the RBF sees, or None
         # the modules and priors do not change during a fit; their values are read on every call
         self._priors = [(module, prior, closure) for _, module, prior, closure, _ in model.named_priors()]
 
@@ -75,6 +84,9 @@ class ExactRBFLoss:
         scale = None
         if type(kernel) is ScaleKernel and kernel.active_dims is None:
             scale, kernel = kernel, kernel.base_kernel
+        features = None
+        if _is_fixed_feature_kernel(kernel):
+            features, kernel = kernel, kernel.base_kernel
         if type(kernel) is not RBFKernel or kernel.active_dims is not None:
             return None
         if type(lik) is GaussianLikelihood:
@@ -85,9 +97,12 @@ class ExactRBFLoss:
         else:
             return None
         X = inputs[0]
-        if X.ndim < 2 or kernel.ard_num_dims not in (None, X.shape[-1]):
+        if X.ndim < 2:
             return None
-        return cls(model, kernel, scale)
+        width = X.shape[-1] if features is None else features.num_features
+        if kernel.ard_num_dims not in (None, width):
+            return None
+        return cls(model, kernel, scale, features)
 
     def _noise(self, n: int) -> torch.Tensor:
         """The likelihood's noise variances, ``batch_shape x n``."""
@@ -96,26 +111,51 @@ class ExactRBFLoss:
             return lik.noise.expand(*lik.noise.shape[:-1], n)  # batch_shape x 1 -> x n
         return lik.noise  # fixed: batch_shape x n
 
-    def __call__(self, **_: object) -> torch.Tensor:
+    def __call__(self, index: torch.Tensor | None = None, **_: object) -> torch.Tensor:
+        """The loss per batch member (``batch_shape``), or of the members ``index`` (a long
+        tensor into the flattened batch) only: ``len(index)`` values."""
         model = self.model
         X = model.train_inputs[0]  # batch_shape x n x d
         y = model.train_targets  # batch_shape x n
-        n = X.shape[-2]
-        batch = torch.broadcast_shapes(X.shape[:-2], self.rbf.batch_shape)
-        X = X.expand(*batch, *X.shape[-2:])
-        ls = self.rbf.lengthscale.expand(*batch, 1, X.shape[-1])
+        n, d = X.shape[-2:]
+        mean = model.mean_module(X)
+        if self.features is not None:  # the RBF acts on φ(X), which no hyperparameter changes
+            X = self.features.features(X).detach()
+            d = X.shape[-1]
+        batch = torch.broadcast_shapes(X.shape[:-2], self.rbf.batch_shape, mean.shape[:-1])
+        X = X.expand(*batch, n, d)
+        ls = self.rbf.lengthscale.expand(*batch, 1, d)
         if self.scale is not None:
             scale = self.scale.outputscale.expand(batch)
         else:
             scale = torch.ones(batch, dtype=X.dtype, device=X.device)
         noise = self._noise(n).expand(*batch, n)
-        mean = model.mean_module(X).expand(*batch, n)
-        ll = _RBFLogLikelihood.apply(X, ls, scale, noise, mean, y.expand(*batch, n))
+        mean = mean.expand(*batch, n)
+        y = y.expand(*batch, n)
+        if index is not None:  # only these members: flatten the batch and select
+            X, ls, noise, mean, y = (t.reshape(-1, *t.shape[len(batch):])[index] for t in (X, ls, noise, mean, y))
+            scale = scale.reshape(-1)[index]
+        ll = _RBFLogLikelihood.apply(X, ls, scale, noise, mean, y)
         # the priors, as ExactMarginalLogLikelihood adds them: summed per batch member
         for module, prior, closure in self._priors:
             term = _log_prior(prior, closure(module))
-            ll = ll + term.reshape(*term.shape[:ll.ndim], -1).sum(-1)
+            nb = len(batch)
+            term = term.reshape(*term.shape[:nb], -1).sum(-1)
+            if index is not None:
+                term = term.expand(batch).reshape(-1)[index]
+            ll = ll + term
         return -ll / n
+
+
+def _is_fixed_feature_kernel(kernel) -> bool:
+    """A :class:`~dogbo.kernels.DoGKernel` on all columns whose only trainable parameters are its
+    base kernel's: an RBF on its features, which stay fixed while the hyperparameters are fitted."""
+    from dogbo.kernels import DoGKernel  # lazy: the kernels use this module for the mismatch GP
+
+    if not isinstance(kernel, DoGKernel) or kernel.active_dims is not None:
+        return False
+    own = {id(p) for p in kernel.base_kernel.parameters()}
+    return all(id(p) in own for p in kernel.parameters())
 
 
 def _log_prior(prior, value: torch.Tensor) -> torch.Tensor:
@@ -125,6 +165,37 @@ def _log_prior(prior, value: torch.Tensor) -> torch.Tensor:
         log_x = value.log()
         return -log_x - prior.scale.log() - 0.5 * _LOG_2PI - (log_x - prior.loc).square() / (2.0 * prior.scale.square())
     return prior.log_prob(value)
+
+
+def _member_cholesky(K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Cholesky factors of ``B x n x n`` matrices, with jitter added only where needed, as
+    ``psd_safe_cholesky`` does; a member that is NaN or stays indefinite does not raise but is
+    returned as failed (its factor the identity): ``(L, failed mask or None)``.
+
+    BoTorch's loss closure turns one member's failed factorisation into NaN for every member,
+    which sends the healthy members' line searches astray; here only that member fails.
+    """
+    L, info = torch.linalg.cholesky_ex(K)
+    if not bool(info.any()):
+        return L, None
+    bad_value = torch.isnan(K).flatten(-2).any(-1) | torch.isinf(K).flatten(-2).any(-1)
+    Kp = K.masked_fill(bad_value[..., None, None], 0.0)
+    Kp.diagonal(dim1=-2, dim2=-1).add_(bad_value[..., None].to(K.dtype))  # identity for those
+    info = torch.where(bad_value, torch.zeros_like(info), info)
+    jitter, previous = lo_settings.cholesky_jitter.value(K.dtype), 0.0
+    for i in range(lo_settings.cholesky_max_tries.value()):
+        if not bool(info.any()):
+            break
+        new = jitter * 10**i
+        Kp.diagonal(dim1=-2, dim2=-1).add_(((info > 0) * (new - previous)).unsqueeze(-1).to(K.dtype))
+        previous = new
+        warnings.warn(f"A not p.d., added jitter of {new:.1e} to the diagonal", NumericalWarning)
+        L, info = torch.linalg.cholesky_ex(Kp)
+    failed = bad_value | (info > 0)
+    if bool(failed.any()):
+        eye = torch.eye(K.shape[-1], dtype=K.dtype, device=K.device)
+        L = torch.where(failed[..., None, None], eye, L)
+    return L, failed if bool(failed.any()) else None
 
 
 class _RBFLogLikelihood(torch.autograd.Function):
@@ -147,13 +218,18 @@ class _RBFLogLikelihood(torch.autograd.Function):
         k = dist.mul_(-0.5).exp_()  # B x n x n, unscaled
         K = k * scale[..., None, None]
         K.diagonal(dim1=-2, dim2=-1).add_(noise)
-        L = psd_safe_cholesky(K)
+        L, failed = _member_cholesky(K)
         eye = torch.eye(n, dtype=K.dtype, device=K.device).expand_as(K)
         K_inv = torch.cholesky_solve(eye, L)  # the backward needs K⁻¹ itself; α comes from it
         r = (y - mean).unsqueeze(-1)
+        if failed is not None:  # those members' values are NaN and their gradients zero
+            K_inv = K_inv.masked_fill(failed[..., None, None], 0.0)
+            r = r.masked_fill(failed[..., None, None], 0.0)
         alpha = K_inv @ r  # B x n x 1
         ll = (-0.5 * (r * alpha).sum((-2, -1)) - L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
               - 0.5 * n * _LOG_2PI)
+        if failed is not None:
+            ll = ll.masked_fill(failed, float("nan"))
         ctx.save_for_backward(u, ls, scale, k, K_inv, alpha)
         return ll
 
@@ -178,23 +254,166 @@ class _RBFLogLikelihood(torch.autograd.Function):
         return None, g_ls, g_scale, g_noise, g_mean, None
 
 
+class _MemberClosure:
+    """Loss and gradient of the active members of a batched model, for BoTorch's batched L-BFGS-B.
+
+    ``fmin_l_bfgs_b_batched`` runs one L-BFGS-B per batch member and, as members converge, asks
+    only for the rest (``batch_indices``). BoTorch's own closure still evaluates every member and
+    drops the converged ones; this one evaluates :class:`ExactRBFLoss` on the active members
+    only. Members are computed independently either way, so the iterates are the same.
+    """
+
+    def __init__(self, loss: ExactRBFLoss, parameters: dict, nbatch: int):
+        self.loss = loss
+        self.parameters = parameters
+        self.nbatch = nbatch
+        self.sizes = {name: p.numel() // nbatch for name, p in parameters.items()}
+
+    @property
+    def state(self) -> np.ndarray:
+        """All members' parameters, ``nbatch x per_member`` (float64)."""
+        return np.concatenate(
+            [p.detach().reshape(self.nbatch, -1).cpu().double().numpy() for p in self.parameters.values()], axis=1
+        )
+
+    @state.setter
+    def state(self, state: np.ndarray) -> None:
+        self._write(state, None)
+
+    def _write(self, state: np.ndarray, index: torch.Tensor | None) -> None:
+        with torch.no_grad():
+            col = 0
+            for name, p in self.parameters.items():
+                size = self.sizes[name]
+                vals = torch.as_tensor(state[:, col:col + size], dtype=p.dtype, device=p.device)
+                view = p.view(self.nbatch, size)
+                if index is None:
+                    view.copy_(vals)
+                else:
+                    view[index] = vals
+                col += size
+
+    def __call__(self, state: np.ndarray, batch_indices=None) -> tuple[np.ndarray, np.ndarray]:
+        if batch_indices is None:
+            batch_indices = np.arange(self.nbatch)
+        index = torch.as_tensor(np.asarray(batch_indices), dtype=torch.long)
+        self._write(state, index)
+        for p in self.parameters.values():
+            p.grad = None
+        try:
+            values = self.loss(index=index)
+            values.sum().backward()
+        except RuntimeError:
+            # BoTorch's closure gives every member NaN when one member's factorisation fails,
+            # which sends the healthy members' line searches astray; here only the failing
+            # members get NaN (and a zero gradient), each evaluated on its own.
+            return self._one_by_one(index)
+        grads = [
+            (p.grad.reshape(self.nbatch, -1)[index] if p.grad is not None
+             else torch.zeros(len(index), self.sizes[name], dtype=p.dtype))
+            for name, p in self.parameters.items()
+        ]
+        values = values.detach().cpu().double().numpy()
+        grads = torch.cat(grads, dim=1).detach().cpu().double().numpy()
+        grads[~np.isfinite(values)] = 0.0
+        return values, grads
+
+
+    def _one_by_one(self, index: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        width = sum(self.sizes.values())
+        values = np.full(len(index), np.nan)
+        grads = np.zeros((len(index), width))
+        for k in range(len(index)):
+            one = index[k:k + 1]
+            for p in self.parameters.values():
+                p.grad = None
+            try:
+                value = self.loss(index=one)
+                value.sum().backward()
+            except RuntimeError as err:
+                _handle_numerical_errors(err, x=np.zeros(1))  # re-raises what is not numerical
+                continue
+            values[k] = float(value.detach())
+            grads[k] = torch.cat([
+                (p.grad.reshape(self.nbatch, -1)[one] if p.grad is not None
+                 else torch.zeros(1, self.sizes[name], dtype=p.dtype))
+                for name, p in self.parameters.items()
+            ], dim=1).double().numpy()
+        return values, grads
+
+
+_LBFGSB_OPTIONS = {"maxiter", "maxcor", "ftol", "pgtol", "maxls", "factr"}
+
+
+def _per_member_parameters(mll) -> tuple[dict, dict, torch.Size] | None:
+    """The trainable parameters and bounds if every one has the model's batch as leading shape."""
+    batch = getattr(mll.model, "_aug_batch_shape", torch.Size())
+    if batch.numel() <= 1:
+        return None
+    params, bounds = get_parameters_and_bounds(mll)
+    params = {name: p for name, p in params.items() if p.requires_grad}
+    if not params or any(p.shape[:len(batch)] != batch or not p.is_contiguous() for p in params.values()):
+        return None
+    return params, bounds, batch
+
+
+def fit_lbfgsb_per_member(mll, closure=None, options: dict | None = None, **_: object) -> OptimizationResult:
+    """An optimizer for ``fit_gpytorch_mll``: BoTorch's batched per-member L-BFGS-B
+    (``fmin_l_bfgs_b_batched``, the same as its default for batched models, with the same
+    bounds and options) whose closure evaluates only the members still running.
+
+    Used by :func:`fit` for batched models :class:`ExactRBFLoss` computes; any other model (or a
+    given ``closure``) goes to BoTorch's ``fit_gpytorch_mll_scipy`` unchanged.
+    """
+    loss = getattr(mll, "compute_custom_loss", None)
+    found = _per_member_parameters(mll) if isinstance(loss, ExactRBFLoss) and closure is None else None
+    if found is None:
+        return fit_gpytorch_mll_scipy(mll, closure=closure, options=options)
+    params, bounds, batch = found
+    nbatch = batch.numel()
+    member = _MemberClosure(loss, params, nbatch)
+    kwargs = {}
+    for key, value in (options or {}).items():
+        key = "pgtol" if key == "gtol" else key
+        if key not in _LBFGSB_OPTIONS:
+            raise ValueError(f"unknown L-BFGS-B option {key!r}; allowed: {sorted(_LBFGSB_OPTIONS | {'gtol'})}")
+        kwargs[key] = value
+    xs, fs, results = fmin_l_bfgs_b_batched(
+        func=member, x0=member.state, bounds=get_per_element_bounds(params, bounds, batch),
+        pass_batch_indices=True, **kwargs,
+    )
+    member.state = xs
+    if all(r.get("success", False) for r in results):
+        status = OptimizationStatus.SUCCESS
+    elif any(r.get("warnflag", 0) == 1 for r in results):
+        status = OptimizationStatus.STOPPED
+    else:
+        status = OptimizationStatus.FAILURE
+    return OptimizationResult(
+        fval=float(np.sum(fs)), step=max(r.get("nit", 0) for r in results), status=status,
+        message=f"Batched L-BFGS-B: {sum(r.get('success', False) for r in results)}/{len(results)} members converged.",
+    )
+
+
 def fit(model, *, lean: bool = True) -> bool:
     """Fit ``model``'s hyperparameters with ``fit_gpytorch_mll``; False if BoTorch gives up.
 
-    With ``lean`` (default) a recognised RBF model's loss is :class:`ExactRBFLoss`; the optimiser,
-    bounds, options and retries are BoTorch's. A failed fit leaves the values where BoTorch left
-    them and logs a warning.
+    With ``lean`` (default) a recognised RBF model's loss is :class:`ExactRBFLoss`, and a batched
+    one is optimised by :func:`fit_lbfgsb_per_member`; the optimiser, bounds, options and retries
+    are BoTorch's. A failed fit leaves the values where BoTorch left them and logs a warning.
     """
     mll = ExactMarginalLogLikelihood(model.likelihood, model)
+    kwargs = {}
     if lean:
         loss = ExactRBFLoss.of(model)
         if loss is not None:
             mll.compute_custom_loss = loss  # BoTorch's hook: used by every loss closure it builds
+            kwargs["optimizer"] = fit_lbfgsb_per_member
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", OptimizationWarning)
         warnings.simplefilter("ignore", InputDataWarning)
         try:
-            fit_gpytorch_mll(mll)
+            fit_gpytorch_mll(mll, **kwargs)
             return True
         except ModelFittingError as err:
             log.warning("GP fit failed, keeping the previous hyperparameters: %s", err)

@@ -198,3 +198,28 @@ def test_feature_kernel_fast_path_equals_the_kernel(name):
     pick, _ = acquisition.maximize_discrete_log_ei(model, data.grid, available, best)
     pick_slow, _ = acquisition.maximize_discrete_log_ei(model, data.grid, available, best, fast_rbf=False)
     assert torch.equal(pick, pick_slow)
+
+
+@pytest.mark.parametrize("name", ["dog", "adjusted_dog"])
+def test_every_trial_fit_starts_from_the_defaults(name):
+    """The adjusted kernel persists across trials (it holds the mismatch GP); its base kernel's
+    hyperparameters must not: a new model starts where the first one did, not at the last fit."""
+    from dogbo import gpfit
+
+    data, evaluate = toy()
+    method = methods.get(name)(data)
+    g = torch.Generator().manual_seed(7)
+    idx = torch.stack([torch.randperm(N, generator=g)[:8] for _ in range(R)])
+    X = data.grid[idx]
+    res = evaluate(X, None)
+    if hasattr(method, "kernel"):
+        method.observe(X[:, 0], TrialResult(cost=res.cost[:, 0], walked=res.walked[:, 0], phi_hw=res.phi_hw[:, 0]))
+    Y = ((50 - res.cost) / 25).unsqueeze(-1)
+    start = {n: p.detach().clone() for n, p in method.model(X, Y).named_parameters()}
+    first = method.model(X, Y)
+    assert gpfit.fit(first)
+    moved = {n: p.detach().clone() for n, p in first.named_parameters()}
+    assert any(not torch.equal(moved[n], start[n]) for n in start)
+    again = dict(method.model(X, Y).named_parameters())
+    for n, value in start.items():
+        assert torch.equal(again[n].detach(), value), n

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import warnings
 
+import numpy as np
 import pytest
 import torch
 from botorch.exceptions.warnings import InputDataWarning
+from botorch.fit import fit_gpytorch_mll
 from botorch.models import SingleTaskGP
 from botorch.models.transforms.input import Normalize
 from botorch.models.transforms.outcome import Standardize
@@ -15,7 +17,8 @@ from gpytorch.kernels import MaternKernel, RBFKernel, ScaleKernel
 from gpytorch.means import ZeroMean
 from gpytorch.mlls import ExactMarginalLogLikelihood
 
-from dogbo import gpfit
+from dogbo import AdjustedDoGKernel, DoGKernel, gpfit
+from dogbo.features import as_feature_map
 
 
 def _data(batch=(6,), n=12, d=4, m=1, seed=0):
@@ -40,7 +43,22 @@ def _models():
         return SingleTaskGP(X, Y2, train_Yvar=torch.full_like(Y2, 1e-3),
                             outcome_transform=Standardize(m=2, batch_shape=X.shape[:-2]))
 
-    return {"se": se, "scaled_zero_mean": scaled, "fixed_noise_two_outputs": fixed_noise_two_outputs}
+    def dog(X, Y):  # an RBF on fixed features of x
+        b = X.shape[:-2]
+        return SingleTaskGP(X, Y, covar_module=ScaleKernel(DoGKernel(_PHI, batch_shape=b), batch_shape=b),
+                            outcome_transform=None)
+
+    def adjusted_dog(X, Y):  # features [φ, ḡ], ḡ the mean of a per-member mismatch GP
+        b = X.shape[:-2]
+        kernel = AdjustedDoGKernel(_PHI, batch_shape=b)
+        kernel.update_mismatch(X[..., :6, :], 3 * _PHI(X[..., :6, :]) + 0.2)
+        return SingleTaskGP(X, Y, covar_module=ScaleKernel(kernel, batch_shape=b), outcome_transform=None)
+
+    return {"se": se, "scaled_zero_mean": scaled, "fixed_noise_two_outputs": fixed_noise_two_outputs,
+            "dog": dog, "adjusted_dog": adjusted_dog}
+
+
+_PHI = as_feature_map(lambda x: torch.stack([torch.sin(3 * x[..., 0]) + x[..., 1], x[..., 2].square()], -1), 2)
 
 
 def _perturb(model, g):
@@ -104,6 +122,52 @@ def test_fit_through_the_lean_loss_finds_botorchs_optimum(seed):
     assert gap.mean() > -1e-3  # not systematically worse
 
 
+@pytest.mark.parametrize("name", ["se", "dog", "adjusted_dog"])
+def test_per_member_optimizer_gives_botorchs_iterates(name, monkeypatch):
+    """Evaluating only the members still running changes no member's computation: the fitted
+    hyperparameters are BoTorch's own batched L-BFGS-B result, to rounding (on data where no
+    member's factorisation fails; where one does, BoTorch's closure gives every member NaN and
+    this one only the failing member, so the paths part)."""
+    X, Y, _ = _data(batch=(7,), n=14, d=5, seed=12)
+    isolated = []
+    one_by_one = gpfit._MemberClosure._one_by_one
+    monkeypatch.setattr(gpfit._MemberClosure, "_one_by_one",
+                        lambda self, index: isolated.append(index) or one_by_one(self, index))
+    fitted = {}
+    for optimizer in ("botorch", "per_member"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", InputDataWarning)
+            model = _models()[name](X, Y)
+        mll = ExactMarginalLogLikelihood(model.likelihood, model)
+        mll.compute_custom_loss = gpfit.ExactRBFLoss.of(model)
+        kwargs = {"optimizer": gpfit.fit_lbfgsb_per_member} if optimizer == "per_member" else {}
+        fit_gpytorch_mll(mll, **kwargs)
+        fitted[optimizer] = {n: p.detach().clone() for n, p in model.named_parameters()}
+    assert not isolated  # the premise: no failing member on this data
+    start = dict(_models()[name](X, Y).named_parameters())
+    assert any(not torch.allclose(fitted["botorch"][n], start[n]) for n in start)  # it moved
+    for n, value in fitted["botorch"].items():
+        torch.testing.assert_close(fitted["per_member"][n], value, rtol=1e-9, atol=1e-11, msg=n)
+
+
+def test_dog_kernel_with_a_trained_feature_map_uses_gpytorchs_loss():
+    class Learned(torch.nn.Module):  # a feature map with its own trainable weights
+        num_features = 1
+
+        def __init__(self):
+            super().__init__()
+            self.w = torch.nn.Parameter(torch.ones(4, dtype=torch.float64))
+
+        def forward(self, x):
+            return (x * self.w).sum(-1, keepdim=True)
+
+    X, Y, _ = _data()
+    kernel = DoGKernel(Learned(), batch_shape=X.shape[:-2])
+    kernel.extra = Learned()  # a trainable submodule outside the base kernel
+    model = SingleTaskGP(X, Y, covar_module=kernel, outcome_transform=None)
+    assert gpfit.ExactRBFLoss.of(model) is None
+
+
 def test_models_outside_the_family_use_gpytorchs_loss():
     X, Y, _ = _data()
     matern = SingleTaskGP(X, Y, covar_module=MaternKernel(ard_num_dims=4, batch_shape=X.shape[:-2]), outcome_transform=None)
@@ -113,3 +177,22 @@ def test_models_outside_the_family_use_gpytorchs_loss():
         normalized = SingleTaskGP(X, Y, input_transform=Normalize(d=4), outcome_transform=None)
     assert gpfit.ExactRBFLoss.of(normalized) is None
     assert gpfit.fit(matern)  # still fitted, through GPyTorch's own loss
+
+
+def test_a_failing_member_does_not_poison_the_others():
+    """One member's NaN hyperparameters fail its factorisation; the others' values and gradients
+    are what they are on their own, and only the failing member gets NaN."""
+    X, Y, _ = _data(batch=(4,), n=10, d=3, seed=2)
+    model = SingleTaskGP(X, Y, outcome_transform=None)
+    mll = ExactMarginalLogLikelihood(model.likelihood, model)
+    mll.compute_custom_loss = gpfit.ExactRBFLoss.of(model)
+    params, _, batch = gpfit._per_member_parameters(mll)
+    closure = gpfit._MemberClosure(mll.compute_custom_loss, params, batch.numel())
+    state = closure.state
+    healthy_values, healthy_grads = closure(state[1:], np.arange(1, 4))
+    bad = state.copy()
+    bad[0, :] = np.nan
+    values, grads = closure(bad, np.arange(4))
+    assert np.isnan(values[0]) and not grads[0].any()
+    np.testing.assert_allclose(values[1:], healthy_values, rtol=1e-12)
+    np.testing.assert_allclose(grads[1:], healthy_grads, rtol=1e-10, atol=1e-14)

@@ -6,6 +6,8 @@ posterior mean of a GP fitted per run to d = (φ_sim − c·φ_hw) / s of that r
 
 from __future__ import annotations
 
+import copy
+
 from botorch.models import SingleTaskGP
 from gpytorch.kernels import ScaleKernel
 
@@ -29,10 +31,14 @@ class AdjustedDoG(Method):
                                         learn_scale=learn_scale, variant=self.variant,
                                         batch_shape=(data.nruns,))
         self._last_x = None
+        # the kernel persists across trials (it holds the mismatch GP); its base kernel's
+        # hyperparameters must not: every model starts from the same defaults, as for `dog`
+        self._base_defaults = copy.deepcopy(self.kernel.base_kernel.state_dict())
 
     def model(self, X, Y):
         batch = X.shape[:-2]
         self.kernel.clear_cache()
+        self.kernel.base_kernel.load_state_dict(self._base_defaults)
         return SingleTaskGP(X, Y, covar_module=ScaleKernel(self.kernel, batch_shape=batch), outcome_transform=None)
 
     def observe(self, X, result):
