@@ -223,3 +223,35 @@ def test_every_trial_fit_starts_from_the_defaults(name):
     again = dict(method.model(X, Y).named_parameters())
     for n, value in start.items():
         assert torch.equal(again[n].detach(), value), n
+
+
+@pytest.mark.parametrize("name", ["dog", "cost_prior"])
+def test_refit_gate_holds_back_each_run_on_its_own(name, monkeypatch):
+    """The reference's gate is per run: a run whose own costs do not span more than 50 keeps the
+    default hyperparameters although other runs of the batch are fitted."""
+    from dogbo.bo.methods.base import ProposeOptions
+
+    data, _ = toy()
+    method = methods.get(name)(data)
+    g = torch.Generator().manual_seed(2)
+    idx = torch.stack([torch.randperm(N, generator=g)[:5] for _ in range(R)])
+    X = data.grid[idx]
+    costs = torch.full((R, 5), 98.0, dtype=torch.float64) - torch.rand(R, 5, generator=g, dtype=torch.float64)
+    costs[0, 2] = 10.0  # only run 0 has seen a walker
+    Y = ((50 - costs) / 25).unsqueeze(-1)
+    defaults = {n: p.detach().clone() for n, p in method.model(X, Y).named_parameters()}
+    seen = {}
+
+    def keep(model):  # the proposal's model, after the fit
+        seen.update({n: p.detach().clone() for n, p in model.named_parameters()})
+        return torch.zeros(R, dtype=torch.long), None
+
+    monkeypatch.setattr(acquisition, "maximize_discrete_log_ei", lambda model, *a, **k: keep(model))
+    prop = method.propose(X, Y, costs, torch.ones(R, N, dtype=torch.bool), ProposeOptions())
+    assert prop.fitted.tolist() == [True] + [False] * (R - 1)
+    assert any(not torch.equal(seen[n][0], defaults[n][0]) for n in defaults)  # run 0 was fitted
+    for n in defaults:
+        assert torch.equal(seen[n][1:], defaults[n][1:]), n  # the others were not
+    # with the gate off every run is fitted
+    prop = method.propose(X, Y, costs, torch.ones(R, N, dtype=torch.bool), ProposeOptions(refit_gate=False))
+    assert prop.fitted.all()

@@ -19,6 +19,7 @@ import time
 import warnings
 from typing import ClassVar
 
+import numpy as np
 import torch
 from botorch.exceptions.warnings import InputDataWarning
 from botorch.models import SingleTaskGP
@@ -85,10 +86,25 @@ class Proposal:
     spent building/fitting the model and maximising the acquisition."""
 
     index: torch.Tensor
-    fitted: bool = False
+    fitted: bool | np.ndarray = False  # per run (``R`` bool) or one value for all
     stop: torch.Tensor | None = None
     fit_s: float = 0.0
     acq_s: float = 0.0
+
+
+def _restore_members(model, before: dict[str, torch.Tensor], members: torch.Tensor) -> None:
+    """Set the hyperparameters of the batch ``members`` (``R`` bool) back to ``before``."""
+    if not bool(members.any()):
+        return
+    R = members.shape[0]
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if p.dim() == 0 or p.shape[0] != R:
+                raise ValueError(
+                    f"hyperparameter {name!r} of shape {tuple(p.shape)} is not per run (leading "
+                    f"dimension {R}): the per-run refit gate cannot hold it back"
+                )
+            p[members] = before[name][members]
 
 
 @contextlib.contextmanager
@@ -153,13 +169,21 @@ class Method:
         with warnings.catch_warnings():  # outcomes are scaled by a fixed affine map on purpose
             warnings.simplefilter("ignore", InputDataWarning)
             model = self.model(X, Y)
-        span = (costs.max(-1).values - costs.min(-1).values).max()
-        fitted = False
-        if not (options.refit_gate and self.uses_refit_gate) or span > REFIT_SPAN:
+        R = X.shape[0]
+        if options.refit_gate and self.uses_refit_gate:  # per run: its own costs must span > 50
+            gate_open = (costs.max(-1).values - costs.min(-1).values) > REFIT_SPAN
+        else:
+            gate_open = torch.ones(R, dtype=torch.bool)
+        fitted = torch.zeros(R, dtype=torch.bool)
+        if bool(gate_open.any()):
             if options.warm_start:
                 self.warm_start(model)
-            fitted = fit(model)
-            if fitted:
+            before = {n: p.detach().clone() for n, p in model.named_parameters()}
+            if fit(model):
+                # the runs still behind their gate keep their hyperparameters (the batched fit
+                # moved every member; members are independent, so the others are unaffected)
+                _restore_members(model, before, ~gate_open)
+                fitted = gate_open
                 self._fitted = {n: p.detach().clone() for n, p in model.named_parameters()}
         model.eval()
         t1 = time.perf_counter()
@@ -167,7 +191,7 @@ class Method:
         with torch_threads(options.acq_threads):
             idx, _ = acquisition.maximize_discrete_log_ei(model, self.data.grid, available, best,
                                                           chunk=options.chunk)
-        return Proposal(index=idx, fitted=fitted, fit_s=t1 - t0, acq_s=time.perf_counter() - t1)
+        return Proposal(index=idx, fitted=fitted.numpy(), fit_s=t1 - t0, acq_s=time.perf_counter() - t1)
 
     def warm_start(self, model) -> None:
         """Set ``model``'s hyperparameters to those of the last fit (same names and shapes only)."""
