@@ -816,7 +816,9 @@ class AdjustedDoGKernel(DoGKernel):
         sc = _column_scales(feature_map)
         if sc is None or self._variant == "difference":
             return sc
-        return torch.cat([sc, torch.ones_like(sc)])  # ḡ columns (d / s units) start at 1
+        # ḡ is in units of d = Δφ / s: a ḡ column starts at its φ column's lengthscale in those
+        # units, so one lengthscale means the same change of DoG in both columns
+        return torch.cat([sc, sc / self._state_kwargs["scale"]])
 
     def _make_state(self, feature_map: FeatureMap, **kwargs: Any) -> _MismatchState:
         return _MismatchState(feature_map, **kwargs)

@@ -98,6 +98,13 @@ def test_default_base_kernel_lengthscale_starts_at_column_std(table, fmap):
     torch.testing.assert_close(k.base_kernel.lengthscale[0, 0].detach().double(), table.values.std(0), rtol=1e-6, atol=0)
     # a plain function gives no column scales: GPyTorch's default initial lengthscale
     assert torch.allclose(DoGKernel(fmap).base_kernel.lengthscale, RBFKernel().lengthscale)
+    # adjusted ("concat"): the ḡ columns (units of d = Δφ / s) start at the φ columns' std / s
+    adj = AdjustedDoGKernel(table, scale=4.0)
+    std = table.values.std(0)
+    torch.testing.assert_close(adj.base_kernel.lengthscale[0].detach().double(), torch.cat([std, std / 4.0]),
+                               rtol=1e-6, atol=0)
+    diff = AdjustedDoGKernel(table, scale=4.0, variant="difference")  # φ_sim − s·ḡ is in φ's units
+    torch.testing.assert_close(diff.base_kernel.lengthscale[0].detach().double(), std, rtol=1e-6, atol=0)
 
 
 def test_custom_base_kernel_and_batch_shape_mismatch(table):
