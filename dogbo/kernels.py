@@ -511,7 +511,9 @@ class _MismatchState(_SharedState):
     def _start_grid(self) -> None:
         self._grid_pending = True
         if BACKGROUND_GRID:
-            self._grid_job = threading.Thread(target=self._compute_grid, name="dogbo-gbar-grid", daemon=True)
+            # not a daemon: the interpreter waits for it at exit (a daemon thread inside torch
+            # at shutdown aborts the process)
+            self._grid_job = threading.Thread(target=self._compute_grid, name="dogbo-gbar-grid")
             self._grid_job.start()
 
     def add(self, X: Tensor, phi_hw: Tensor) -> None:
