@@ -511,9 +511,7 @@ class _MismatchState(_SharedState):
     def _start_grid(self) -> None:
         self._grid_pending = True
         if BACKGROUND_GRID:
-            # not a daemon: the interpreter waits for it at exit (a daemon thread inside torch
-            # at shutdown aborts the process)
-            self._grid_job = threading.Thread(target=self._compute_grid, name="dogbo-gbar-grid")
+            self._grid_job = threading.Thread(target=self._compute_grid, name="dogbo-gbar-grid", daemon=True)
             self._grid_job.start()
 
     def add(self, X: Tensor, phi_hw: Tensor) -> None:

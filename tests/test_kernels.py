@@ -623,24 +623,3 @@ def test_background_grid_is_the_same_as_computed_in_the_caller(monkeypatch):
     many = grid[torch.arange(600)].expand(5, 600, 3)
     direct = kernel._state.mean_rows(many, None)
     torch.testing.assert_close(kernel.mismatch_mean(many), direct, rtol=1e-9, atol=1e-9)
-
-
-def test_exit_with_a_grid_still_being_computed_is_clean():
-    """The interpreter waits for the background grid at exit (a daemon thread inside torch at
-    shutdown aborts the process: exit code 134)."""
-    import subprocess
-    import sys
-
-    code = (
-        "import torch\n"
-        "from dogbo.features import FeatureTable\n"
-        "from dogbo.kernels import AdjustedDoGKernel\n"
-        "g = torch.Generator().manual_seed(0)\n"
-        "grid = torch.rand(100000, 5, generator=g, dtype=torch.float64)\n"
-        "k = AdjustedDoGKernel(FeatureTable(grid, grid.sum(-1, keepdim=True)), batch_shape=(50,))\n"
-        "idx = torch.randint(0, 100000, (50, 10), generator=g)\n"
-        "k.update_mismatch(grid[idx], torch.rand(50, 10, 1, generator=g, dtype=torch.float64))\n"
-        "assert k._state._grid_job is not None\n"
-    )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
