@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import threading
 import warnings
 from typing import Any, Callable, List, Optional, Tuple
 
@@ -58,8 +57,6 @@ GRID_LAZY_ROWS = 512
 #: Grid rows per block of :meth:`_MismatchState.grid_mean`: small blocks stay in cache (measured
 #: 0.9 s at 2,000 rows against 2.0 s at 8,000 for 50 runs x 200,000 rows x 20 points x 50-D)
 GRID_CHUNK_ROWS = 2_000
-#: Compute ḡ on a FeatureTable's grid in a background thread after each mismatch refit.
-BACKGROUND_GRID = True
 #: Entries of the per-kernel feature cache.
 CACHE_SIZE = 4
 _VARIANTS = ("concat", "difference")
@@ -447,13 +444,6 @@ class _MismatchState(_SharedState):
         self.phi_hw: Optional[Tensor] = None  # *bs x k x m (float64)
         self._reset_fit()
 
-    def __getstate__(self) -> dict:  # a pickled state carries the finished grid, not the thread
-        if self._grid_job is not None:
-            self._grid_job.join()
-        state = dict(self.__dict__)
-        state["_grid_job"] = None
-        return state
-
     # -- bookkeeping ---------------------------------------------------------------------------
     @property
     def m(self) -> int:
@@ -464,11 +454,6 @@ class _MismatchState(_SharedState):
         return 0 if self.X is None else int(self.X.shape[-2])
 
     def _reset_fit(self) -> None:
-        job = getattr(self, "_grid_job", None)
-        if job is not None:  # a grid of the previous fit still being computed: let it finish
-            job.join()
-        self._grid_job: Optional[threading.Thread] = None
-        self._grid_error: Optional[BaseException] = None
         self.model: Optional[SingleTaskGP] = None
         self.targets: Optional[Tensor] = None  # d, *bs x k x m
         self.scale_B = torch.full((self.B, 1, 1), self.scale0, dtype=torch.float64)  # s per member
@@ -481,38 +466,17 @@ class _MismatchState(_SharedState):
     def gbar_grid(self) -> Optional[Tensor]:
         """ḡ on every row of a FeatureTable map, ``B x N x m`` (None for other maps or < 2 points).
 
-        A refit starts computing it in a background thread (see :data:`BACKGROUND_GRID`): the
-        next step of a BO trial, the outer GP's hyperparameter fit, runs on one core and needs ḡ
-        only at its training rows, so the grid is ready (or nearly) when the acquisition asks.
-        The values do not depend on the thread or the thread count (tested).
+        Computed on first use after a refit, not in the refit: the first large request is the
+        acquisition's sweep over the grid, which runs where many threads pay off.
         """
-        if self._grid_job is not None:
-            self._grid_job.join()
-            self._grid_job = None
-        if self._grid_error is not None:
-            err, self._grid_error = self._grid_error, None
-            self._grid_pending = True  # computed again, in this thread, on the next request
-            raise err
         if self._grid_pending:
-            self._compute_grid()
-        return self._gbar_grid
-
-    def _compute_grid(self) -> None:
-        try:
             grid = self.feature_map.grid.to(device=self.targets.device)
             fast = self.grid_mean(grid)
             if fast is None:
                 fast = self.mean_rows(grid.expand(self.B, *grid.shape), None)
             self._gbar_grid = fast.cpu().contiguous()
             self._grid_pending = False
-        except BaseException as err:  # raised to the caller of gbar_grid
-            self._grid_error = err
-
-    def _start_grid(self) -> None:
-        self._grid_pending = True
-        if BACKGROUND_GRID:
-            self._grid_job = threading.Thread(target=self._compute_grid, name="dogbo-gbar-grid", daemon=True)
-            self._grid_job.start()
+        return self._gbar_grid
 
     def add(self, X: Tensor, phi_hw: Tensor) -> None:
         bs, m = self.batch_shape, self.m
@@ -571,8 +535,7 @@ class _MismatchState(_SharedState):
             return
         self.model = self._fit_gp(X.to(torch.float64), d)
         self._pred = self._prediction_pieces(self.model)
-        if isinstance(self.feature_map, FeatureTable):  # see gbar_grid
-            self._start_grid()
+        self._grid_pending = isinstance(self.feature_map, FeatureTable)  # see gbar_grid
 
     def grid_mean(self, grid: Tensor) -> Optional[Tensor]:
         r"""Posterior mean of :math:`g` on rows ``N x d`` shared by all members, ``B x N x m``
@@ -694,9 +657,8 @@ class _MismatchState(_SharedState):
         if k == 1:
             c = self.const_B.to(x.device)[ids].reshape(*kbs, 1, m)
             return c.expand(*full, n, m)
-        if idx is not None and idx.shape[-1] >= GRID_LAZY_ROWS and (self._grid_pending or self._gbar_grid is not None):
-            # by size only, never by whether the grid happens to be ready: the same rows always
-            # take the same path, so results do not depend on the background thread's timing
+        if idx is not None and (self._gbar_grid is not None
+                                or (self._grid_pending and idx.shape[-1] >= GRID_LAZY_ROWS)):
             # numpy gather (no torch thread-pool overhead); broadcast(kbs x 1, ... x n) x m
             sel = self.gbar_grid.numpy()[ids.cpu().numpy().reshape(*kbs, 1), idx.cpu().numpy()]
             return torch.from_numpy(sel).to(x.device)

@@ -102,12 +102,9 @@ def main() -> None:
                 t0 = time.perf_counter()
                 gpfit.fit(ref, lean=False)
                 t_ref = time.perf_counter() - t0
-                ours, theirs = mll_per_member(model), mll_per_member(ref)
-                gap = ours - theirs
-                gp_line = (f"\n  {'':12s}   GPyTorch's loss: fit cold {t_ref:5.2f} s ({t_ref / fits['cold']:3.1f}x); "
-                           f"fitted MLL per point, lean minus GPyTorch's: median {gap.median():+.1e}, "
-                           f"range [{gap.min():+.1e}, {gap.max():+.1e}]; worst member {ours.min():.2f} lean, "
-                           f"{theirs.min():.2f} GPyTorch's")
+                gap = (mll_per_member(model) - mll_per_member(ref)).abs().max().item()
+                gp_line = (f"\n  {'':12s}   GPyTorch's loss: fit cold {t_ref:5.2f} s ({t_ref / fits['cold']:3.1f}x), "
+                           f"largest difference of the fitted MLL (per point): {gap:.1e}")
             t1 = time.perf_counter()
             best = Y.squeeze(-1).max(-1).values
             with base.torch_threads(args.acq_threads):

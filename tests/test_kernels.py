@@ -590,36 +590,3 @@ def test_mismatch_mean_on_the_grid_fast_path_equals_the_kernel_call(table, m, ba
     assert st.grid_mean(tab.grid) is not None  # the fast path applies to the default RBF mismatch GP
     slow = st.mean_rows(tab.grid.expand(B, *tab.grid.shape), None)
     torch.testing.assert_close(st.gbar_grid, slow, rtol=1e-9, atol=1e-10)
-
-
-def test_background_grid_is_the_same_as_computed_in_the_caller(monkeypatch):
-    """ḡ on the grid, computed in the background thread a refit starts, equals ḡ computed in the
-    calling thread, bit for bit; small requests never depend on whether it is ready."""
-    import pickle
-
-    from dogbo import kernels as K
-    from dogbo.features import FeatureTable
-
-    g = torch.Generator().manual_seed(4)
-    grid = torch.rand(3000, 3, generator=g, dtype=torch.float64)
-    table = FeatureTable(grid, (grid.sum(-1, keepdim=True) * 10))
-    idx = torch.randint(0, 3000, (5, 7), generator=g)
-    phi_hw = torch.rand(5, 7, 1, generator=g, dtype=torch.float64) * 60
-    grids, small = {}, {}
-    for background in (True, False):
-        monkeypatch.setattr(K, "BACKGROUND_GRID", background)
-        kernel = K.AdjustedDoGKernel(table, batch_shape=(5,))
-        kernel.update_mismatch(grid[idx], phi_hw)
-        st = kernel._state
-        assert (st._grid_job is not None) == background
-        small[background] = kernel.mismatch_mean(grid[idx[:, :3]])
-        grids[background] = st.gbar_grid.clone()
-        assert st._grid_job is None
-        restored = pickle.loads(pickle.dumps(st))
-        assert torch.equal(restored.gbar_grid, grids[background])
-    assert torch.equal(grids[True], grids[False])
-    assert torch.equal(small[True], small[False])
-    # the grid lookup of many rows and the direct computation agree to rounding
-    many = grid[torch.arange(600)].expand(5, 600, 3)
-    direct = kernel._state.mean_rows(many, None)
-    torch.testing.assert_close(kernel.mismatch_mean(many), direct, rtol=1e-9, atol=1e-9)
