@@ -3,7 +3,8 @@
 50 runs advance together on a 200,000-point grid (the 50-D map's size); each run holds ``--n``
 observations. Prints, for each method, the seconds of the mismatch-GP update (adjusted DoG), of
 the hyperparameter fit started from the defaults ("cold", the reference's protocol) and from the
-previous trial's fit ("warm", ``warm_start=true``), and of the acquisition; for RBF kernels on x
+previous trial's fit ("warm", ``warm_start=true``), and of the acquisition (every repetition a
+whole iteration, from the state after the previous trial); for RBF kernels on x
 also the acquisition through the kernel's own call, side by side. Ends with the peak memory of the
 process (goals: <= 3 s per iteration, <= 4 GB).
 
@@ -67,20 +68,21 @@ def main() -> None:
     available[torch.arange(args.runs)[:, None], idx] = False
     print(f"{args.runs} runs x {args.n} observations, grid {args.grid} x {args.dim}, torch threads: {args.torch_threads} (fits), {args.acq_threads} (acquisition)")
     for name in args.methods:
-        method = registry.get(name)(data)
         phi_hw = phi[idx].unsqueeze(-1) * 6 * (1 + 0.1 * torch.randn(args.runs, args.n, 1, generator=g, dtype=torch.float64))
-        kernel = getattr(method, "kernel", None)
-        if kernel is not None:  # what the mismatch GP has seen before this iteration
-            kernel.update_mismatch(X[:, :-1], phi_hw[:, :-1])
-        with warnings.catch_warnings():  # the previous trial's fit, for the warm start (not timed)
-            warnings.simplefilter("ignore", InputDataWarning)
-            prev = method.model(X[:, :-1], Y[:, :-1])
-        if base.fit(prev):
-            method._fitted = {n: p.detach().clone() for n, p in prev.named_parameters()}
         for rep in range(args.repeat):
+            # every repetition is a whole iteration: the method as it was after the previous
+            # trial (not timed), then the iteration's own observation (which refits the mismatch GP)
+            method = registry.get(name)(data)
+            kernel = getattr(method, "kernel", None)
+            if kernel is not None:  # what the mismatch GP has seen before this iteration
+                kernel.update_mismatch(X[:, :-1], phi_hw[:, :-1])
+            with warnings.catch_warnings():  # the previous trial's fit, for the warm start
+                warnings.simplefilter("ignore", InputDataWarning)
+                prev = method.model(X[:, :-1], Y[:, :-1])
+            if base.fit(prev):
+                method._fitted = {n: p.detach().clone() for n, p in prev.named_parameters()}
             t0 = time.perf_counter()
-            if rep == 0:  # the iteration's own hardware observation (refits the mismatch GP)
-                method.observe(X[:, -1], TrialResult(cost=c[:, -1], walked=c[:, -1] < 50, phi_hw=phi_hw[:, -1]))
+            method.observe(X[:, -1], TrialResult(cost=c[:, -1], walked=c[:, -1] < 50, phi_hw=phi_hw[:, -1]))
             t_obs = time.perf_counter() - t0
             fits = {}
             for start in ("cold", "warm"):
@@ -102,9 +104,12 @@ def main() -> None:
                 t0 = time.perf_counter()
                 gpfit.fit(ref, lean=False)
                 t_ref = time.perf_counter() - t0
-                gap = (mll_per_member(model) - mll_per_member(ref)).abs().max().item()
-                gp_line = (f"\n  {'':12s}   GPyTorch's loss: fit cold {t_ref:5.2f} s ({t_ref / fits['cold']:3.1f}x), "
-                           f"largest difference of the fitted MLL (per point): {gap:.1e}")
+                ours, theirs = mll_per_member(model), mll_per_member(ref)
+                gap = ours - theirs
+                gp_line = (f"\n  {'':12s}   GPyTorch's loss: fit cold {t_ref:5.2f} s ({t_ref / fits['cold']:3.1f}x); "
+                           f"fitted MLL per point, lean minus GPyTorch's: median {gap.median():+.1e}, "
+                           f"range [{gap.min():+.1e}, {gap.max():+.1e}]; worst member {ours.min():.2f} lean, "
+                           f"{theirs.min():.2f} GPyTorch's")
             t1 = time.perf_counter()
             best = Y.squeeze(-1).max(-1).values
             with base.torch_threads(args.acq_threads):
