@@ -18,8 +18,14 @@ hyperparameters are the ones BoTorch's own path finds.
 
 Recognised: a ``SingleTaskGP``-like ``ExactGP`` with one batched input tensor
 (``batch_shape x n x d``), no input transform, a ``RBFKernel`` or ``ScaleKernel(RBFKernel)`` on all
-columns, any mean module, and a ``GaussianLikelihood`` or ``FixedNoiseGaussianLikelihood``
-(without learned extra noise). Anything else is fitted through GPyTorch's own loss.
+columns -- or a :class:`~dogbo.kernels.DoGKernel` whose only trainable parameters are its base
+``RBFKernel``'s (its features of the training inputs are then fixed during the fit) -- any mean
+module, and a ``GaussianLikelihood`` or ``FixedNoiseGaussianLikelihood`` (without learned extra
+noise). Anything else is fitted through GPyTorch's own loss.
+
+Batched models are optimised by :func:`fit_lbfgsb_per_member`: BoTorch's own per-member batched
+L-BFGS-B, with a closure that evaluates only the members still running and gives a member whose
+factorisation fails NaN on its own (BoTorch's closure gives every member NaN then).
 """
 
 from __future__ import annotations
