@@ -171,15 +171,20 @@ def test_setting_key_of_older_settings_is_kept():
     assert dataclasses.replace(s, warm_start=True).key() != s.key()
 
 
+def _random_trials(data, evaluate, n, seed):
+    """``n`` distinct random grid points per run and their toy outcomes: ``(R x n x d, result)``."""
+    g = torch.Generator().manual_seed(seed)
+    idx = torch.stack([torch.randperm(N, generator=g)[:n] for _ in range(R)])
+    X = data.grid[idx]
+    return X, evaluate(X, None)
+
+
 @pytest.mark.parametrize("name", ["dog", "adjusted_dog", "adjusted_dog_1d"])
 def test_feature_kernel_fast_path_equals_the_kernel(name):
     """DoG kernels take the RBF fast path on their features: the same posterior and argmax."""
     data, evaluate = toy()
     method = methods.get(name)(data)
-    g = torch.Generator().manual_seed(5)
-    idx = torch.stack([torch.randperm(N, generator=g)[:6] for _ in range(R)])
-    X = data.grid[idx]
-    res = evaluate(X, None)
+    X, res = _random_trials(data, evaluate, n=6, seed=5)
     if hasattr(method, "kernel"):  # give the mismatch GP hardware data, so ḡ differs per run
         for j in range(X.shape[1]):
             method.observe(X[:, j], TrialResult(cost=res.cost[:, j], walked=res.walked[:, j],
@@ -208,10 +213,7 @@ def test_every_trial_fit_starts_from_the_defaults(name):
 
     data, evaluate = toy()
     method = methods.get(name)(data)
-    g = torch.Generator().manual_seed(7)
-    idx = torch.stack([torch.randperm(N, generator=g)[:8] for _ in range(R)])
-    X = data.grid[idx]
-    res = evaluate(X, None)
+    X, res = _random_trials(data, evaluate, n=8, seed=7)
     if hasattr(method, "kernel"):
         method.observe(X[:, 0], TrialResult(cost=res.cost[:, 0], walked=res.walked[:, 0], phi_hw=res.phi_hw[:, 0]))
     Y = ((50 - res.cost) / 25).unsqueeze(-1)
