@@ -309,11 +309,10 @@ class _MemberClosure:
         try:
             values = self.loss(index=index)
             values.sum().backward()
-        except RuntimeError:
-            # BoTorch's closure gives every member NaN when one member's factorisation fails,
-            # which sends the healthy members' line searches astray; here only the failing
-            # members get NaN (and a zero gradient), each evaluated on its own.
-            return self._one_by_one(index)
+        except RuntimeError as err:  # as BoTorch's closure (a failed factorisation of one member
+            # does not get here: the loss gives that member NaN, see _member_cholesky)
+            value, _ = _handle_numerical_errors(err, x=state.ravel(), dtype=np.float64)
+            return np.full(len(index), float(value)), np.zeros_like(state)
         grads = [
             (p.grad.reshape(self.nbatch, -1)[index] if p.grad is not None
              else torch.zeros(len(index), self.sizes[name], dtype=p.dtype))
@@ -322,29 +321,6 @@ class _MemberClosure:
         values = values.detach().cpu().double().numpy()
         grads = torch.cat(grads, dim=1).detach().cpu().double().numpy()
         grads[~np.isfinite(values)] = 0.0
-        return values, grads
-
-
-    def _one_by_one(self, index: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-        width = sum(self.sizes.values())
-        values = np.full(len(index), np.nan)
-        grads = np.zeros((len(index), width))
-        for k in range(len(index)):
-            one = index[k:k + 1]
-            for p in self.parameters.values():
-                p.grad = None
-            try:
-                value = self.loss(index=one)
-                value.sum().backward()
-            except RuntimeError as err:
-                _handle_numerical_errors(err, x=np.zeros(1))  # re-raises what is not numerical
-                continue
-            values[k] = float(value.detach())
-            grads[k] = torch.cat([
-                (p.grad.reshape(self.nbatch, -1)[one] if p.grad is not None
-                 else torch.zeros(1, self.sizes[name], dtype=p.dtype))
-                for name, p in self.parameters.items()
-            ], dim=1).double().numpy()
         return values, grads
 
 

@@ -129,10 +129,16 @@ def test_per_member_optimizer_gives_botorchs_iterates(name, monkeypatch):
     member's factorisation fails; where one does, BoTorch's closure gives every member NaN and
     this one only the failing member, so the paths part)."""
     X, Y, _ = _data(batch=(7,), n=14, d=5, seed=12)
-    isolated = []
-    one_by_one = gpfit._MemberClosure._one_by_one
-    monkeypatch.setattr(gpfit._MemberClosure, "_one_by_one",
-                        lambda self, index: isolated.append(index) or one_by_one(self, index))
+    isolated = []  # members whose factorisation failed, at any evaluation
+    member_cholesky = gpfit._member_cholesky
+
+    def recording(K):
+        L, failed = member_cholesky(K)
+        if failed is not None:
+            isolated.append(failed)
+        return L, failed
+
+    monkeypatch.setattr(gpfit, "_member_cholesky", recording)
     fitted = {}
     for optimizer in ("botorch", "per_member"):
         with warnings.catch_warnings():
@@ -196,3 +202,12 @@ def test_a_failing_member_does_not_poison_the_others():
     assert np.isnan(values[0]) and not grads[0].any()
     np.testing.assert_allclose(values[1:], healthy_values, rtol=1e-12)
     np.testing.assert_allclose(grads[1:], healthy_grads, rtol=1e-10, atol=1e-14)
+
+
+def test_unknown_optimizer_option_is_named():
+    X, Y, _ = _data(batch=(3,))
+    model = SingleTaskGP(X, Y, outcome_transform=None)
+    mll = ExactMarginalLogLikelihood(model.likelihood, model)
+    mll.compute_custom_loss = gpfit.ExactRBFLoss.of(model)
+    with pytest.raises(ValueError, match="unknown L-BFGS-B option 'tolerance'.*maxiter"):
+        gpfit.fit_lbfgsb_per_member(mll, options={"tolerance": 1e-3})
