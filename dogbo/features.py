@@ -272,12 +272,34 @@ class FeatureTable:
             self._indices[dtype] = _KeyIndex(rounded, what=f"grid rounded to {dtype}")
         return self._indices[dtype], torch.float32
 
+    def _grid_rows(self, X: Tensor) -> Optional[int]:
+        """First grid row if ``X`` is a view of consecutive rows of the stored grid itself (as the
+        acquisition's blocks of the candidate grid are), else None: its index is then a range."""
+        g = self._grid
+        if X.dtype != g.dtype or X.device != g.device or X.numel() == 0 or X.shape[-1] != g.shape[-1]:
+            return None
+        if X.untyped_storage().data_ptr() != g.untyped_storage().data_ptr():
+            return None
+        d = self.dim
+        if X.stride()[-1] != 1 or (X.shape[-2] > 1 and X.stride()[-2] != d):
+            return None
+        if any(size > 1 for size in X.shape[:-2]):
+            return None
+        offset = X.storage_offset() - g.storage_offset()
+        if offset < 0 or offset % d or offset // d + X.shape[-2] > g.shape[0]:
+            return None
+        return offset // d
+
     def _lookup(self, X: Tensor) -> Tuple[np.ndarray, np.ndarray]:
         if not torch.is_tensor(X):
             raise TypeError(f"X must be a tensor, got {type(X).__name__}")
         if X.dim() < 2 or X.shape[-1] != self.dim:
             raise ValueError(f"expected X of shape batch_shape x n x {self.dim}, got {tuple(X.shape)}")
         key_index, cmp_dtype = self._index_for(X.dtype)
+        start = self._grid_rows(X)
+        if start is not None:  # rows of the grid itself: no search needed
+            n = X.shape[-2]
+            return np.arange(start, start + n, dtype=np.int64), np.ones(n, dtype=bool)
         flat = X.detach().reshape(-1, self.dim).to(device="cpu", dtype=cmp_dtype).numpy()
         if flat.shape[0] == 0:
             return np.empty(0, dtype=np.int64), np.empty(0, dtype=bool)

@@ -95,6 +95,13 @@ def main() -> None:
                 base.fit(model)
                 model.eval()
                 fits[start] = time.perf_counter() - t0
+                fitted = [p.detach().clone() for p in model.parameters()]
+                if start == "cold":
+                    cold_values = fitted
+            # the models of a method may share modules (adjusted DoG's kernel holds the mismatch
+            # GP): the comparisons below refit those, so the warm fit is put back before the
+            # acquisition
+            fitted_state = {k: v.clone() for k, v in model.state_dict().items()}
             gp_line = ""
             if gpfit.ExactRBFLoss.of(model) is not None:
                 # the same cold fit through GPyTorch's own loss, side by side
@@ -104,12 +111,23 @@ def main() -> None:
                 t0 = time.perf_counter()
                 gpfit.fit(ref, lean=False)
                 t_ref = time.perf_counter() - t0
+                # and through autograd instead of the closed-form gradient: the same numbers
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", InputDataWarning)
+                    auto = method.model(X, Y)
+                t0 = time.perf_counter()
+                gpfit.fit(auto, lean=True, closed_form=False)
+                t_auto = time.perf_counter() - t0
+                same = all(torch.equal(p, q) for p, q in zip(auto.parameters(), cold_values))
                 ours, theirs = mll_per_member(model), mll_per_member(ref)
                 gap = ours - theirs
-                gp_line = (f"\n  {'':12s}   GPyTorch's loss: fit cold {t_ref:5.2f} s ({t_ref / fits['cold']:3.1f}x); "
+                gp_line = (f"\n  {'':12s}   gradient through autograd: fit cold {t_auto:5.2f} s ({t_auto / fits['cold']:3.1f}x), "
+                           f"same fitted values: {same}"
+                           f"\n  {'':12s}   GPyTorch's loss: fit cold {t_ref:5.2f} s ({t_ref / fits['cold']:3.1f}x); "
                            f"fitted MLL per point, lean minus GPyTorch's: median {gap.median():+.1e}, "
                            f"range [{gap.min():+.1e}, {gap.max():+.1e}]; worst member {ours.min():.2f} lean, "
                            f"{theirs.min():.2f} GPyTorch's")
+            model.load_state_dict(fitted_state)
             t1 = time.perf_counter()
             best = Y.squeeze(-1).max(-1).values
             with base.torch_threads(args.acq_threads):

@@ -43,6 +43,30 @@ def test_lookup_all_rows_in_shuffled_order():
     assert torch.equal(t.index(t.grid[perm]), perm)
 
 
+def test_views_of_the_grid_take_the_range_shortcut_and_agree_with_the_search(monkeypatch):
+    base = torch.rand(40, 3, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    t = FeatureTable(base[5:35], base[5:35].sum(-1, keepdim=True))  # the table's grid is a view too
+    g = t.grid
+    views = [g[7:19], g.unsqueeze(0)[:, 3:4], g[29:30], g, g.unsqueeze(0).expand(1, -1, -1)[:, 10:]]
+    expected = [torch.arange(7, 19), torch.arange(3, 4).unsqueeze(0), torch.tensor([29]),
+                torch.arange(30), torch.arange(10, 30).unsqueeze(0)]
+    for v, e in zip(views, expected):
+        assert t._grid_rows(v) is not None
+        assert torch.equal(t.index(v), e)
+    # rows of the same storage that are not consecutive grid rows, or lie before the table's
+    # grid, go through the search: the right rows, or the off-grid error
+    assert t._grid_rows(g[::2]) is None and torch.equal(t.index(g[::2]), torch.arange(0, 30, 2))
+    assert t._grid_rows(g.unsqueeze(0).expand(2, -1, -1)) is None
+    assert t._grid_rows(base[0:6]) is None
+    with pytest.raises(ValueError, match="5 of 6 query rows are not on the FeatureTable grid"):
+        t.index(base[0:6])
+    assert t._grid_rows(g[:, :2]) is None and t._grid_rows(g.clone()) is None
+    # the shortcut still notices an in-place change of the grid
+    g.mul_(1.0)
+    with pytest.raises(RuntimeError, match="modified in place"):
+        t.index(g[:3])
+
+
 def test_lookup_float32_query_matches_rounded_grid():
     t = make_table()
     rows = torch.tensor([5, 17, 0, 299])
