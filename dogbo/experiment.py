@@ -33,6 +33,8 @@ from dogbo.sim.robot import check_level
 log = logging.getLogger("dogbo.experiment")
 
 _ADDED_FIELDS = {"warm_start": False}
+#: method options added after results were first written, with their defaults (the same rule)
+_ADDED_METHOD_OPTIONS = {"mismatch_mean": "constant"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +60,8 @@ class Setting:
         for name, default in _ADDED_FIELDS.items():  # added later: absent from older keys when at default
             if fields[name] == default:
                 del fields[name]
+        fields["method_options"] = [(name, value) for name, value in self.method_options
+                                    if _ADDED_METHOD_OPTIONS.get(name, object()) != value]
         text = json.dumps(fields, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 

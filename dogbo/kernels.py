@@ -39,6 +39,7 @@ from botorch.exceptions.warnings import InputDataWarning
 from botorch.models import SingleTaskGP
 from botorch.models.transforms.outcome import Standardize
 from gpytorch.kernels import Kernel, RBFKernel
+from gpytorch.means import ZeroMean
 from torch import Tensor
 
 from dogbo import gpfit
@@ -60,6 +61,7 @@ GRID_CHUNK_ROWS = 2_000
 #: Entries of the per-kernel feature cache.
 CACHE_SIZE = 4
 _VARIANTS = ("concat", "difference")
+_MISMATCH_MEANS = ("constant", "zero")
 
 
 # --------------------------------------------------------------------------------------------
@@ -432,6 +434,7 @@ class _MismatchState(_SharedState):
         scale: float,
         learn_scale: bool,
         mismatch_noise: Optional[float],
+        mismatch_mean: str = "constant",
     ):
         super().__init__(feature_map)
         self.batch_shape = torch.Size(batch_shape)
@@ -440,6 +443,7 @@ class _MismatchState(_SharedState):
         self.scale0 = float(scale)
         self.learn_scale = bool(learn_scale)
         self.mismatch_noise = None if mismatch_noise is None else float(mismatch_noise)
+        self.mismatch_mean = mismatch_mean
         self.X: Optional[Tensor] = None  # *bs x k x d (as given)
         self.phi_hw: Optional[Tensor] = None  # *bs x k x m (float64)
         self._reset_fit()
@@ -530,7 +534,7 @@ class _MismatchState(_SharedState):
             self.scale_B = s
             d = raw / s.reshape(bs + torch.Size([1, 1]))
             self.targets = d
-        if k == 1:
+        if k == 1 and self.mismatch_mean == "constant":  # a constant mean of one point: that point
             self.const_B = d.reshape(B, 1, m).clone()
             return
         self.model = self._fit_gp(X.to(torch.float64), d)
@@ -565,12 +569,24 @@ class _MismatchState(_SharedState):
             # d may be (nearly) constant for a member; Standardize copes (std -> 1), the warning
             # about unstandardised outcomes is then noise.
             warnings.simplefilter("ignore", InputDataWarning)
-            model = SingleTaskGP(
-                train_X,
-                d,
-                train_Yvar=yvar,
-                outcome_transform=Standardize(m=self.m, batch_shape=self.batch_shape),
-            )
+            if self.mismatch_mean == "constant":
+                model = SingleTaskGP(
+                    train_X,
+                    d,
+                    train_Yvar=yvar,
+                    outcome_transform=Standardize(m=self.m, batch_shape=self.batch_shape),
+                )
+            else:  # prior mean 0: d in units of its root mean square (not centred), zero mean
+                rms = d.square().mean(dim=-2, keepdim=True).sqrt()  # *bs x 1 x m
+                rms = torch.where(rms > 0, rms, torch.ones_like(rms))
+                self._rms = rms
+                model = SingleTaskGP(
+                    train_X,
+                    d / rms,
+                    train_Yvar=None if yvar is None else yvar / rms.square(),
+                    mean_module=ZeroMean(batch_shape=self.batch_shape + (torch.Size([self.m]) if self.m > 1 else torch.Size())),
+                    outcome_transform=None,
+                )
         if not gpfit.fit(model):  # keep the initial hyperparameters
             warnings.warn("mismatch GP fit failed, using initial hyperparameters", RuntimeWarning)
         model.eval()
@@ -578,21 +594,25 @@ class _MismatchState(_SharedState):
             p.requires_grad_(False)
         return model
 
-    @staticmethod
-    def _prediction_pieces(model: SingleTaskGP) -> dict:
-        """Train inputs, (K + Σ)⁻¹(y − μ), constant mean and the Standardize constants."""
+    def _prediction_pieces(self, model: SingleTaskGP) -> dict:
+        """Train inputs, (K + Σ)⁻¹(y − μ), the prior mean and the outcome scaling constants."""
         with torch.no_grad(), gpytorch.settings.skip_posterior_variances():
             tin = model.train_inputs[0]
             model(tin[..., :1, :])  # builds the prediction strategy (and its mean cache)
-            alpha = model.prediction_strategy.mean_cache
-            mu = model.mean_module.constant
-        ot = model.outcome_transform
+            alpha = model.prediction_strategy.mean_cache.detach()
+        if self.mismatch_mean == "constant":
+            ot = model.outcome_transform
+            mu, ymean, ystd = model.mean_module.constant.detach(), ot.means.detach(), ot.stdvs.detach()
+        else:
+            mu = alpha.new_zeros(alpha.shape[:-1])
+            ystd = self._rms
+            ymean = torch.zeros_like(ystd)
         return {
             "train": tin,  # *bs (x m) x k x d
-            "alpha": alpha.detach(),  # *bs (x m) x k
-            "mu": mu.detach(),  # *bs (x m)
-            "ymean": ot.means.detach(),  # *bs x 1 x m
-            "ystd": ot.stdvs.detach(),  # *bs x 1 x m
+            "alpha": alpha,  # *bs (x m) x k
+            "mu": mu,  # *bs (x m)
+            "ymean": ymean,  # *bs x 1 x m
+            "ystd": ystd,  # *bs x 1 x m
         }
 
     # -- posterior means -----------------------------------------------------------------------
@@ -654,7 +674,7 @@ class _MismatchState(_SharedState):
         k = self.num_observations
         if k == 0:
             return torch.zeros(*full, n, m, dtype=torch.float64, device=x.device)
-        if k == 1:
+        if self.const_B is not None:  # one observation, constant mean: ḡ is its d
             c = self.const_B.to(x.device)[ids].reshape(*kbs, 1, m)
             return c.expand(*full, n, m)
         if idx is not None and (self._gbar_grid is not None
@@ -723,6 +743,11 @@ class AdjustedDoGKernel(DoGKernel):
         batch_shape: ``()`` or ``(b,)``.
         mismatch_noise: ``None`` (noise of g inferred by the fit) or a fixed observation-noise
             variance of d (in units of d).
+        mismatch_mean: ``"constant"`` (default, the reference protocol: g has a constant mean,
+            fitted, on standardised d; far from the hardware trials ḡ tends to the mean mismatch
+            seen) or ``"zero"`` (g has prior mean 0 on d scaled by its root mean square; far from
+            the trials ḡ tends to 0, "no mismatch expected where none was seen"; fitted from
+            the first observation on).
         active_dims: as for :class:`DoGKernel`.
     """
 
@@ -736,10 +761,13 @@ class AdjustedDoGKernel(DoGKernel):
         variant: str = "concat",
         batch_shape: torch.Size = torch.Size([]),
         mismatch_noise: Optional[float] = None,
+        mismatch_mean: str = "constant",
         **kwargs: Any,
     ):
         if variant not in _VARIANTS:
             raise ValueError(f"variant must be one of {_VARIANTS}, got {variant!r}")
+        if mismatch_mean not in _MISMATCH_MEANS:
+            raise ValueError(f"mismatch_mean must be one of {_MISMATCH_MEANS}, got {mismatch_mean!r}")
         batch_shape = torch.Size(batch_shape)
         if len(batch_shape) > 1:
             raise NotImplementedError("AdjustedDoGKernel supports batch_shape () or (b,)")
@@ -756,6 +784,7 @@ class AdjustedDoGKernel(DoGKernel):
             scale=scale,
             learn_scale=learn_scale,
             mismatch_noise=mismatch_noise,
+            mismatch_mean=mismatch_mean,
         )
         if base_kernel is not None and base_kernel.batch_shape != batch_shape:
             raise ValueError(
@@ -835,6 +864,11 @@ class AdjustedDoGKernel(DoGKernel):
         return self._state.learn_scale
 
     @property
+    def mismatch_prior_mean(self) -> str:
+        """The mismatch GP's prior mean, the ``mismatch_mean`` argument: ``"constant"`` or ``"zero"``."""
+        return self._state.mismatch_mean
+
+    @property
     def mismatch_batch_shape(self) -> torch.Size:
         """Batch shape of the mismatch data and GP (the kernel's, before any slicing)."""
         return self._state.batch_shape
@@ -892,5 +926,6 @@ class AdjustedDoGKernel(DoGKernel):
         return (
             f"feature_map={st.feature_map!r}, variant={self._variant!r}, "
             f"episode_ratio={st.episode_ratio:.4g}, scale={st.scale0:g}, learn_scale={st.learn_scale}, "
+            f"mismatch_mean={st.mismatch_mean!r}, "
             f"mismatch_batch_shape={tuple(st.batch_shape)}, num_observations={st.num_observations}"
         )

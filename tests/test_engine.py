@@ -169,6 +169,12 @@ def test_setting_key_of_older_settings_is_kept():
     old = {k: v for k, v in dataclasses.asdict(s).items() if k != "warm_start"}
     assert s.key() == hashlib.sha256(json.dumps(old, sort_keys=True, default=str).encode()).hexdigest()[:16]
     assert dataclasses.replace(s, warm_start=True).key() != s.key()
+    # a method option added later, at its default, keeps the key too
+    opts = (("episode_ratio", 1 / 6), ("learn_scale", False), ("scale", 10.0))
+    a = experiment.Setting(method="adjusted_dog", perturbation=0.6, runs=10, trials=15, method_options=opts)
+    with_default = tuple(sorted(opts + (("mismatch_mean", "constant"),)))
+    assert dataclasses.replace(a, method_options=with_default).key() == a.key()
+    assert dataclasses.replace(a, method_options=tuple(sorted(opts + (("mismatch_mean", "zero"),)))).key() != a.key()
 
 
 def _random_trials(data, evaluate, n, seed):

@@ -325,6 +325,45 @@ def test_one_observation_gives_constant_gbar(table):
     assert k.mismatch_model is None
 
 
+@pytest.mark.parametrize("batch", [(), (3,)])
+def test_zero_mean_mismatch_gp_interpolates_and_tends_to_zero_far_away(table, batch):
+    B = batch[0] if batch else 1
+    X = distinct_rows(table, B, 8).reshape(*batch, 8, D)
+    far = torch.full((B, 4, D), 40.0, dtype=DT)  # far outside the box (the GP is queried directly)
+    limits = {}
+    for mean in ("constant", "zero"):
+        k = AdjustedDoGKernel(table, batch_shape=batch, mismatch_noise=1e-8, mismatch_mean=mean)
+        k.update_mismatch(X, hw_fn(X))
+        d = k.mismatch_targets
+        gbar = k.mismatch_mean(X)
+        assert (gbar - d).abs().max() < 1e-3 * d.abs().max()
+        limits[mean] = k._state.mean_rows(far, None)
+        if mean == "zero":  # ḡ is the GP's posterior mean in units of d (here scaled by its RMS)
+            rms = d.square().mean(-2, keepdim=True).sqrt()
+            x = rows(table, B, 5).reshape(*batch, 5, D)
+            torch.testing.assert_close(k.mismatch_mean(x), k.mismatch_model.posterior(x).mean * rms)
+    d_mean = k.mismatch_targets.reshape(B, 8, M).mean(-2, keepdim=True)
+    assert limits["zero"].abs().max() < 1e-6
+    torch.testing.assert_close(limits["constant"], d_mean.expand(B, 4, M), rtol=0.05, atol=0.05)  # a constant mean tends to the mean d
+
+
+def test_zero_mean_mismatch_gp_is_fitted_from_one_observation(table):
+    k = AdjustedDoGKernel(table, mismatch_mean="zero")
+    X = table.grid[[5]]
+    k.update_mismatch(X, hw_fn(X))
+    assert k.mismatch_model is not None and k.mismatch_prior_mean == "zero"
+    d = k.mismatch_targets[0]
+    at = k.mismatch_mean(X)[0]
+    assert (at.sign() == d.sign()).all() and (at.abs() <= d.abs() + 1e-12).all()  # shrunk towards 0
+    others = k.mismatch_mean(rows(table, 7))
+    assert not torch.allclose(others, at.expand(7, M))  # not a constant
+
+
+def test_unknown_mismatch_mean_is_named(table):
+    with pytest.raises(ValueError, match=r"mismatch_mean must be one of \('constant', 'zero'\)"):
+        AdjustedDoGKernel(table, mismatch_mean="linear")
+
+
 def test_observations_accumulate_and_cache_is_cleared(table):
     k = AdjustedDoGKernel(table, mismatch_noise=1e-6)
     X = distinct_rows(table, 1, 6)[0]
@@ -578,10 +617,11 @@ def test_public_api():
     assert set(dogbo.__all__) >= {"DoGKernel", "AdjustedDoGKernel", "FeatureTable"}
 
 
+@pytest.mark.parametrize("mean", ["constant", "zero"])
 @pytest.mark.parametrize("m,batch", [(1, (3,)), (M, (3,)), (M, ())])
-def test_mismatch_mean_on_the_grid_fast_path_equals_the_kernel_call(table, m, batch):
+def test_mismatch_mean_on_the_grid_fast_path_equals_the_kernel_call(table, m, batch, mean):
     tab = table if m == M else FeatureTable(table.grid, table.values[:, :1])
-    k = AdjustedDoGKernel(tab, batch_shape=batch)
+    k = AdjustedDoGKernel(tab, batch_shape=batch, mismatch_mean=mean)
     B = batch[0] if batch else 1
     X = distinct_rows(tab, B, 6).reshape(*batch, 6, D)
     k.update_mismatch(X, hw_fn(X)[..., :m])
