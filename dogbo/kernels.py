@@ -40,6 +40,7 @@ from botorch.models import SingleTaskGP
 from botorch.models.transforms.outcome import Standardize
 from gpytorch.kernels import Kernel, RBFKernel
 from gpytorch.means import ZeroMean
+from gpytorch.utils.warnings import GPInputWarning
 from torch import Tensor
 
 from dogbo import gpfit
@@ -596,7 +597,10 @@ class _MismatchState(_SharedState):
 
     def _prediction_pieces(self, model: SingleTaskGP) -> dict:
         """Train inputs, (K + Σ)⁻¹(y − μ), the prior mean and the outcome scaling constants."""
-        with torch.no_grad(), gpytorch.settings.skip_posterior_variances():
+        with torch.no_grad(), gpytorch.settings.skip_posterior_variances(), warnings.catch_warnings():
+            # with one observation the row below is all the training data: GPyTorch's warning that
+            # an eval-mode call on the training inputs may be a mistake does not apply
+            warnings.simplefilter("ignore", GPInputWarning)
             tin = model.train_inputs[0]
             model(tin[..., :1, :])  # builds the prediction strategy (and its mean cache)
             alpha = model.prediction_strategy.mean_cache.detach()
