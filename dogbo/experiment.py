@@ -34,7 +34,7 @@ log = logging.getLogger("dogbo.experiment")
 
 _ADDED_FIELDS = {"warm_start": False}
 #: method options added after results were first written, with their defaults (the same rule)
-_ADDED_METHOD_OPTIONS = {"mismatch_mean": "constant"}
+_ADDED_METHOD_OPTIONS = {"mismatch_mean": "constant", "mismatch_space": "x"}
 
 
 @dataclasses.dataclass(frozen=True)

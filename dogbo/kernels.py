@@ -63,6 +63,7 @@ GRID_CHUNK_ROWS = 2_000
 CACHE_SIZE = 4
 _VARIANTS = ("concat", "difference")
 _MISMATCH_MEANS = ("constant", "zero")
+_MISMATCH_SPACES = ("x", "phi")
 
 
 # --------------------------------------------------------------------------------------------
@@ -436,6 +437,7 @@ class _MismatchState(_SharedState):
         learn_scale: bool,
         mismatch_noise: Optional[float],
         mismatch_mean: str = "constant",
+        mismatch_space: str = "x",
     ):
         super().__init__(feature_map)
         self.batch_shape = torch.Size(batch_shape)
@@ -445,6 +447,8 @@ class _MismatchState(_SharedState):
         self.learn_scale = bool(learn_scale)
         self.mismatch_noise = None if mismatch_noise is None else float(mismatch_noise)
         self.mismatch_mean = mismatch_mean
+        self.mismatch_space = mismatch_space
+        self._phi_range: Optional[Tuple[Tensor, Tensor]] = None  # lo, span of φ (space "phi")
         self.X: Optional[Tensor] = None  # *bs x k x d (as given)
         self.phi_hw: Optional[Tensor] = None  # *bs x k x m (float64)
         self._reset_fit()
@@ -476,7 +480,8 @@ class _MismatchState(_SharedState):
         """
         if self._grid_pending:
             grid = self.feature_map.grid.to(device=self.targets.device)
-            fast = self.grid_mean(grid)
+            rows = grid if self.mismatch_space == "x" else self.gp_inputs(grid, self.feature_map.values)
+            fast = self.grid_mean(rows)
             if fast is None:
                 fast = self.mean_rows(grid.expand(self.B, *grid.shape), None)
             self._gbar_grid = fast.cpu().contiguous()
@@ -538,13 +543,31 @@ class _MismatchState(_SharedState):
         if k == 1 and self.mismatch_mean == "constant":  # a constant mean of one point: that point
             self.const_B = d.reshape(B, 1, m).clone()
             return
-        self.model = self._fit_gp(X.to(torch.float64), d)
+        if self.mismatch_space == "phi":
+            fm = self.feature_map
+            v = fm.values.to(torch.float64) if isinstance(fm, FeatureTable) else phi_sim.reshape(-1, m)
+            lo, hi = v.min(dim=0).values, v.max(dim=0).values
+            span = torch.where(hi > lo, hi - lo, torch.ones_like(hi))
+            self._phi_range = (lo.to(phi_sim.device), span.to(phi_sim.device))
+        self.model = self._fit_gp(self.gp_inputs(X.to(torch.float64), phi_sim), d)
         self._pred = self._prediction_pieces(self.model)
         self._grid_pending = isinstance(self.feature_map, FeatureTable)  # see gbar_grid
 
+    def gp_inputs(self, x: Tensor, phi: Optional[Tensor] = None) -> Tensor:
+        r"""The mismatch GP's inputs for rows ``x`` (``... x d``): ``x`` itself, or for
+        ``mismatch_space="phi"`` :math:`\phi_{sim}(x)` scaled to [0, 1] per column by the range of
+        the feature table (other maps: of the observations), ``... x m``. ``phi``: φ_sim(x) if known."""
+        if self.mismatch_space == "x":
+            return x
+        if phi is None:
+            phi = _apply_feature_map(self.feature_map, x)
+        lo, span = self._phi_range
+        return (phi.to(device=lo.device, dtype=torch.float64) - lo) / span
+
     def grid_mean(self, grid: Tensor) -> Optional[Tensor]:
-        r"""Posterior mean of :math:`g` on rows ``N x d`` shared by all members, ``B x N x m``
-        (units of d), through :class:`~dogbo.crosscov.SharedRBF`; None unless g's kernel is RBF."""
+        r"""Posterior mean of :math:`g` on GP input rows ``N x d'`` shared by all members (see
+        :meth:`gp_inputs`), ``B x N x m`` (units of d), through :class:`~dogbo.crosscov.SharedRBF`;
+        None unless g's kernel is RBF."""
         pr = self._pred
         train = pr["train"]  # *bs (x m) x k x d
         k, dim = train.shape[-2:]
@@ -639,7 +662,7 @@ class _MismatchState(_SharedState):
             train, alpha, mu, ymean, ystd = train[ids], alpha[ids], mu[ids], ymean[ids], ystd[ids]
         k = train.shape[-2]
         chunk = max(1, min(MEAN_CHUNK_ROWS, _MEAN_CHUNK_ELEMENTS // max(1, P * m * k)))
-        xr = xr.to(dtype=torch.float64, device=train.device)
+        xr = self.gp_inputs(xr.to(dtype=torch.float64, device=train.device))
         out = []
         with torch.no_grad():
             for start in range(0, R, chunk):
@@ -752,6 +775,11 @@ class AdjustedDoGKernel(DoGKernel):
             seen) or ``"zero"`` (g has prior mean 0 on d scaled by its root mean square; far from
             the trials ḡ tends to 0, "no mismatch expected where none was seen"; fitted from
             the first observation on).
+        mismatch_space: ``"x"`` (default, the reference protocol: g on the normalised
+            controller parameters) or ``"phi"`` (g on :math:`\phi_{sim}(x)`, scaled to [0, 1] per
+            column by the feature table's range: the mismatch as a function of what simulation
+            predicts, so controllers that look alike in simulation are expected to be wrong
+            alike; for a 1-D φ a calibration curve from simulated to hardware DoG).
         active_dims: as for :class:`DoGKernel`.
     """
 
@@ -766,12 +794,15 @@ class AdjustedDoGKernel(DoGKernel):
         batch_shape: torch.Size = torch.Size([]),
         mismatch_noise: Optional[float] = None,
         mismatch_mean: str = "constant",
+        mismatch_space: str = "x",
         **kwargs: Any,
     ):
         if variant not in _VARIANTS:
             raise ValueError(f"variant must be one of {_VARIANTS}, got {variant!r}")
         if mismatch_mean not in _MISMATCH_MEANS:
             raise ValueError(f"mismatch_mean must be one of {_MISMATCH_MEANS}, got {mismatch_mean!r}")
+        if mismatch_space not in _MISMATCH_SPACES:
+            raise ValueError(f"mismatch_space must be one of {_MISMATCH_SPACES}, got {mismatch_space!r}")
         batch_shape = torch.Size(batch_shape)
         if len(batch_shape) > 1:
             raise NotImplementedError("AdjustedDoGKernel supports batch_shape () or (b,)")
@@ -789,6 +820,7 @@ class AdjustedDoGKernel(DoGKernel):
             learn_scale=learn_scale,
             mismatch_noise=mismatch_noise,
             mismatch_mean=mismatch_mean,
+            mismatch_space=mismatch_space,
         )
         if base_kernel is not None and base_kernel.batch_shape != batch_shape:
             raise ValueError(
@@ -868,6 +900,11 @@ class AdjustedDoGKernel(DoGKernel):
         return self._state.learn_scale
 
     @property
+    def mismatch_space(self) -> str:
+        """What the mismatch GP is a function of: ``"x"`` or ``"phi"``."""
+        return self._state.mismatch_space
+
+    @property
     def mismatch_prior_mean(self) -> str:
         """The mismatch GP's prior mean, the ``mismatch_mean`` argument: ``"constant"`` or ``"zero"``."""
         return self._state.mismatch_mean
@@ -930,6 +967,6 @@ class AdjustedDoGKernel(DoGKernel):
         return (
             f"feature_map={st.feature_map!r}, variant={self._variant!r}, "
             f"episode_ratio={st.episode_ratio:.4g}, scale={st.scale0:g}, learn_scale={st.learn_scale}, "
-            f"mismatch_mean={st.mismatch_mean!r}, "
+            f"mismatch_mean={st.mismatch_mean!r}, mismatch_space={st.mismatch_space!r}, "
             f"mismatch_batch_shape={tuple(st.batch_shape)}, num_observations={st.num_observations}"
         )

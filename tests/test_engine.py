@@ -175,6 +175,8 @@ def test_setting_key_of_older_settings_is_kept():
     with_default = tuple(sorted(opts + (("mismatch_mean", "constant"),)))
     assert dataclasses.replace(a, method_options=with_default).key() == a.key()
     assert dataclasses.replace(a, method_options=tuple(sorted(opts + (("mismatch_mean", "zero"),)))).key() != a.key()
+    both = tuple(sorted(opts + (("mismatch_mean", "constant"), ("mismatch_space", "x"))))
+    assert dataclasses.replace(a, method_options=both).key() == a.key()
 
 
 def _random_trials(data, evaluate, n, seed):

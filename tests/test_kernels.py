@@ -359,6 +359,26 @@ def test_zero_mean_mismatch_gp_is_fitted_from_one_observation(table):
     assert not torch.allclose(others, at.expand(7, M))  # not a constant
 
 
+def test_mismatch_gp_on_phi_is_a_function_of_the_simulated_features(table):
+    # two grid rows per φ value, at different x: ḡ must agree on each pair
+    g = torch.Generator().manual_seed(4)
+    x = torch.rand(200, D, generator=g, dtype=DT)
+    phi = torch.rand(100, 1, generator=g, dtype=DT).repeat(2, 1) * 50
+    tab = FeatureTable(x, phi)
+    k = AdjustedDoGKernel(tab, mismatch_space="phi", mismatch_noise=1e-8)
+    X = x[[3, 50, 120, 170]]
+    k.update_mismatch(X, 6.0 * tab(X) * torch.tensor([[0.2], [1.0], [0.9], [0.1]], dtype=DT))
+    assert k.mismatch_space == "phi" and k.mismatch_model.train_inputs[0].shape == (4, 1)
+    inputs = k.mismatch_model.train_inputs[0]
+    assert inputs.min() >= 0 and inputs.max() <= 1  # scaled by the table's range
+    gbar = k.mismatch_mean(x)
+    torch.testing.assert_close(gbar[:100], gbar[100:])
+    d = k.mismatch_targets
+    assert (k.mismatch_mean(X) - d).abs().max() < 1e-3 * d.abs().max()  # and it interpolates d
+    with pytest.raises(ValueError, match=r"mismatch_space must be one of \('x', 'phi'\)"):
+        AdjustedDoGKernel(tab, mismatch_space="features")
+
+
 def test_unknown_mismatch_mean_is_named(table):
     with pytest.raises(ValueError, match=r"mismatch_mean must be one of \('constant', 'zero'\)"):
         AdjustedDoGKernel(table, mismatch_mean="linear")
@@ -617,16 +637,16 @@ def test_public_api():
     assert set(dogbo.__all__) >= {"DoGKernel", "AdjustedDoGKernel", "FeatureTable"}
 
 
-@pytest.mark.parametrize("mean", ["constant", "zero"])
+@pytest.mark.parametrize("mean,inputs", [("constant", "x"), ("zero", "x"), ("constant", "phi")])
 @pytest.mark.parametrize("m,batch", [(1, (3,)), (M, (3,)), (M, ())])
-def test_mismatch_mean_on_the_grid_fast_path_equals_the_kernel_call(table, m, batch, mean):
+def test_mismatch_mean_on_the_grid_fast_path_equals_the_kernel_call(table, m, batch, mean, inputs):
     tab = table if m == M else FeatureTable(table.grid, table.values[:, :1])
-    k = AdjustedDoGKernel(tab, batch_shape=batch, mismatch_mean=mean)
+    k = AdjustedDoGKernel(tab, batch_shape=batch, mismatch_mean=mean, mismatch_space=inputs)
     B = batch[0] if batch else 1
     X = distinct_rows(tab, B, 6).reshape(*batch, 6, D)
     k.update_mismatch(X, hw_fn(X)[..., :m])
     st = k._state
     assert st.gbar_grid is not None and st.gbar_grid.shape == (B, len(tab), m)
-    assert st.grid_mean(tab.grid) is not None  # the fast path applies to the default RBF mismatch GP
+    assert st.grid_mean(st.gp_inputs(tab.grid)) is not None  # the fast path applies to the default RBF mismatch GP
     slow = st.mean_rows(tab.grid.expand(B, *tab.grid.shape), None)
     torch.testing.assert_close(st.gbar_grid, slow, rtol=1e-9, atol=1e-10)

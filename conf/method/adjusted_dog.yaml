@@ -5,3 +5,4 @@ options:
   scale: 10.0                         # s of d = (phi_sim - c phi_hw) / s (the reference's hand-set value)
   learn_scale: false
   mismatch_mean: constant             # constant (reference: fitted constant mean) | zero (prior mean 0)
+  mismatch_space: x                   # x (reference: g on the controller parameters) | phi (g on phi_sim)
