@@ -21,6 +21,7 @@ import torch
 
 from dogbo import elites, maps
 from dogbo.bo import engine
+from dogbo.bo import methods as registry_methods
 from dogbo.bo.methods.base import SettingData, TrialResult
 from dogbo.gait import WALK_COST_THRESHOLD
 from dogbo.sim import perturb, rollout
@@ -35,6 +36,17 @@ log = logging.getLogger("dogbo.experiment")
 _ADDED_FIELDS = {"warm_start": False}
 #: method options added after results were first written, with their defaults (the same rule)
 _ADDED_METHOD_OPTIONS = {"mismatch_mean": "constant", "mismatch_space": "x"}
+
+
+def method_label(method: str, options: dict) -> str:
+    """``method``, or ``method[k=v,...]`` with the options that differ from the method's own
+    defaults: what tells two variants of one method apart in a report."""
+    import inspect
+
+    params = inspect.signature(registry_methods.get(method).__init__).parameters
+    diff = {k: v for k, v in sorted(options.items())
+            if k not in params or params[k].default is inspect.Parameter.empty or params[k].default != v}
+    return method + ("[" + ",".join(f"{k}={v}" for k, v in diff.items()) + "]" if diff else "")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,6 +168,8 @@ def run(
     for field in dataclasses.fields(setting):
         if field.name not in ("method", "method_options"):
             df[field.name] = getattr(setting, field.name)
+    df["method_options"] = json.dumps(dict(setting.method_options), sort_keys=True, default=str)
+    df["variant"] = method_label(setting.method, dict(setting.method_options))
     df["setting_key"] = setting.key()
     df["map_key"] = map_key
     df["wall_s"] = time.perf_counter() - t0

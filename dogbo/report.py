@@ -20,6 +20,8 @@ def load_results(root: str | Path) -> pd.DataFrame:
     missing = {"method", "run", "trial", "cost", "best_cost", "walked_so_far", *GROUP} - set(df.columns)
     if missing:
         raise ValueError(f"result tables lack columns {sorted(missing)}")
+    if "variant" in df.columns:  # a method run with non-default options is its own line and row
+        df["method"] = df["variant"].fillna(df["method"])
     return df
 
 

@@ -47,3 +47,25 @@ def test_cli_writes_figure_and_table(tmp_path, capsys):
 def test_no_results(tmp_path):
     with pytest.raises(FileNotFoundError, match="no result tables"):
         report.load_results(tmp_path)
+
+
+def test_variants_of_one_method_are_reported_apart(tmp_path):
+    df = fake_results(tmp_path)
+    variant = df[df.method == "adjusted_dog"].copy()
+    variant["cost"] = 99.0  # never walks
+    variant["best_cost"], variant["walked_so_far"] = 99.0, False
+    variant["variant"] = "adjusted_dog[mismatch_space=phi]"
+    variant.to_parquet(tmp_path / "variant.parquet")
+    table = report.summary_table(report.load_results(tmp_path)).set_index("method")
+    assert table.loc["adjusted_dog", "walked@10"] == pytest.approx(1.0)  # tables without the column
+    assert table.loc["adjusted_dog[mismatch_space=phi]", "walked@10"] == 0.0
+    assert table.loc["adjusted_dog[mismatch_space=phi]", "runs"] == 4
+
+
+def test_method_label_names_the_options_that_differ_from_the_defaults():
+    from dogbo.experiment import method_label
+
+    defaults = {"episode_ratio": 5 / 30, "scale": 10.0, "learn_scale": False}
+    assert method_label("adjusted_dog", defaults) == "adjusted_dog"
+    assert method_label("adjusted_dog", {**defaults, "mismatch_space": "phi", "learn_scale": True}) == \
+        "adjusted_dog[learn_scale=True,mismatch_space=phi]"
