@@ -11,7 +11,6 @@ import pandas as pd
 import pytest
 
 from dogbo.diagnose import candidates as C
-from dogbo.diagnose import fit as fit_mod
 from dogbo.diagnose import twins
 from dogbo.diagnose.pipeline import theta_of
 from dogbo.diagnose.model_modifier import apply_effect
@@ -398,68 +397,3 @@ def test_diagnose_names_a_hidden_contact_offset(tmp_path, walker_xml, walker):
     assert dg["verdict"] == "named" and len(dg["effects"]) == 1
     one = dg["fit"]["heldout_one_step_nrmse"]
     assert one["after"] < 1.3 < one["before"]
-
-
-class _StubFitter(fit_mod.Fitter):
-    """The selection loop of Fitter on a scripted problem: evidence per candidate per screen, and
-    which refits improve the sum of squares."""
-
-    def __init__(self, cands, evidence, improves):
-        self.cands, self.evidence, self.improves = cands, evidence, improves
-        self.progress, self.refloor, self.sse_floor = None, None, 0.0
-        self.w = self.target = np.zeros(1)
-        self.screened = []
-
-    def predict(self, terms, instrument=False):
-        return np.zeros(1)
-
-    def sse(self, terms):
-        return 10.0 - sum(self.improves.get((c.kind, c.target), 0.0) for c, _ in terms)
-
-    def screen(self, accepted, pool, base, base_h, wr, fresh):
-        self.screened.append({(c.kind, c.target) for c in pool})
-        return [(self.evidence[(c.kind, c.target)], 0.1, c) for c in pool if (c.kind, c.target) in self.evidence]
-
-    def refine(self, accepted, c, theta):
-        return c, theta
-
-    def joint_refit(self, accepted):
-        return [fit_mod.Term(c, th) for c, th in accepted], self.sse(accepted)
-
-
-def _cand(kind, target):
-    return C.Candidate(kind=kind, target=target, index=(0,), dofs=(0,), nominal=0.0, step=0.1)
-
-
-def test_a_refuted_actuator_front_runner_lets_the_search_go_on_without_actuator_terms():
-    delay, gain = _cand("actuator_delay", "hip"), _cand("actuator_gain", "knee")
-    friction, damping = _cand("frictionloss", "knee"), _cand("damping", "ankle")
-    evidence = {("actuator_delay", "hip"): 900.0, ("actuator_gain", "knee"): 600.0,
-                ("frictionloss", "knee"): 300.0, ("damping", "ankle"): 150.0}
-    # the delay's refit finds nothing; friction's does; then damping's does not: the search stops
-    f = _StubFitter([delay, gain, friction, damping], evidence, {("frictionloss", "knee"): 2.0})
-    sel = f.select()
-    assert [(t.cand.kind, t.cand.target) for t in sel.terms] == [("frictionloss", "knee")]
-    assert sel.trace[0]["actuator_refuted"] and not sel.trace[0]["accepted"]
-    assert all(k not in fit_mod.ACTUATOR_KINDS for s in f.screened[1:] for k, _ in s)  # none screened again
-    assert sel.trace[-1]["best"] == "damping:ankle" and sel.trace[-1]["rejected_by_refit"]
-    assert "actuator_refuted" not in sel.trace[-1]  # a second rejected refit ends the search
-    # confidence against what is left after the last accepted term (damping's 150), not the
-    # refuted front-runner screened before it
-    assert sel.terms[0].share == pytest.approx(1.0 - 150.0 / 300.0)
-
-
-def test_a_refuted_actuator_after_the_last_term_counts_as_structure_left():
-    friction, delay = _cand("frictionloss", "knee"), _cand("actuator_delay", "hip")
-    f = _StubFitter([friction, delay], {("frictionloss", "knee"): 400.0, ("actuator_delay", "hip"): 120.0},
-                    {("frictionloss", "knee"): 2.0})
-    sel = f.select()
-    assert [s.get("actuator_refuted", False) for s in sel.trace] == [False, True]
-    assert sel.terms[0].share == pytest.approx(1.0 - 120.0 / 400.0)  # as before the refutation rule
-
-
-def test_a_rejected_refit_of_a_non_actuator_term_still_ends_the_search():
-    friction, damping = _cand("frictionloss", "knee"), _cand("damping", "ankle")
-    f = _StubFitter([friction, damping], {("frictionloss", "knee"): 300.0, ("damping", "ankle"): 200.0}, {})
-    sel = f.select()
-    assert sel.terms == [] and len(sel.trace) == 1 and sel.trace[0]["rejected_by_refit"]

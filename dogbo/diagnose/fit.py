@@ -15,11 +15,8 @@ Selection: the candidate with the largest ``T`` is accepted if ``T > ACCEPT_EVID
 refit by instrumental Gauss-Newton (timing terms: as both native models, integer transport delay
 and first-order lag, by sum of squares — commands are recorded exactly, so their sensitivities
 carry no input noise — the better one kept); the model is re-linearised at the accepted terms and
-the search repeats. A refit that finds no improvement ends the search, with one exception: the
-first actuator front-runner (gain, delay or lag) whose native refits all find nothing refutes the
-actuator explanation (the screen's evidence for it was an artefact of linearising a discrete or
-saturating effect): the search then goes on without actuator terms. A final joint instrumental
-Gauss-Newton refits all continuous terms and gives sandwich covariances.
+the search repeats. A final joint instrumental Gauss-Newton refits all continuous terms and gives
+sandwich covariances.
 """
 
 from __future__ import annotations
@@ -37,7 +34,6 @@ from dogbo.diagnose.noise import Floor
 from dogbo.diagnose.residual import OneStep
 
 ACCEPT_EVIDENCE = 100.0  # a term must reach T > 100 (10 sigma): calibrated on clean twins
-ACTUATOR_KINDS = (*TIMING, "actuator_gain")
 MAX_TERMS = 8
 RESCREEN = 6  # front runners re-linearised in each later screen
 SIGNED_SECANT = ("contact_offset",)  # screened with secants of several reaches on both sides, the best kept
@@ -138,15 +134,13 @@ class Fitter:
         accepted: Terms = []
         trace: list[dict] = []
         sse_nominal = self.sse([])
-        refuted = False  # an actuator explanation was refuted by its refits: none is screened again
         for it in range(MAX_TERMS + 1):  # the last screen only measures what is left
             base, base_h = self.predict(accepted), self.predict(accepted, instrument=True)
             wr = self.w * (self.target - base)
             taken = {(c.kind, c.target) for c, _ in accepted}
             timed = {a for c, _ in accepted if c.kind in TIMING for a in c.index}
             pool = [c for c in self.cands if (c.kind, c.target) not in taken
-                    and not (c.kind in TIMING and timed.intersection(c.index))
-                    and not (refuted and c.kind in ACTUATOR_KINDS)]
+                    and not (c.kind in TIMING and timed.intersection(c.index))]
             scores = self.screen(accepted, pool, base, base_h, wr, fresh=(it == 0))
             if it > 0 and scores:
                 # re-linearise the front runners at the accepted terms and score them again
@@ -174,9 +168,6 @@ class Fitter:
             if not sse_after < sse_before:  # the nonlinear refit found no improvement: not a term
                 step["accepted"] = False
                 step["rejected_by_refit"] = True
-                if c.kind in ACTUATOR_KINDS and not refuted:
-                    refuted = step["actuator_refuted"] = True  # go on, without actuator terms
-                    continue
                 break
             step["accepted"] = True
             accepted.append((c, theta))
@@ -185,13 +176,8 @@ class Fitter:
                 step["floor_recalibrated"] = True
         evidence = {f"{t.get('refit', t['best'])}": t["evidence"] for t in trace}
         terms, sse_final = self.joint_refit(accepted)
-        # what is left: the best evidence of the screens after the last accepted term (the last
-        # screen's, or a refuted actuator front-runner's: its structure is still unexplained)
-        left = 0.0
-        for step in reversed(trace):
-            if step.get("accepted"):
-                break
-            left = max(left, step["evidence"])
+        # what is left: the best evidence of the last (rejected) screen
+        left = trace[-1]["evidence"] if trace and not trace[-1].get("accepted") else 0.0
         for t in terms:
             t.evidence = evidence.get(f"{t.cand.kind}:{t.cand.target}", t.evidence)
             # confidence: how far the term's evidence stands above the strongest structure still
