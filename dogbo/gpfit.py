@@ -309,13 +309,15 @@ def _log_normal_prior_backward(prior, value: torch.Tensor, grad: torch.Tensor) -
 
 class _ClosedFormLoss:
     """:class:`ExactRBFLoss` and its gradient with respect to the raw parameters, in closed form,
-    for members of a batched model: no autograd graph, no parameter writes.
+    for members of a batched model: no autograd graph.
 
-    For the small GPs of a lockstep setting the autograd engine, the parameter transforms and the
-    gradient bookkeeping cost more than the algebra: this gives the same value (the same
-    operations) and the gradient to rounding, about twice as fast. Built by :meth:`of` for models
-    whose trainable parameters are the RBF lengthscales, an outputscale, a homoskedastic noise and
-    a constant mean, under softplus constraints, with log-normal priors; None for anything else.
+    For the small GPs of a lockstep setting the autograd engine and the gradient bookkeeping cost
+    more than the algebra. This runs the operations autograd would run backwards (torch's own
+    ``softplus_backward``, the log-normal prior's backward in autograd's order, the sums over
+    expanded dimensions) on tensors of the same shapes, so value and gradient are the same bits
+    (tested), 1.2-1.5x faster per evaluation. Built by :meth:`of` for models whose trainable
+    parameters are the RBF lengthscales, an outputscale, a homoskedastic noise and a constant
+    mean, under softplus (or unenforced) constraints, with log-normal priors; None otherwise.
     """
 
     def __init__(self, loss: ExactRBFLoss, layout: dict, order: list, priors: list):
@@ -517,7 +519,7 @@ def fit_lbfgsb_per_member(
     (``fmin_l_bfgs_b_batched``, the same as its default for batched models, with the same
     bounds and options) whose closure evaluates only the members still running. With
     ``closed_form`` (default) the loss and its gradient come in closed form where the model
-    allows (:class:`_ClosedFormLoss`; identical to the autograd path's, about 1.3-1.5x faster),
+    allows (:class:`_ClosedFormLoss`; identical to the autograd path's, 1.2-1.5x faster),
     else through autograd.
 
     Used by :func:`fit` for batched models :class:`ExactRBFLoss` computes; any other model (or a
