@@ -28,8 +28,10 @@ def test_one_setting_writes_tidy_parquet(tmp_path):
     df = pd.read_parquet(files[0])
     assert len(df) == 2 * 3
     for col in ("run", "trial", "cost", "best_cost", "walked", "x_0", "x_4", "phi_sim_0", "phi_hw_0",
-                "fit_s", "acq_s", "eval_s", "perturbation", "controller", "method", "map_key"):
+                "fit_s", "acq_s", "eval_s", "perturbation", "controller", "method", "map_key",
+                "method_options", "variant"):
         assert col in df.columns, col
+    assert (df.variant == "dog").all()  # the defaults: no options in the label
     assert (tmp_path / "out" / "result.json").exists()
 
 
