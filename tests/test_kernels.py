@@ -379,6 +379,20 @@ def test_mismatch_gp_on_phi_is_a_function_of_the_simulated_features(table):
         AdjustedDoGKernel(tab, mismatch_space="features")
 
 
+def test_mismatch_gp_on_phi_of_a_user_feature_function(fmap):
+    # no table: φ is scaled by the range of the observed φ_sim
+    k = AdjustedDoGKernel(fmap, mismatch_space="phi", mismatch_noise=1e-8)
+    X = torch.rand(6, D, generator=torch.Generator().manual_seed(8), dtype=DT)
+    k.update_mismatch(X, hw_fn(X))
+    inputs = k.mismatch_model.train_inputs[0]  # one copy per output column (BoTorch's multi-output batch)
+    assert inputs.shape == (M, 6, M)
+    inputs = inputs[0]
+    torch.testing.assert_close(inputs.amin(0), torch.zeros(M, dtype=DT))
+    torch.testing.assert_close(inputs.amax(0), torch.ones(M, dtype=DT))
+    d = k.mismatch_targets
+    assert (k.mismatch_mean(X) - d).abs().max() < 1e-3 * d.abs().max()
+
+
 def test_unknown_mismatch_mean_is_named(table):
     with pytest.raises(ValueError, match=r"mismatch_mean must be one of \('constant', 'zero'\)"):
         AdjustedDoGKernel(table, mismatch_mean="linear")
