@@ -448,7 +448,6 @@ class _MismatchState(_SharedState):
         self.mismatch_noise = None if mismatch_noise is None else float(mismatch_noise)
         self.mismatch_mean = mismatch_mean
         self.mismatch_space = mismatch_space
-        self._phi_range: Optional[Tuple[Tensor, Tensor]] = None  # lo, span of φ (space "phi")
         self.X: Optional[Tensor] = None  # *bs x k x d (as given)
         self.phi_hw: Optional[Tensor] = None  # *bs x k x m (float64)
         self._reset_fit()
@@ -470,6 +469,8 @@ class _MismatchState(_SharedState):
         self._gbar_grid: Optional[Tensor] = None  # B x N x m, for a FeatureTable (see gbar_grid)
         self._grid_pending = False
         self._pred: Optional[dict] = None
+        self._rms: Optional[Tensor] = None  # *bs x 1 x m, the scale of d (mismatch_mean "zero")
+        self._phi_range: Optional[Tuple[Tensor, Tensor]] = None  # lo, span of φ (space "phi")
 
     @property
     def gbar_grid(self) -> Optional[Tensor]:
