@@ -95,6 +95,33 @@ def test_marginal_posterior_matches_botorch():
     assert torch.allclose(var, post.variance.squeeze(-1).squeeze(-1).T, atol=1e-8)
 
 
+def test_a_run_whose_covariance_is_not_definite_gets_jitter_and_the_others_are_untouched(caplog):
+    """Duplicate training points with a noise below its bound (a fit can end at the bound;
+    the raw value is not clipped) make one run's covariance indefinite in floating point: that
+    run is factorised with jitter, the acquisition still answers, the other runs are unchanged."""
+    from botorch.models import SingleTaskGP
+
+    g = torch.Generator().manual_seed(3)
+    X = torch.rand(3, 8, D, generator=g, dtype=torch.float64)
+    X[1, 5] = X[1, 4]  # a duplicate in run 1
+    Y = torch.sin(5 * X).sum(-1, keepdim=True)
+    model = SingleTaskGP(X, Y, outcome_transform=None).eval()
+    with torch.no_grad():
+        model.likelihood.noise_covar.raw_noise[1] = -1e-9
+    K = model.covar_module(X, X).to_dense() + torch.diag_embed(model.likelihood.noise.expand(3, 8))
+    assert torch.linalg.cholesky_ex(K).info.tolist()[1] > 0  # the premise: run 1 does not factorise
+    L = acquisition.stable_cholesky(K)
+    torch.testing.assert_close(L[[0, 2]], torch.linalg.cholesky(K[[0, 2]]))
+    torch.testing.assert_close(L[1] @ L[1].T, K[1], rtol=0, atol=1e-6)
+    cand = torch.rand(40, D, generator=g, dtype=torch.float64)
+    with caplog.at_level("WARNING", logger="dogbo.acquisition"):
+        index, value = acquisition.maximize_discrete_log_ei(model, cand, torch.ones(3, 40, dtype=torch.bool),
+                                                            Y.squeeze(-1).max(-1).values)
+    assert "runs [1] needed diagonal jitter" in caplog.text and torch.isfinite(value).all()
+    with pytest.raises(ValueError, match=r"runs \[0, 1\] is not finite"):
+        acquisition.stable_cholesky(torch.full((2, 3, 3), float("nan"), dtype=torch.float64))
+
+
 @pytest.mark.parametrize("above_best", [0.0, 1.0, 40.0])  # 40: every EI underflows, only LogEI ranks
 def test_pruned_acquisition_equals_brute_force(above_best):
     from botorch.models import SingleTaskGP

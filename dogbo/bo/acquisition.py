@@ -8,6 +8,8 @@ of the grid: only ``R x chunk x n`` kernel blocks exist at a time, never an ``N 
 
 from __future__ import annotations
 
+import logging
+
 import torch
 from botorch.acquisition.analytic import _log_ei_helper
 from botorch.models import SingleTaskGP
@@ -15,6 +17,8 @@ from gpytorch.kernels import ScaleKernel
 
 from dogbo.crosscov import SharedRBF
 from dogbo.kernels import DoGKernel
+
+log = logging.getLogger("dogbo.acquisition")
 
 DEFAULT_CHUNK = 2_000  # small blocks stay in the allocator cache: 1.7x faster than 20k rows here
 MIN_STD = 1e-9
@@ -46,7 +50,7 @@ def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAUL
     noise = model.likelihood.noise  # R x 1 (or R x n)
     K = kernel(train_x, train_x).to_dense()
     K = K + torch.diag_embed(noise.expand(train_y.shape))
-    L = torch.linalg.cholesky(K)
+    L = stable_cholesky(K)
     resid = (train_y - mean_module(train_x)).unsqueeze(-1)
     alpha = torch.cholesky_solve(resid, L)  # R x n x 1
     eye = torch.eye(L.shape[-1], dtype=L.dtype).expand_as(L)
@@ -78,6 +82,41 @@ def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAUL
         v = kxs @ Linv_t  # R x c x n, rows of (L⁻¹ k)ᵀ
         variance[:, start:stop] = (kdiag - v.square_().sum(-1)).clamp_min_(MIN_STD ** 2)
     return mean, variance
+
+
+def stable_cholesky(K: torch.Tensor) -> torch.Tensor:
+    """Cholesky factors of ``R x n x n`` covariances; a run whose matrix is not numerically
+    positive definite (fitted hyperparameters can make training points duplicates in feature
+    space, with a noise at its bound) gets jitter on its diagonal, 1e-10 to 1e-2 of its mean
+    diagonal in steps of 10, until it factorises; the others are untouched. Raises, naming the
+    runs, for a non-finite matrix or one that no jitter makes definite."""
+    L, info = torch.linalg.cholesky_ex(K)
+    if not bool(info.any()):
+        return L
+    bad = torch.nonzero(info.reshape(-1)).reshape(-1)
+    finite = torch.isfinite(K.reshape(-1, *K.shape[-2:])[bad]).flatten(1).all(-1)
+    if not bool(finite.all()):
+        raise ValueError(f"posterior covariance of runs {bad[~finite].tolist()} is not finite")
+    flat = K.reshape(-1, *K.shape[-2:]).clone()
+    Lf = L.reshape(-1, *K.shape[-2:]).clone()
+    scale = flat[bad].diagonal(dim1=-2, dim2=-1).abs().mean(-1)
+    todo = bad
+    for power in range(-10, -1):
+        if todo.numel() == 0:
+            break
+        Kj = flat[todo] + torch.diag_embed((scale[torch.searchsorted(bad, todo)] * 10.0 ** power)
+                                           .unsqueeze(-1).expand(-1, K.shape[-1]))
+        Lj, info_j = torch.linalg.cholesky_ex(Kj)
+        ok = info_j == 0
+        Lf[todo[ok]] = Lj[ok]
+        if bool(ok.any()):
+            log.warning("acquisition: runs %s needed diagonal jitter %.0e (relative) to factorise their "
+                        "posterior covariance", todo[ok].tolist(), 10.0 ** power)
+        todo = todo[~ok]
+    if todo.numel():
+        raise ValueError(f"posterior covariance of runs {todo.tolist()} is not positive definite even "
+                         "with jitter of 1e-2 of its diagonal")
+    return Lf.reshape(K.shape)
 
 
 def _fast_cross_covariance(kernel, train_x: torch.Tensor):
