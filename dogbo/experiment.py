@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import inspect
 import json
 import logging
 import time
@@ -41,8 +42,6 @@ _ADDED_METHOD_OPTIONS = {"mismatch_mean": "constant", "mismatch_space": "x"}
 def method_label(method: str, options: dict) -> str:
     """``method``, or ``method[k=v,...]`` with the options that differ from the method's own
     defaults: what tells two variants of one method apart in a report."""
-    import inspect
-
     params = inspect.signature(registry_methods.get(method).__init__).parameters
     diff = {k: v for k, v in sorted(options.items())
             if k not in params or params[k].default is inspect.Parameter.empty or params[k].default != v}
