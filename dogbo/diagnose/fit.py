@@ -36,8 +36,15 @@ from dogbo.diagnose.residual import OneStep
 ACCEPT_EVIDENCE = 100.0  # a term must reach T > 100 (10 sigma): calibrated on clean twins
 MAX_TERMS = 8
 RESCREEN = 6  # front runners re-linearised in each later screen
-SIGNED_SECANT = ("contact_offset",)  # screened with secants of several reaches on both sides, the best kept
-SECANTS = (1.0, -1.0, 2.5, -2.5)  # multiples of the candidate's step
+# kinds screened with secants of several reaches (multiples of the candidate's step), the best kept:
+# - a contact offset: a contact millimetres away in the model is untouched by a small step;
+# - ground friction: where the model's contacts stick, a small change of the friction coefficient
+#   changes nothing, while a much more slippery ground (the robot slides) changes a lot; the tangent
+#   at the nominal value misses it (measured: a ground at 0.15 x nominal friction was screened
+#   behind ground damping and stiffness and ended unexplained)
+SECANTS = {"contact_offset": (1.0, -1.0, 2.5, -2.5),
+           "ground_friction": (1.0, -1.0, 5.0, -5.0, -10.0, -15.0)}
+REFLOOR = ("contact_offset",)  # accepting these changes which contacts exist: the floor is recalibrated
 WARMUP_S = 0.2  # the first 0.2 s of each recording is not fitted (actuator history, filter state)
 Z95 = 1.959964
 
@@ -100,7 +107,7 @@ class Fitter:
 
     def _secant_at(self, c: Candidate, theta: float) -> float:
         """Step multiplier of ``c``'s columns near ``theta``: the screened reach, toward theta's side."""
-        if c.kind not in SIGNED_SECANT:
+        if c.kind not in SECANTS:
             return 1.0
         reach = abs(self._secant.get((c.kind, c.target), 1.0))
         return -reach if theta < 0 else reach
@@ -124,6 +131,8 @@ class Fitter:
         """
         cur = {(t.kind, t.target): th for t, th in terms}.get((c.kind, c.target), 0.0)
         step = scale * (1.0 if c.kind == "actuator_delay" else c.step)
+        if cur + step < c.lower():  # a long secant stops at the admissible bound (or turns round there)
+            step = c.lower() - cur if cur - c.lower() > 0.25 * abs(step) else abs(step)
         moved = [(t, th) for t, th in terms if (t.kind, t.target) != (c.kind, c.target)] + [(c, cur + step)]
         s = (self.predict(moved) - base) / step
         z = (self.predict(moved, instrument=True) - base_h) / step
@@ -171,7 +180,7 @@ class Fitter:
                 break
             step["accepted"] = True
             accepted.append((c, theta))
-            if c.kind in SIGNED_SECANT and self.refloor is not None:
+            if c.kind in REFLOOR and self.refloor is not None:
                 self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
                 step["floor_recalibrated"] = True
         evidence = {f"{t.get('refit', t['best'])}": t["evidence"] for t in trace}
@@ -196,9 +205,9 @@ class Fitter:
             key = (c.kind, c.target)
             if fresh or key not in self._cols:
                 s, z = self.columns(accepted, c, base, base_h)
-                if c.kind in SIGNED_SECANT:  # the secant (side and reach) that fits best
+                if c.kind in SECANTS:  # the secant (side and reach) that fits best
                     best = -1.0
-                    for k in SECANTS:
+                    for k in SECANTS[c.kind]:
                         s2, z2 = self.columns(accepted, c, base, base_h, scale=k)
                         fit = float((z2 * wr).sum()) ** 2 / max(float((self.w * z2 * z2).sum()), 1e-300)
                         if fit > best:
