@@ -257,6 +257,32 @@ def test_biped_subject_walks(tmp_path):
     engine.close()
 
 
+def test_slippery_ground_is_named_though_the_model_sticks(tmp_path):
+    """The biped on a floor at 0.15 x its friction slips and falls within seconds; the nominal model's
+    feet stick, so friction's tangent at the nominal value is flat: the long secant names it."""
+    from dogbo.diagnose import benchmark as B
+    from dogbo.diagnose import diagnose_recordings
+    from dogbo.diagnose.fit import SECANTS
+
+    assert min(SECANTS["ground_friction"]) * 0.05 <= -0.5  # reaches well below the nominal friction
+    subject = B.biped_subject(tmp_path)
+    nominal = mujoco.MjModel.from_xml_path(str(subject.xml))
+    m, _, _ = matched_model(nominal, REC_DT)
+    mu = float(nominal.pair_friction[0, 0])
+    hidden = twins.Hidden("ground_friction", "floor", mu, 0.15 * mu)
+    twin = twins.build_twin(str(subject.xml), nominal, hidden, float(m.opt.timestep))
+    rng = np.random.default_rng(1)
+    recs = [twins.record(twin, subject.controller(nominal, i), *subject.start(nominal, i), 3.0, REC_DT, rng,
+                         name=f"r{i}", stop=subject.stop) for i in range(4)]
+    assert all(r.duration_s < 3.0 for r in recs)  # the twin falls: the sliding regime is recorded
+    dg, _ = diagnose_recordings(subject.xml, recs[:3], recs[3:])
+    top = max(dg["effects"], key=lambda e: e["confidence"])
+    assert (top["kind"], top["target"]) == ("ground_friction", "floor")
+    assert top["value"] == pytest.approx(0.15 * mu, rel=0.1)
+    one = dg["fit"]["heldout_one_step_nrmse"]
+    assert one["after"] < one["before"]
+
+
 def test_out_dir_with_other_files_is_refused(tmp_path, walker_xml, walker, capsys):
     from dogbo.apps.cli import main
 
