@@ -35,6 +35,8 @@ from dogbo.diagnose.residual import OneStep
 
 ACCEPT_EVIDENCE = 100.0  # a term must reach T > 100 (10 sigma): calibrated on clean twins
 MAX_TERMS = 8
+KAPPA_FLOOR = 1.0  # null level of the evidence: at least what white noise gives
+DISSIPATION = ("frictionloss", "damping", "damping_quadratic")  # refit as rivals on the same joint
 RESCREEN = 6  # front runners re-linearised in each later screen
 # kinds screened with secants of several reaches (multiples of the candidate's step), the best kept:
 # - a contact offset: a contact millimetres away in the model is untouched by a small step;
@@ -221,10 +223,14 @@ class Fitter:
                 continue
             if key not in self.kappa:  # null level, measured once at the nominal model
                 nulls = [float((wz * e).sum()) ** 2 / zz for e in self.floor_e]
-                self.kappa[key] = max(float(np.mean(nulls)), 1.0)
+                self.kappa[key] = max(float(np.mean(nulls)), KAPPA_FLOOR)
             a = float((z * wr).sum())
             theta = max(a / zs, c.lower())
-            scores.append((a * a / (zz * self.kappa[key]), theta, c))
+            # only the admissible part of the fit is evidence: the share of the linear fit's
+            # improvement reached at the bounded estimate (none for an estimate beyond a bound at the
+            # current value, e.g. a negative delay or friction)
+            reached = 1.0 - (1.0 - theta * zs / a) ** 2 if a != 0 else 0.0
+            scores.append((max(reached, 0.0) * a * a / (zz * self.kappa[key]), theta, c))
         return scores
 
     # -- nonlinear refits --------------------------------------------------------------------
@@ -255,6 +261,18 @@ class Fitter:
                 tau, sl = self.fit_lag(accepted, lag, guess_tau)
                 fits.append((sl, lag, tau))
             _, cand, th = min(fits, key=lambda x: x[0])
+            return cand, th
+        if c.kind in DISSIPATION:
+            # a joint's dissipation: Coulomb, viscous and quadratic drag look alike on a joint that
+            # turns in one speed band; each is refit natively and the best sum of squares kept
+            taken = {(t.kind, t.target) for t, _ in accepted}
+            rivals = [x for x in self.cands if x.kind in DISSIPATION and x.target == c.target
+                      and (x.kind, x.target) not in taken]
+            fits = []
+            for x in rivals:
+                th = self._gauss_newton(accepted, x, theta if x is c else 0.0)
+                fits.append((self.sse(accepted + [(x, th)]), x.kind != c.kind, x, th))
+            _, _, cand, th = min(fits, key=lambda f: f[:2])  # ties: the screened kind
             return cand, th
         return c, self._gauss_newton(accepted, c, theta)
 
