@@ -257,6 +257,51 @@ def test_biped_subject_walks(tmp_path):
     engine.close()
 
 
+def _clean_fitter(walker_xml, nominal):
+    from dogbo.diagnose.fit import Fitter
+    from dogbo.diagnose.noise import calibrate_floor
+
+    recs = _recs(walker_xml, nominal, twins.Hidden("clean"), n=2, duration=2.0, sq=1e-4, sv=1e-2, seed=5)
+    engine = OneStep(nominal, recs, nthread=1)
+    phase, phases = engine.phases()
+    floor = calibrate_floor(engine, phase, len(phases), 1e-4, 1e-2)
+    cands = C.library(engine.model, engine.qpos, engine.qvel, REC_DT)
+    return Fitter(engine, cands, floor), cands
+
+
+def test_evidence_beyond_a_bound_is_not_evidence(walker_xml, walker):
+    """A residual that is exactly a negative delay (a prediction) gets no evidence for a delay; the
+    same residual with the opposite sign gets a large one."""
+    nominal, _ = walker
+    fitter, cands = _clean_fitter(walker_xml, nominal)
+    delay = next(c for c in cands if (c.kind, c.target) == ("actuator_delay", "left_hip"))
+    base, base_h = fitter.predict([]), fitter.predict([], instrument=True)
+    s, _ = fitter.columns([], delay, base, base_h)
+    noise = fitter.target - base
+    scores = {}
+    for sign in (1.0, -1.0):
+        fitter.target = base + noise + sign * s  # a one-step delay, or one step of prediction
+        wr = fitter.w * (fitter.target - base)
+        [(evidence, theta, _)] = fitter.screen([], [delay], base, base_h, wr, fresh=True)
+        scores[sign] = (evidence, theta)
+    assert scores[1.0][0] > 1e3 and scores[1.0][1] == pytest.approx(1.0, abs=0.2)
+    assert scores[-1.0] == (0.0, 0.0)
+
+
+def test_dissipation_rivals_are_refit(walker_xml, walker):
+    """Screened as quadratic drag, a residual made of viscous damping is refit as viscous damping."""
+    nominal, _ = walker
+    fitter, cands = _clean_fitter(walker_xml, nominal)
+    lin = next(c for c in cands if (c.kind, c.target) == ("damping", "right_knee"))
+    quad = next(c for c in cands if (c.kind, c.target) == ("damping_quadratic", "right_knee"))
+    truth = 20 * lin.step
+    fitter.target = fitter.target - fitter.predict([]) + fitter.predict([(lin, truth)])
+    cand, theta = fitter.refine([], quad, 0.0)
+    assert cand == lin and theta == pytest.approx(truth, rel=0.1)
+    cand, _ = fitter.refine([], lin, 0.0)  # and the screened kind itself stays when it is right
+    assert cand == lin
+
+
 def test_slippery_ground_is_named_though_the_model_sticks(tmp_path):
     """The biped on a floor at 0.15 x its friction slips and falls within seconds; the nominal model's
     feet stick, so friction's tangent at the nominal value is flat: the long secant names it."""
