@@ -2,7 +2,8 @@
 
 A *setting* is (controller, method, simulator level of the map, perturbation, runs, trials,
 seed, ...). Its results are one tidy Parquet file named by a hash of the setting, so a sweep that
-is killed and restarted skips every finished setting and loses none.
+is killed and restarted skips every finished setting and loses none; a setting killed midway
+resumes from its trial journal (:mod:`dogbo.journal`) without simulating its finished trials again.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import pandas as pd
 import torch
 
 from dogbo import elites, maps
+from dogbo.journal import TrialJournal
 from dogbo.bo import engine
 from dogbo.bo import methods as registry_methods
 from dogbo.bo.methods.base import SettingData, TrialResult
@@ -30,10 +32,10 @@ from dogbo.sim.controllers import registry
 from dogbo.sim.robot import check_level
 
 
-#: fields added after results were first written, with their defaults: a setting at the default
-#: keeps the key (and the results file) it had before the field existed
 log = logging.getLogger("dogbo.experiment")
 
+#: fields added after results were first written, with their defaults: a setting at the default
+#: keeps the key (and the results file) it had before the field existed
 _ADDED_FIELDS = {"warm_start": False}
 #: method options added after results were first written, with their defaults (the same rule)
 _ADDED_METHOD_OPTIONS = {"mismatch_mean": "constant", "mismatch_space": "x"}
@@ -163,7 +165,10 @@ def run(
                               method_options=dict(setting.method_options), acq_threads=nthread,
                               warm_start=setting.warm_start)
     t0 = time.perf_counter()
-    df = engine.run_setting(cfg, data, hardware(setting, nthread), progress=progress)
+    journal = TrialJournal(path.with_name(path.stem + ".journal.pt"), key=f"{setting.key()}:{map_key}")
+    if len(journal):
+        log.info("%s: resuming, %d trials journalled", path.name, len(journal))
+    df = engine.run_setting(cfg, data, journal.wrap(hardware(setting, nthread)), progress=progress)
     for field in dataclasses.fields(setting):
         if field.name not in ("method", "method_options"):
             df[field.name] = getattr(setting, field.name)
@@ -176,4 +181,5 @@ def run(
     tmp = path.with_suffix(".tmp")
     df.to_parquet(tmp, index=False)
     tmp.replace(path)
+    journal.discard()
     return path, df

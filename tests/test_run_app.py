@@ -125,3 +125,65 @@ def test_map_for_another_controller_is_refused(tmp_path):
 def test_bad_setting_fails_before_any_work(field, value, message):
     with pytest.raises(ValueError, match=message):
         experiment.Setting(**{field: value, "trials": 3}).check()
+
+
+def test_killed_setting_resumes_from_its_journal(tmp_path, monkeypatch):
+    """A setting killed at its third trial resumes: the two finished trials are not simulated again,
+    and the table equals an uninterrupted run's (timings aside)."""
+    spec = maps.MapSpec(controller="5d", level="hardware", grid_size=16, episode_s=0.3)
+    fmap = maps.build_map(spec, tmp_path / "maps", progress=False, nthread=1)
+    setting = experiment.Setting(method="adjusted_dog", runs=2, trials=4, hardware_episode_s=0.3, perturbation=0.2)
+    _, full = experiment.run(setting, fmap, tmp_path / "full", nthread=1)
+
+    real = experiment.rollout.simulate
+    calls = []
+
+    def killed_at_third(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt("killed")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(experiment.rollout, "simulate", killed_at_third)
+    with pytest.raises(KeyboardInterrupt):
+        experiment.run(setting, fmap, tmp_path / "res", nthread=1)
+    journals = list((tmp_path / "res").glob("*.journal.pt"))
+    assert len(journals) == 1 and not list((tmp_path / "res").glob("*.parquet"))
+
+    calls.clear()
+    monkeypatch.setattr(experiment.rollout, "simulate", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+    path, resumed = experiment.run(setting, fmap, tmp_path / "res", nthread=1)
+    assert len(calls) == 2  # trials 3 and 4 only
+    assert not journals[0].exists()  # results stored: the journal is gone
+    timings = ["wall_s", "fit_s", "acq_s", "eval_s"]
+    pd.testing.assert_frame_equal(resumed.drop(columns=timings), full.drop(columns=timings))
+
+
+def test_journal_of_another_setting_or_changed_trial_is_not_replayed(tmp_path):
+    import numpy as np
+    import torch
+
+    from dogbo.bo.methods.base import TrialResult
+    from dogbo.journal import TrialJournal
+
+    def evaluate(X, seeds):
+        evaluated.append(X.clone())
+        return TrialResult(cost=X.sum(-1), walked=X.sum(-1) < 1, phi_hw=X[:, :1])
+
+    X1, X2, seeds = torch.rand(2, 3, dtype=torch.float64), torch.rand(2, 3, dtype=torch.float64), np.array([1, 2])
+    evaluated = []
+    j = TrialJournal(tmp_path / "j.pt", key="a")
+    f = j.wrap(evaluate)
+    f(X1, seeds), f(X2, seeds)
+    assert len(evaluated) == 2 and len(TrialJournal(tmp_path / "j.pt", key="a")) == 2
+    assert len(TrialJournal(tmp_path / "j.pt", key="b")) == 0  # another setting: ignored
+    evaluated.clear()
+    j2 = TrialJournal(tmp_path / "j.pt", key="a")
+    g = j2.wrap(evaluate)
+    r1 = g(X1, seeds)
+    assert not evaluated and j2.replayed == 1 and torch.equal(r1.cost, X1.sum(-1))
+    g(X1 + 0.1, seeds)  # the second trial differs (the code changed): evaluated, journal cut there
+    assert len(evaluated) == 1 and len(j2) == 2
+    assert torch.equal(TrialJournal(tmp_path / "j.pt", key="a").entries[1]["X"], X1 + 0.1)
+    (tmp_path / "j.pt").write_bytes(b"torn")
+    assert len(TrialJournal(tmp_path / "j.pt", key="a")) == 0  # unreadable: started afresh
