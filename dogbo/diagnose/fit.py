@@ -47,6 +47,7 @@ RESCREEN = 6  # front runners re-linearised in each later screen
 SECANTS = {"contact_offset": (1.0, -1.0, 2.5, -2.5),
            "ground_friction": (1.0, -1.0, 5.0, -5.0, -10.0, -15.0)}
 REFLOOR = ("contact_offset",)  # accepting these changes which contacts exist: the floor is recalibrated
+BLOCK_S = 0.25  # blocks of the residuals' own spread in the intervals (longer than a contact event)
 WARMUP_S = 0.2  # the first 0.2 s of each recording is not fitted (actuator history, filter state)
 Z95 = 1.959964
 
@@ -332,13 +333,21 @@ class Fitter:
                               options={"xatol": 0.01})
         return float(math.exp(res.x)), float(res.fun)
 
+    def _blocks(self) -> list[np.ndarray]:
+        """Sample indices in contiguous blocks of BLOCK_S within each recording (fitted samples only)."""
+        dt = self.engine.recordings[0].dt
+        per = max(int(round(BLOCK_S / dt)), 1)
+        key = self.engine.rec_id * (self.engine.t_index.max() // per + 1) + self.engine.t_index // per
+        key = np.where(self.valid, key, -1)
+        return [np.flatnonzero(key == k) for k in np.unique(key[key >= 0])]
+
     def joint_refit(self, accepted: Terms) -> tuple[list[Term], float]:
         """Joint instrumental Gauss-Newton of the continuous terms; intervals; drop-one evidence."""
         if not accepted:
             return [], self.sse([])
         thetas = [th for _, th in accepted]
         cont = [i for i, (c, _) in enumerate(accepted) if c.kind != "actuator_delay"]
-        cov = None
+        var = None
         for it in range(4):
             terms = [(c, th) for (c, _), th in zip(accepted, thetas)]
             if not cont:
@@ -355,10 +364,18 @@ class Fitter:
                 inv = np.linalg.inv(zs)
             except np.linalg.LinAlgError:
                 break
-            # sandwich: the null spread of Z'W e, measured on the floor replicates
+            # sandwich: the null spread of Z'W e, measured on the floor replicates ...
             null = np.stack([zmat.T @ (wv * e.ravel()) for e in self.floor_e])
             meat = null.T @ null / len(null)
             cov = inv @ meat @ inv.T
+            # ... and the residuals' own spread over blocks of samples (what the terms leave
+            # unexplained, and its serial correlation): per parameter the wider one
+            u = (zmat * (wv * (self.target - base).ravel())[:, None]).reshape(self.engine.n, -1, len(cont))
+            blocks = self._blocks()
+            score = np.stack([u[b].sum((0, 1)) for b in blocks])
+            score -= score.mean(0)
+            cov_blocks = inv @ (score.T @ score * len(blocks) / max(len(blocks) - 1, 1)) @ inv.T
+            var = np.maximum(np.diag(cov), np.diag(cov_blocks))
             for k, i in enumerate(cont):
                 thetas[i] = max(thetas[i] + float(delta[k]), accepted[i][0].lower())
             if np.all(np.abs(delta) <= 1e-3 * np.maximum(np.abs([thetas[i] for i in cont]), 1e-12)):
@@ -375,8 +392,8 @@ class Fitter:
                 kap = self.kappa.get((c.kind, c.target), 1.0)
                 ok = [d for d, v in tried.items() if v - best <= Z95 ** 2 * kap]
                 term.lo, term.hi = float(min(ok)), float(max(ok))
-            elif cov is not None and i in cont:
-                sd = math.sqrt(max(cov[cont.index(i), cont.index(i)], 0.0))
+            elif var is not None and i in cont:
+                sd = math.sqrt(max(var[cont.index(i)], 0.0))
                 term.lo, term.hi = max(th - Z95 * sd, c.lower()), th + Z95 * sd
             out.append(term)
         return out, sse_final
