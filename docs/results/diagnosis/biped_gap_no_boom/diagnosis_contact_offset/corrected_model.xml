@@ -32,7 +32,7 @@
   </asset>
 
   <worldbody>
-    <geom name="floor" size="0 0 0.05" type="plane" friction="1.0531" material="grid"/>
+    <geom name="floor" size="0 0 0.05" type="plane" friction="1.05289" material="grid"/>
     <light pos="0 -3 4" dir="0 0.6 -0.8" type="directional"/>
     <body name="boom_yaw" pos="0 1.8161 0.93">
       <body name="boom_tube">
@@ -98,8 +98,8 @@
   </worldbody>
 
   <contact>
-    <pair geom1="floor" geom2="foot_left" name="ground_left" friction="0.947786 0.947786" solref="-2000 -100" solreffriction="-1000 -70" margin="0.00297669"/>
-    <pair geom1="floor" geom2="foot_right" name="ground_right" friction="0.947786 0.947786" solref="-2000 -100" solreffriction="-1000 -70" margin="-0.00204527"/>
+    <pair geom1="floor" geom2="foot_left" name="ground_left" friction="0.947603 0.947603" solref="-2000 -100" solreffriction="-1000 -70" margin="0.00297556"/>
+    <pair geom1="floor" geom2="foot_right" name="ground_right" friction="0.947603 0.947603" solref="-2000 -100" solreffriction="-1000 -70" margin="-0.0020457"/>
   </contact>
 
   <tendon>
