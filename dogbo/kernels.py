@@ -38,6 +38,7 @@ import torch
 from botorch.exceptions.warnings import InputDataWarning
 from botorch.models import SingleTaskGP
 from botorch.models.transforms.outcome import Standardize
+from gpytorch.constraints import GreaterThan
 from gpytorch.kernels import Kernel, RBFKernel
 from gpytorch.means import ZeroMean
 from gpytorch.utils.warnings import GPInputWarning
@@ -61,6 +62,9 @@ GRID_LAZY_ROWS = 512
 GRID_CHUNK_ROWS = 2_000
 #: Entries of the per-kernel feature cache.
 CACHE_SIZE = 4
+#: Smallest lengthscale of the default base kernel on a FeatureTable, as a fraction of its column's
+#: spread (std): far below any spacing that matters, far above where distances lose precision
+MIN_LENGTHSCALE = 1e-4
 _VARIANTS = ("concat", "difference")
 _MISMATCH_MEANS = ("constant", "zero")
 _MISMATCH_SPACES = ("x", "phi")
@@ -238,8 +242,16 @@ def _column_scales(feature_map: FeatureMap) -> Optional[Tensor]:
 
 
 def _default_base_kernel(num_dims: int, batch_shape: torch.Size, init: Optional[Tensor]) -> RBFKernel:
-    base = RBFKernel(ard_num_dims=num_dims, batch_shape=batch_shape)
-    if init is not None:
+    if init is None:
+        base = RBFKernel(ard_num_dims=num_dims, batch_shape=batch_shape)
+    else:
+        # lengthscales stay above MIN_LENGTHSCALE of the column's spread: GPyTorch forms squared
+        # distances as |a|² + |b|² − 2ab after centring, which for features far larger than the
+        # lengthscale loses every digit (measured: a DoG lengthscale fitted to 2e-6 made fallers
+        # with DoG 0 look identical whatever their ḡ, and the covariance indefinite)
+        bound = (MIN_LENGTHSCALE * init).to(torch.get_default_dtype())
+        base = RBFKernel(ard_num_dims=num_dims, batch_shape=batch_shape,
+                         lengthscale_constraint=GreaterThan(bound.reshape(1, num_dims)))
         base.lengthscale = init.to(base.raw_lengthscale).expand(*batch_shape, 1, num_dims)
     return base
 

@@ -664,3 +664,26 @@ def test_mismatch_mean_on_the_grid_fast_path_equals_the_kernel_call(table, m, ba
     assert st.grid_mean(st.gp_inputs(tab.grid)) is not None  # the fast path applies to the default RBF mismatch GP
     slow = st.mean_rows(tab.grid.expand(B, *tab.grid.shape), None)
     torch.testing.assert_close(st.gbar_grid, slow, rtol=1e-9, atol=1e-10)
+
+
+def test_table_lengthscale_floor_keeps_the_covariance_exact():
+    """Fallers share DoG 0 while walkers score ~100: at a lengthscale far below the DoG spread the
+    distances lose every digit; the default base kernel stops at MIN_LENGTHSCALE of the spread,
+    where the covariance equals the exact one and factorises."""
+    g = torch.Generator().manual_seed(0)
+    n = 40
+    grid = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    dog = torch.where(torch.rand(n, generator=g) < 0.4, torch.zeros(n, dtype=torch.float64),
+                      80 + 30 * torch.rand(n, generator=g, dtype=torch.float64))
+    other = torch.rand(n, generator=g, dtype=torch.float64) * 3
+    table = FeatureTable(grid, torch.stack([dog, other], -1))
+    k = DoGKernel(table).double()
+    k.base_kernel.raw_lengthscale.data.fill_(-1e3)  # as far down as a fit can push it
+    ls = k.base_kernel.lengthscale.detach().reshape(-1)
+    std = table.values.std(0)
+    assert torch.all(ls >= dk.MIN_LENGTHSCALE * std * (1 - 1e-6))
+    K = k(grid, grid).to_dense().detach()
+    z = table.values / ls
+    exact = torch.exp(-0.5 * (z[:, None, :] - z[None, :, :]).square().sum(-1))
+    assert (K - exact).abs().max() < 1e-6
+    torch.linalg.cholesky(K + 1e-6 * torch.eye(n, dtype=K.dtype))
