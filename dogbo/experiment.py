@@ -22,11 +22,11 @@ import pandas as pd
 import torch
 
 from dogbo import elites, maps
-from dogbo.journal import TrialJournal
 from dogbo.bo import engine
 from dogbo.bo import methods as registry_methods
 from dogbo.bo.methods.base import SettingData, TrialResult
 from dogbo.gait import WALK_COST_THRESHOLD
+from dogbo.journal import TrialJournal
 from dogbo.sim import perturb, rollout
 from dogbo.sim.controllers import registry
 from dogbo.sim.robot import check_level

@@ -15,16 +15,13 @@ from __future__ import annotations
 import logging
 import os
 from pathlib import Path
-from typing import Callable
-
 import numpy as np
 import torch
 
+from dogbo.bo.engine import Evaluate
 from dogbo.bo.methods.base import TrialResult
 
 log = logging.getLogger("dogbo.journal")
-
-Evaluate = Callable[[torch.Tensor, np.ndarray], TrialResult]
 
 
 class TrialJournal:

@@ -273,7 +273,8 @@ class DoGKernel(Kernel):
             ``RBFKernel(ard_num_dims=m, batch_shape=batch_shape)``; for a FeatureTable its
             lengthscales start at the per-column std of the table's values (RBF on raw DoG
             values would otherwise start with ``exp(-900)``-small correlations and vanishing
-            gradients).  Active dims of the base kernel select feature columns.
+            gradients) and are kept above :data:`MIN_LENGTHSCALE` of it (a ``GreaterThan``
+            constraint: below it GPyTorch's distances lose their precision).  Active dims of the base kernel select feature columns.
         batch_shape: batch shape of the default base kernel (e.g. ``(nruns,)``); with an explicit
             ``base_kernel`` it must equal ``base_kernel.batch_shape`` if given.
         active_dims: input columns of ``x`` passed to ``feature_map`` (applied by the Kernel base

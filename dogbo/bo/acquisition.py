@@ -86,8 +86,8 @@ def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAUL
 
 def stable_cholesky(K: torch.Tensor) -> torch.Tensor:
     """Cholesky factors of ``R x n x n`` covariances; a run whose matrix is not numerically
-    positive definite (fitted hyperparameters can make training points duplicates in feature
-    space, with a noise at its bound) gets jitter on its diagonal, 1e-10 to 1e-2 of its mean
+    positive definite (a defence: the one case seen, a DoG lengthscale fitted to 2e-6, is
+    prevented by the kernels' lengthscale floor) gets jitter on its diagonal, 1e-10 to 1e-2 of its mean
     diagonal in steps of 10, until it factorises; the others are untouched. Raises, naming the
     runs, for a non-finite matrix or one that no jitter makes definite."""
     L, info = torch.linalg.cholesky_ex(K)

@@ -348,6 +348,7 @@ class Fitter:
         thetas = [th for _, th in accepted]
         cont = [i for i, (c, _) in enumerate(accepted) if c.kind != "actuator_delay"]
         var = None
+        blocks = self._blocks()
         for it in range(4):
             terms = [(c, th) for (c, _), th in zip(accepted, thetas)]
             if not cont:
@@ -371,7 +372,6 @@ class Fitter:
             # ... and the residuals' own spread over blocks of samples (what the terms leave
             # unexplained, and its serial correlation): per parameter the wider one
             u = (zmat * (wv * (self.target - base).ravel())[:, None]).reshape(self.engine.n, -1, len(cont))
-            blocks = self._blocks()
             score = np.stack([u[b].sum((0, 1)) for b in blocks])
             score -= score.mean(0)
             cov_blocks = inv @ (score.T @ score * len(blocks) / max(len(blocks) - 1, 1)) @ inv.T
