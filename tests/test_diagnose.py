@@ -288,6 +288,27 @@ def test_evidence_beyond_a_bound_is_not_evidence(walker_xml, walker):
     assert scores[-1.0] == (0.0, 0.0)
 
 
+def test_evidence_beyond_a_bound_away_from_the_current_value_is_kept(walker_xml, walker):
+    """A residual that asks for a mass change past the -90 % bound still points the admissible way:
+    it keeps the evidence of the same residual with the opposite sign, and the estimate stops at the
+    bound."""
+    nominal, _ = walker
+    fitter, cands = _clean_fitter(walker_xml, nominal)
+    mass = next(c for c in cands if c.kind == "mass" and c.lower() < 0)
+    base, base_h = fitter.predict([]), fitter.predict([], instrument=True)
+    s, _ = fitter.columns([], mass, base, base_h)
+    noise = fitter.target - base
+    scores = {}
+    for k in (2.0, -2.0):
+        fitter.target = base + noise + k * s
+        wr = fitter.w * (fitter.target - base)
+        [(evidence, theta, _)] = fitter.screen([], [mass], base, base_h, wr, fresh=True)
+        scores[k] = (evidence, theta)
+    assert scores[2.0][0] > 1e3 and scores[2.0][1] == pytest.approx(2.0, rel=0.2)
+    assert scores[-2.0][0] == pytest.approx(scores[2.0][0], rel=0.05)
+    assert scores[-2.0][1] == mass.lower()
+
+
 def test_dissipation_rivals_are_refit(walker_xml, walker):
     """Screened as quadratic drag, a residual made of viscous damping is refit as viscous damping."""
     nominal, _ = walker

@@ -226,12 +226,16 @@ class Fitter:
                 nulls = [float((wz * e).sum()) ** 2 / zz for e in self.floor_e]
                 self.kappa[key] = max(float(np.mean(nulls)), KAPPA_FLOOR)
             a = float((z * wr).sum())
-            theta = max(a / zs, c.lower())
-            # only the admissible part of the fit is evidence: the share of the linear fit's
-            # improvement reached at the bounded estimate (none for an estimate beyond a bound at the
-            # current value, e.g. a negative delay or friction)
-            reached = 1.0 - (1.0 - theta * zs / a) ** 2 if a != 0 else 0.0
-            scores.append((max(reached, 0.0) * a * a / (zz * self.kappa[key]), theta, c))
+            free, lower = a / zs, c.lower()
+            theta = max(free, lower)
+            # an estimate beyond a bound at the current value (a negative delay, or friction on a
+            # frictionless joint) asks for the impossible: no evidence. One beyond a bound away
+            # from it (a mass or a ground coefficient past -90 %) points the admissible way and keeps
+            # its evidence; the refit then finds how far the bound lets it go.
+            if free < lower and lower == 0.0:
+                scores.append((0.0, theta, c))
+                continue
+            scores.append((a * a / (zz * self.kappa[key]), theta, c))
         return scores
 
     # -- nonlinear refits --------------------------------------------------------------------
