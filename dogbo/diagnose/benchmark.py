@@ -123,11 +123,12 @@ def pilot(subject: Subject, nominal: mujoco.MjModel):
 
 def run(subject: Subject, n: int, out: str | os.PathLike, first_seed: int = 0, nthread: int = 2,
         progress: Callable[[str], None] | None = None, classes: tuple[str, ...] = twins.CLASSES,
-        stratified: bool = False) -> list[dict]:
+        stratified: bool = False, refit: str = "one_step") -> list[dict]:
     """Diagnose ``n`` twins of ``subject`` (seeds ``first_seed…``), appending to ``out`` (JSONL).
 
     ``classes``: the hidden-effect classes drawn from (``("clean",)`` measures false alarms);
-    ``stratified``: cycle through them by seed instead of drawing the class.
+    ``stratified``: cycle through them by seed instead of drawing the class; ``refit``: the
+    diagnosis' final fit (``one_step`` or ``multistep``).
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -142,12 +143,14 @@ def run(subject: Subject, n: int, out: str | os.PathLike, first_seed: int = 0, n
         sim_s = time.perf_counter() - t0
         hidden = twin.hidden
         oracle = None if hidden.kind == "backlash" else ([] if hidden.kind == "clean" else [hidden.as_dict()])
-        dg, _ = diagnose_recordings(subject.xml, recs[:3], recs[3:], nthread=nthread, oracle=oracle)
+        dg, _ = diagnose_recordings(subject.xml, recs[:3], recs[3:], nthread=nthread, oracle=oracle,
+                                    refit=refit)
         row = {"subject": subject.name, "seed": seed, "hidden": hidden.as_dict(), "verdict": dg["verdict"],
                "effects": dg["effects"], "unexplained": dg["unexplained"],
                "located": [c for c in dg["located"] if c["significant"]], "fit": dg["fit"], "noise": dg["noise"],
                "trace": dg["selection"]["trace"], "weak_terms": dg["weak_terms"],
-               "samples": int(sum(len(r) for r in recs[:3])), "seconds": dg["seconds"], "simulate_s": sim_s}
+               "samples": int(sum(len(r) for r in recs[:3])), "seconds": dg["seconds"], "simulate_s": sim_s,
+               "multistep": dg["multistep"]}
         with open(out, "a") as fh:
             fh.write(json.dumps(row, default=float) + "\n")
             fh.flush()

@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 
 from dogbo.diagnose import candidates as cand_mod
+from dogbo.diagnose import multistep as ms_mod
 from dogbo.diagnose.fit import Fitter, Selection
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.noise import calibrate_floor, cell_excess, estimate_noise, estimate_qvel_noise
@@ -42,6 +43,7 @@ LOC_EXCESS_PHASE = 8.0  # phase cell needs this, and its DoF's pooled row signif
 MIN_SHARE = 0.5  # a term with a lower confidence is not named
 COMPLETE_NRMSE = 1.3  # a fit leaving the one-step NRMSE above this is incomplete (confidences shrink)
 ROLLOUT_HORIZON_S = 0.1
+REFITS = ("one_step", "multistep")
 VERDICTS = ("no_mismatch", "named", "named_and_unexplained", "unexplained")
 
 
@@ -132,14 +134,18 @@ def theta_of(cands: list, effect: dict, timestep: float) -> tuple:
 def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], heldout: list[Recording],
                         noise_qpos: float | None = None, noise_qvel: float | None = None, nthread: int = 2,
                         progress: Callable[[str], None] | None = None, oracle: list[dict] | None = None,
-                        extra_terms: Sequence[str] = ()) -> tuple[dict, dict]:
+                        extra_terms: Sequence[str] = (), refit: str = "one_step") -> tuple[dict, dict]:
     """Diagnose ``model_path`` against recordings; return ``(diagnosis, extras)``.
 
     ``diagnosis`` is the content of ``diagnosis.json`` without ``corrected_model``; ``extras``
     holds arrays for the report. ``oracle``: the true effects as ``{kind, target, value}`` (blind
     benchmarks only), to fill ``fit.heldout_one_step_nrmse.oracle``. ``extra_terms``: opt-in
     candidate kinds (:data:`dogbo.diagnose.candidates.OPTIONAL`, e.g. ``contact_offset``).
+    ``refit``: ``one_step`` (the selection's joint fit), or ``multistep``: the named terms refit
+    together on open-loop windows with ``mujoco.sysid`` (:mod:`dogbo.diagnose.multistep`).
     """
+    if refit not in REFITS:
+        raise ValueError(f"unknown refit {refit!r}; choose one of {', '.join(REFITS)}")
     t0 = time.perf_counter()
     say = progress or (lambda _msg: None)
     check_lengths(train, heldout)
@@ -181,6 +187,20 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
                    for t in sel.terms]
     named = [t for t in sel.terms if t.share >= MIN_SHARE]
     weak = [t for t in sel.terms if t.share < MIN_SHARE]
+    multistep = None
+    if refit == "multistep" and named:
+        say("multi-step refit")
+        one_step = {f"{t.cand.kind}:{t.cand.target}": [t.theta, t.lo, t.hi] for t in named}
+        ms = ms_mod.refit(m, train, [(t.cand, t.theta) for t in named], sq, sv, nthread=nthread)
+        for t, th, lo, hi in zip(named, ms.thetas, ms.lo, ms.hi):
+            if math.isnan(lo):  # a delay: whole steps, the one-step fit stands
+                continue
+            # the wider of the two intervals around the refit value: the window residuals' t-interval
+            # assumes the named terms are the whole story, the one-step one also covers model error
+            t.lo = max(min(lo, th - (t.theta - t.lo)), t.cand.lower())
+            t.hi = max(hi, th + (t.hi - t.theta))
+            t.theta = th
+        multistep = {**ms.as_dict(), "one_step": one_step}
     terms = [(t.cand, t.theta) for t in named]
     after, timing = cand_mod.apply(m, terms)
     r1 = engine.residual(after, timing)
@@ -242,6 +262,7 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
         "selection": {"trace": sel.trace, "confidence": conf_detail, "train_nrmse_after_all_terms": nr_after,
                       "completeness": complete, "sse_nominal": sel.sse_nominal,
                       "sse_final": sel.sse_final, "sse_floor": sel.sse_floor},
+        "multistep": multistep,
         "seconds": time.perf_counter() - t0,
     }
     extras = {"excess_before": ex0, "excess_after": ex1, "dof_names": names, "phases": phases,
@@ -274,10 +295,12 @@ def write_corrected(model_path: str | os.PathLike, effects: list[dict], timestep
 def diagnose(model_path: str | os.PathLike, recordings: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
              heldout: Sequence[str | os.PathLike] | None = None, noise_qpos: float | None = None,
              noise_qvel: float | None = None, nthread: int = 2, report: bool = True,
-             progress: Callable[[str], None] | None = None, extra_terms: Sequence[str] = ()) -> dict:
+             progress: Callable[[str], None] | None = None, extra_terms: Sequence[str] = (),
+             refit: str = "one_step") -> dict:
     """Diagnose ``model_path`` against recording files; write ``out_dir/diagnosis.json`` and the rest.
 
     ``extra_terms``: opt-in candidate kinds added to the library (``contact_offset``).
+    ``refit``: ``one_step`` or ``multistep`` (see :func:`diagnose_recordings`).
 
     Everything is written to a temporary directory beside ``out_dir`` and moved into place at the
     end, so an interrupted run leaves nothing half-written.
@@ -302,7 +325,7 @@ def diagnose(model_path: str | os.PathLike, recordings: Sequence[str | os.PathLi
     else:
         train, held = split_by_trajectory(recs)
     diagnosis, extras = diagnose_recordings(model_path, train, held, noise_qpos, noise_qvel, nthread, progress,
-                                            extra_terms=extra_terms)
+                                            extra_terms=extra_terms, refit=refit)
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}."))

@@ -1,0 +1,182 @@
+"""Joint refit of the named terms on multi-step windows, with ``mujoco.sysid``'s least squares.
+
+Selection and the first fit work on teacher-forced one-step residuals (:mod:`.fit`): fast,
+linear enough to screen hundreds of candidates, but each residual carries one recording step of
+the model error against a full sample of sensor noise. Here the named terms' continuous
+parameters are refit together on open-loop windows of ``window_s`` started at recorded states
+and driven by the recorded commands: a model error accumulates over the window while the noise
+of its end state does not. The residual of a window is its end state against the recording,
+``(qpos - qpos_rec) / sigma_qpos`` and ``(qvel - qvel_rec) / sigma_qvel``; windows do not overlap,
+so their residuals are independent given the model.
+
+Optimiser and intervals are ``mujoco.sysid``'s: ``sysid.optimize`` (MuJoCo's bounded
+Levenberg-Marquardt, ``mujoco.minimize.least_squares``, finite-difference Jacobian) over a
+``sysid.ParameterDict`` of the terms in scaled units, and ``sysid.calculate_intervals``
+(Student-t intervals from the Jacobian at the optimum, the residual variance estimated from the
+fit, so model error left over widens them). Transport delays are whole model steps and stay at
+their one-step values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+
+from dogbo.diagnose.candidates import Candidate, apply
+from dogbo.diagnose.fit import WARMUP_S
+from dogbo.diagnose.recordings import Recording
+from dogbo.diagnose.residual import OneStep
+
+WINDOW_S = 0.02  # open-loop window: long against one step, short against contact events' roughness
+MAX_ITERS = 15
+WINDOW_REPS = 8  # noisy restarts per window that measure its residual's spread
+FD_STEP = 1e-4  # finite-difference step, relative: small enough not to straddle the contact events
+FD_INTERVAL = 1e-4  # that switch a few windows discontinuously (a 1e-2 step reads their jumps as slope)
+REACH = 10.0  # upper bound of a parameter: its one-step value + REACH x its scale
+
+
+@dataclasses.dataclass
+class MultiStepFit:
+    """Refit parameters (``theta`` per term, delays unchanged) and their 95 % intervals."""
+
+    thetas: list[float]
+    lo: list[float]
+    hi: list[float]
+    cost_before: float  # mean squared whitened window residual at the one-step values
+    cost_after: float  # ... at the refit values
+    window_s: float
+    n_windows: int
+    evaluations: int
+
+    def as_dict(self) -> dict:
+        return {"window_s": self.window_s, "windows": self.n_windows, "evaluations": self.evaluations,
+                "cost_before": self.cost_before, "cost_after": self.cost_after}
+
+
+def _sysid():
+    try:
+        from mujoco import sysid
+        sysid.optimize  # noqa: B018 -- the package imports an empty module without its extras
+    except (ImportError, AttributeError) as err:
+        raise ImportError("the multi-step refit needs mujoco.sysid: pip install 'mujoco[sysid]'") from err
+    return sysid
+
+
+def _qpos_diff(model: mujoco.MjModel, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """``qa - qb`` in velocity coordinates (``N x nv``), quaternions handled by MuJoCo."""
+    if model.nq == model.nv:  # hinge and slide joints only
+        return qa - qb
+    out = np.empty((len(qa), model.nv))
+    for i in range(len(qa)):
+        mujoco.mj_differentiatePos(model, out[i], 1.0, qb[i], qa[i])
+    return out
+
+
+def _window_spread(engine: OneStep, rows: np.ndarray, model: mujoco.MjModel, timing, sq: float, sv: float,
+                   reps: int = WINDOW_REPS, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Standard deviation of each window's end state under sensor noise (``rows x nv`` twice).
+
+    A window starts at a noisy recorded state: the start's noise, carried through the window's
+    dynamics (through contacts it grows), and the end sample's own noise make its residual's
+    spread. Measured by re-running every window from ``reps`` noisy copies of its start.
+    """
+    rng = np.random.default_rng(seed)
+    m = engine.model
+    q0, v0 = engine.qpos[rows], engine.qvel[rows]
+    qc, vc = engine.predict(model, timing, rows=rows)
+    dq, dv = np.zeros((len(rows), m.nv)), np.zeros((len(rows), m.nv))
+    for _ in range(reps):
+        qn = q0 + sq * rng.standard_normal(q0.shape)
+        if m.nq != m.nv:  # keep quaternions unit
+            for i in range(len(qn)):
+                mujoco.mj_normalizeQuat(m, qn[i])
+        vn = v0 + sv * rng.standard_normal(v0.shape)
+        qpos = engine.qpos.copy()
+        qvel = engine.qvel.copy()
+        qpos[rows], qvel[rows] = qn, vn
+        q, v = engine.predict(model, timing, qpos=qpos, qvel=qvel, rows=rows)
+        dq += _qpos_diff(m, q, qc) ** 2
+        dv += (v - vc) ** 2
+    return np.sqrt(dq / reps + sq * sq), np.sqrt(dv / reps + sv * sv)
+
+
+def refit(model: mujoco.MjModel, recordings: list[Recording], terms: list[tuple[Candidate, float]],
+          noise_qpos: float, noise_qvel: float, nthread: int = 2, window_s: float = WINDOW_S) -> MultiStepFit:
+    """Refit ``terms`` (``(candidate, theta)`` from the one-step fit) on ``window_s`` windows.
+
+    ``model``: the nominal model the terms apply to (its step must divide the recording step).
+    Returns the refit ``theta`` of every term in order (delays unchanged) with 95 % intervals
+    (a delay's interval is ``nan``: the one-step fit's stands).
+    """
+    if not terms:
+        raise ValueError("nothing to refit: no terms")
+    if not (noise_qpos > 0 and noise_qvel > 0):
+        raise ValueError(f"sensor noise must be positive; got qpos {noise_qpos}, qvel {noise_qvel}")
+    sysid = _sysid()
+    dt = recordings[0].dt
+    horizon = max(2, int(round(window_s / dt)))
+    engine = OneStep(model, recordings, nthread=nthread, horizon=horizon, stride=horizon)
+    keep = engine.t_index * dt >= WARMUP_S  # windows start after the actuator history has filled
+    if not keep.any():
+        engine.close()
+        raise ValueError(f"recordings too short for {window_s:g} s windows after the first {WARMUP_S:g} s")
+    rows = np.flatnonzero(keep)
+    q_rec, v_rec = engine.qpos_next[rows], engine.qvel_next[rows]
+    m0, timing0 = apply(engine.model, terms)
+    sd_q, sd_v = _window_spread(engine, rows, m0, timing0, noise_qpos, noise_qvel)
+    free = [i for i, (c, _) in enumerate(terms) if c.kind != "actuator_delay"]
+    theta0 = np.array([th for _, th in terms], float)
+    scale = np.array([max(abs(theta0[i]), terms[i][0].step) for i in free])
+    evaluations = 0
+
+    def thetas_of(x: np.ndarray) -> np.ndarray:
+        th = theta0.copy()
+        th[free] = np.asarray(x, float).reshape(-1) * scale
+        return th
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        """Whitened window residuals at ``x`` (``n``), or one column per column of ``x`` (``n x k``)."""
+        x = np.asarray(x, float)
+        if x.ndim == 2:  # mujoco.minimize evaluates its finite differences as columns
+            return np.stack([residual(col) for col in x.T], 1)
+        nonlocal evaluations
+        evaluations += 1
+        m, timing = apply(engine.model, [(c, t) for (c, _), t in zip(terms, thetas_of(x))])
+        q, v = engine.predict(m, timing, rows=rows)
+        r = np.concatenate([(_qpos_diff(engine.model, q, q_rec) / sd_q).ravel(), ((v - v_rec) / sd_v).ravel()])
+        return np.where(np.isfinite(r), r, 1e6)  # a diverged window is a large residual, not a crash
+
+    try:
+        if not free:  # delays only: nothing continuous to refit
+            r0 = residual(np.empty(0))
+            c0 = float(np.mean(r0 * r0))
+            return MultiStepFit(theta0.tolist(), [math.nan] * len(terms), [math.nan] * len(terms),
+                                c0, c0, horizon * dt, len(rows), evaluations)
+        params = sysid.ParameterDict()
+        for k, i in enumerate(free):
+            c = terms[i][0]
+            x0 = theta0[i] / scale[k]
+            params.add(sysid.Parameter(f"{c.kind}:{c.target}", nominal=x0,
+                                       min_value=c.lower() / scale[k], max_value=x0 + REACH))
+        r0 = residual(params.as_vector())
+        opt, _ = sysid.optimize(initial_params=params, residual_fn=lambda x, _p: ([residual(x)], None, None),
+                                     optimizer="scipy", verbose=False, max_iters=MAX_ITERS, diff_step=FD_STEP)
+        x = opt.as_vector()
+        r1 = residual(x)
+        c0, c1 = float(np.mean(r0 * r0)), float(np.mean(r1 * r1))
+        if not c1 < c0:  # no better than where it started: keep the one-step values
+            x, r1, c1 = params.as_vector(), r0, c0
+        jac = np.stack([(residual(x + FD_INTERVAL * e) - residual(x - FD_INTERVAL * e)) / (2 * FD_INTERVAL)
+                        for e in np.eye(len(x))], 1)
+        _, half = sysid.calculate_intervals([r1], jac)
+        th = thetas_of(x)
+        lo, hi = [math.nan] * len(terms), [math.nan] * len(terms)
+        for k, i in enumerate(free):
+            w = float(half[k]) * scale[k]
+            lo[i], hi[i] = max(th[i] - w, terms[i][0].lower()), th[i] + w
+        return MultiStepFit(th.tolist(), lo, hi, c0, c1, horizon * dt, len(rows), evaluations)
+    finally:
+        engine.close()
