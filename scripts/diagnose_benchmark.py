@@ -34,6 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nthread", type=int, default=2, help="threads of the batched one-step replays")
     ap.add_argument("--refit", choices=("one_step", "multistep"), default="one_step",
                     help="the diagnosis' final fit of the named terms (default one_step)")
+    ap.add_argument("--no-window-test", dest="window_test", action="store_false",
+                    help="skip the diagnosis' window test of front runners below the one-step bar")
     ap.add_argument("--classes", help="comma-separated hidden-effect classes, cycled by seed (a per-class "
                     "supplement), into OUT/<subject>_classes.jsonl")
     args = ap.parse_args(argv)
@@ -53,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
             B.run(subject, args.twins, out / f"{name}{suffix}.jsonl",
                   first_seed=args.first_seed, progress=lambda msg: print(msg, flush=True),
                   classes=("clean",) if args.clean_only else classes or B.twins.CLASSES,
-                  stratified=bool(classes), nthread=args.nthread, refit=args.refit)
+                  stratified=bool(classes), nthread=args.nthread, refit=args.refit,
+                  window_test=args.window_test)
             print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
     scores = {}
     for path in sorted(out.glob("*.jsonl")):

@@ -167,8 +167,10 @@ def _write(recs, folder: Path) -> list[Path]:
     return [write_recording(folder / f"{r.name}.csv", r) for r in recs]
 
 
-def test_cli_names_a_hidden_friction(tmp_path, walker_xml, walker):
-    """A friction twin, 3 + 1 recordings of 4 s with noise: named at the right joint, fit improves."""
+@pytest.mark.parametrize("refit", ["one_step", "multistep"])
+def test_cli_names_a_hidden_friction(tmp_path, walker_xml, walker, refit):
+    """A friction twin, 3 + 1 recordings of 4 s with noise: named at the right joint, fit improves
+    (with either final fit)."""
     from dogbo.apps.cli import main
 
     nominal, _ = walker
@@ -177,8 +179,9 @@ def test_cli_names_a_hidden_friction(tmp_path, walker_xml, walker):
     files = _write(recs, tmp_path / "rec")
     out = tmp_path / "out"
     assert main(["diagnose", "--model", str(walker_xml), "--recordings", *map(str, files[:3]), "--heldout",
-                 str(files[3]), "--out", str(out), "--quiet"]) == 0
+                 str(files[3]), "--out", str(out), "--quiet", "--refit", refit]) == 0
     dg = json.loads((out / "diagnosis.json").read_text())
+    assert (dg["multistep"] is not None) == (refit == "multistep")
     assert dg["verdict"] in ("named", "named_and_unexplained")
     top = max(dg["effects"], key=lambda e: e["confidence"])
     assert (top["kind"], top["target"]) == ("frictionloss", "right_hip")
@@ -191,6 +194,52 @@ def test_cli_names_a_hidden_friction(tmp_path, walker_xml, walker):
     assert corrected.dof_frictionloss[nominal.joint("right_hip").dofadr[0]] == pytest.approx(top["value"], rel=1e-5)
     for name in ("report.md", "residuals.png", "overlay.png"):
         assert (out / name).exists()
+
+
+def test_multistep_refit_recovers_a_damping(walker_xml, walker):
+    """Started 30 % low, the window refit moves a knee damping to within 5 % of the truth, lowers
+    the window cost, and brackets its value."""
+    from dogbo.diagnose.multistep import refit
+
+    nominal, m = walker
+    recs = _recs(walker_xml, nominal, twins.Hidden("damping", "right_knee", 0.1, 2.0), n=3, duration=3.0,
+                 sq=1e-4, sv=1e-2, seed=4)
+    cand = next(c for c in C.library(m, recs[0].qpos, recs[0].qvel, REC_DT)
+                if (c.kind, c.target) == ("damping", "right_knee"))
+    start = 0.7 * 2.0 - cand.nominal
+    fit = refit(m, recs, [(cand, start)], 1e-4, 1e-2, nthread=1)
+    value = cand.value(fit.thetas[0], float(m.opt.timestep))
+    assert abs(value - 2.0) < 0.05 * 2.0
+    assert fit.cost_after < fit.cost_before
+    assert fit.lo[0] < fit.thetas[0] < fit.hi[0]
+    with pytest.raises(ValueError, match="no terms"):
+        refit(m, recs, [], 1e-4, 1e-2)
+    with pytest.raises(ValueError, match="sensor noise must be positive"):
+        refit(m, recs, [(cand, start)], 0.0, 1e-2)
+
+
+def test_window_test_tells_a_small_effect_from_noise(walker_xml, walker):
+    """A knee damping of 0.1 -> 0.35 N m s/rad passes the window test by far, and the same term
+    tested on clean recordings of the same gaits stays far below the bar."""
+    from dogbo.diagnose.fit import WINDOW_ACCEPT
+    from dogbo.diagnose.multistep import Windows
+
+    nominal, m = walker
+    gains = {}
+    for name, hidden in (("damped", twins.Hidden("damping", "right_knee", 0.1, 0.35)), ("clean", twins.Hidden("clean"))):
+        recs = _recs(walker_xml, nominal, hidden, n=3, duration=3.0, sq=1e-4, sv=1e-2, seed=5)
+        cand = next(c for c in C.library(m, recs[0].qpos, recs[0].qvel, REC_DT)
+                    if (c.kind, c.target) == ("damping", "right_knee"))
+        win = Windows(m, recs, 1e-4, 1e-2, nthread=1)
+        try:
+            [(gain, theta, lo, hi)] = win.test([], [(cand, 0.1)])
+        finally:
+            win.close()
+        gains[name] = gain
+        if name == "damped":
+            assert lo < theta < hi and abs(cand.value(theta, 0.002) - 0.35) < 0.1
+    assert gains["damped"] > 2 * WINDOW_ACCEPT
+    assert gains["clean"] < WINDOW_ACCEPT / 4
 
 
 def test_cli_errors_and_atomic_output(tmp_path, walker_xml, walker, capsys):

@@ -24,7 +24,8 @@ def _diagnose(args: argparse.Namespace) -> int:
     try:
         dg = diagnose(args.model, args.recordings, args.out, heldout=args.heldout, noise_qpos=args.noise_qpos,
                       noise_qvel=args.noise_qvel, nthread=args.threads, report=not args.no_report, progress=say,
-                      extra_terms=args.extra_terms or (), refit=args.refit)
+                      extra_terms=args.extra_terms or (), refit=args.refit,
+                      window_test=args.window_test)
     except (RecordingError, ValueError, FileNotFoundError, FileExistsError, ImportError) as err:
         print(f"dogbo diagnose: error: {err}", file=sys.stderr)
         return 2
@@ -57,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--refit", choices=["one_step", "multistep"], default="one_step",
                    help="final fit of the named terms: one_step (default) or multistep (jointly on 0.02 s "
                         "open-loop windows with mujoco.sysid; needs mujoco[sysid])")
+    d.add_argument("--no-window-test", dest="window_test", action="store_false",
+                   help="accept terms on one-step evidence alone (skip the window test of the front "
+                        "runners below the one-step bar)")
     d.add_argument("--no-report", action="store_true", help="skip the pictures and report.md")
     d.add_argument("--quiet", action="store_true", help="no progress messages")
     d.set_defaults(func=_diagnose)

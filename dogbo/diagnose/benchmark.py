@@ -123,12 +123,12 @@ def pilot(subject: Subject, nominal: mujoco.MjModel):
 
 def run(subject: Subject, n: int, out: str | os.PathLike, first_seed: int = 0, nthread: int = 2,
         progress: Callable[[str], None] | None = None, classes: tuple[str, ...] = twins.CLASSES,
-        stratified: bool = False, refit: str = "one_step") -> list[dict]:
+        stratified: bool = False, refit: str = "one_step", window_test: bool = True) -> list[dict]:
     """Diagnose ``n`` twins of ``subject`` (seeds ``first_seed…``), appending to ``out`` (JSONL).
 
     ``classes``: the hidden-effect classes drawn from (``("clean",)`` measures false alarms);
     ``stratified``: cycle through them by seed instead of drawing the class; ``refit``: the
-    diagnosis' final fit (``one_step`` or ``multistep``).
+    diagnosis' final fit (``one_step`` or ``multistep``); ``window_test``: its window test.
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -144,7 +144,7 @@ def run(subject: Subject, n: int, out: str | os.PathLike, first_seed: int = 0, n
         hidden = twin.hidden
         oracle = None if hidden.kind == "backlash" else ([] if hidden.kind == "clean" else [hidden.as_dict()])
         dg, _ = diagnose_recordings(subject.xml, recs[:3], recs[3:], nthread=nthread, oracle=oracle,
-                                    refit=refit)
+                                    refit=refit, window_test=window_test)
         row = {"subject": subject.name, "seed": seed, "hidden": hidden.as_dict(), "verdict": dg["verdict"],
                "effects": dg["effects"], "unexplained": dg["unexplained"],
                "located": [c for c in dg["located"] if c["significant"]], "fit": dg["fit"], "noise": dg["noise"],

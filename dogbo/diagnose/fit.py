@@ -35,6 +35,12 @@ from dogbo.diagnose.residual import OneStep
 
 ACCEPT_EVIDENCE = 100.0  # a term must reach T > 100 (10 sigma): calibrated on clean twins
 MAX_TERMS = 8
+# window test (multistep.Windows.test) of front runners the one-step bar leaves below it: the top
+# CONFIRM_TOP with T >= PRESCREEN_EVIDENCE are refit on open-loop windows and the best accepted if
+# its whitened window sum of squares drops by more than WINDOW_ACCEPT (calibrated on clean twins)
+PRESCREEN_EVIDENCE = 30.0
+CONFIRM_TOP = 3
+WINDOW_ACCEPT = 400.0
 KAPPA_FLOOR = 1.0  # null level of the evidence: at least what white noise gives
 DISSIPATION = ("frictionloss", "damping", "damping_quadratic")  # refit as rivals on the same joint
 RESCREEN = 6  # front runners re-linearised in each later screen
@@ -81,10 +87,18 @@ class Fitter:
     """Fits terms of ``cands`` to ``engine``'s one-step residuals against ``floor``."""
 
     def __init__(self, engine: OneStep, cands: list[Candidate], floor: Floor, progress=None,
-                 refloor: Callable[[mujoco.MjModel], Floor] | None = None):
+                 refloor: Callable[[mujoco.MjModel], Floor] | None = None,
+                 confirm: Callable[[Terms, Terms], list[tuple[float, float, float, float]]] | None = None):
         """``refloor(model)``: the noise floor calibrated on ``model``; called after accepting a
-        term that changes which contacts exist (a contact offset), whose noise gain differs."""
+        term that changes which contacts exist (a contact offset), whose noise gain differs.
+
+        ``confirm(accepted, trials)``: the window test (:meth:`multistep.Windows.test`), a
+        ``(gain, theta, lo, hi)`` per trial term; front runners the one-step evidence leaves below
+        the bar are accepted on it (see :data:`WINDOW_ACCEPT`), and keep the window fit's value
+        and interval (the one-step joint refit holds them)."""
         self.engine, self.cands = engine, cands
+        self.confirm = confirm
+        self.held: dict[tuple[str, str], tuple[float, float]] = {}
         self.nominal = engine.model
         self.h = float(engine.model.opt.timestep)
         self.progress = progress
@@ -170,23 +184,38 @@ class Fitter:
                     "runner_up": [f"{x[2].kind}:{x[2].target}" for x in scores[1:4]],
                     "runner_evidence": [x[0] for x in scores[1:4]]}
             trace.append(step)
-            if evidence < ACCEPT_EVIDENCE or it == MAX_TERMS:
+            if it == MAX_TERMS:
                 step["accepted"] = False
                 break
-            sse_before = self.sse(accepted)
-            c, theta = self.refine(accepted, c, theta)
-            sse_after = self.sse(accepted + [(c, theta)])
-            step.update(refit=f"{c.kind}:{c.target}", refit_theta=theta)
-            if not sse_after < sse_before:  # the nonlinear refit found no improvement: not a term
+            if evidence >= ACCEPT_EVIDENCE:
+                sse_before = self.sse(accepted)
+                c, theta = self.refine(accepted, c, theta)
+                sse_after = self.sse(accepted + [(c, theta)])
+                step.update(refit=f"{c.kind}:{c.target}", refit_theta=theta)
+                if sse_after < sse_before:
+                    step["accepted"] = True
+                    accepted.append((c, theta))
+                    if c.kind in REFLOOR and self.refloor is not None:
+                        self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
+                        step["floor_recalibrated"] = True
+                    continue
+                step["rejected_by_refit"] = True  # the nonlinear refit found no improvement
+            # below the one-step bar, or rejected by its refit: the window test may still accept
+            window = self._window_test(accepted, scores, step) if self.confirm is not None else None
+            if window is None:
                 step["accepted"] = False
-                step["rejected_by_refit"] = True
                 break
-            step["accepted"] = True
+            c, theta, gain, rival, lo, hi = window
+            step.update(refit=f"{c.kind}:{c.target}", refit_theta=theta, window_gain=gain, window_rival=rival,
+                        accepted=True, one_step_evidence=evidence,
+                        # in evidence units: the window bar counts as the one-step bar
+                        evidence=gain * ACCEPT_EVIDENCE / WINDOW_ACCEPT, window_share=1.0 - rival / gain)
+            step.pop("rejected_by_refit", None)
             accepted.append((c, theta))
-            if c.kind in REFLOOR and self.refloor is not None:
-                self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
-                step["floor_recalibrated"] = True
+            if c.kind != "actuator_delay":
+                self.held[(c.kind, c.target)] = (lo, hi)
         evidence = {f"{t.get('refit', t['best'])}": t["evidence"] for t in trace}
+        window_share = {f"{t['refit']}": t["window_share"] for t in trace if "window_share" in t}
         terms, sse_final = self.joint_refit(accepted)
         # what is left: the best evidence of the last (rejected) screen
         left = trace[-1]["evidence"] if trace and not trace[-1].get("accepted") else 0.0
@@ -195,7 +224,31 @@ class Fitter:
             # confidence: how far the term's evidence stands above the strongest structure still
             # unexplained (a term barely above the bar, next to a rival barely below it, is not)
             t.share = float(max(0.0, 1.0 - left / t.evidence)) if t.evidence > 0 else 0.0
+            # a window-accepted term also stands only as far as above its window rivals
+            t.share = min(t.share, window_share.get(f"{t.cand.kind}:{t.cand.target}", 1.0))
         return Selection(terms, sse_nominal, sse_final, self.sse_floor, trace)
+
+    def _window_test(self, accepted: Terms, scores: list, step: dict) -> tuple | None:
+        """The window test of the front runners between the prescreen and the one-step bar:
+        ``(candidate, theta, gain, best rival's gain, lo, hi)`` of the best one if its gain passes."""
+        trials = [(c, th) for ev, th, c in scores[:CONFIRM_TOP] if ev >= PRESCREEN_EVIDENCE]
+        if not trials:
+            return None
+        if self.progress:
+            self.progress(f"window test of {len(trials)} front runner(s)")
+        res = self.confirm(accepted, trials)
+        step["window_tests"] = {f"{c.kind}:{c.target}": float(r[0]) for (c, _), r in zip(trials, res)}
+        order = sorted(range(len(trials)), key=lambda i: -res[i][0])
+        gain, theta, lo, hi = res[order[0]]
+        if not gain > WINDOW_ACCEPT:
+            return None
+        best = trials[order[0]][0]
+        rival = 0.0
+        if len(order) > 1:  # the runner-up's gain with the winner in: what it adds beyond it
+            runner = trials[order[1]]
+            rival = max(float(self.confirm(accepted + [(best, theta)], [runner])[0][0]), 0.0)
+            step["window_rival_term"] = f"{runner[0].kind}:{runner[0].target}"
+        return best, theta, float(gain), rival, lo, hi
 
     def screen(self, accepted: Terms, pool: list[Candidate], base, base_h, wr, fresh: bool) -> list:
         """``(evidence, theta, candidate)`` of each candidate against the current residual.
@@ -350,7 +403,8 @@ class Fitter:
         if not accepted:
             return [], self.sse([])
         thetas = [th for _, th in accepted]
-        cont = [i for i, (c, _) in enumerate(accepted) if c.kind != "actuator_delay"]
+        cont = [i for i, (c, _) in enumerate(accepted)
+                if c.kind != "actuator_delay" and (c.kind, c.target) not in self.held]
         var = None
         blocks = self._blocks()
         for it in range(4):
@@ -396,6 +450,8 @@ class Fitter:
                 kap = self.kappa.get((c.kind, c.target), 1.0)
                 ok = [d for d, v in tried.items() if v - best <= Z95 ** 2 * kap]
                 term.lo, term.hi = float(min(ok)), float(max(ok))
+            elif (c.kind, c.target) in self.held:
+                term.lo, term.hi = self.held[(c.kind, c.target)]
             elif var is not None and i in cont:
                 sd = math.sqrt(max(var[cont.index(i)], 0.0))
                 term.lo, term.hi = max(th - Z95 * sd, c.lower()), th + Z95 * sd

@@ -19,7 +19,9 @@ their one-step values.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import math
 
 import mujoco
@@ -103,6 +105,127 @@ def _window_spread(engine: OneStep, rows: np.ndarray, model: mujoco.MjModel, tim
     return np.sqrt(dq / reps + sq * sq), np.sqrt(dv / reps + sv * sv)
 
 
+class Windows:
+    """Open-loop windows of ``window_s`` over ``recordings``, their whitened residuals and fits.
+
+    ``model``: the nominal model terms apply to (its step divides the recording step). The
+    whitening (each window's end-state spread under sensor noise) is measured at the model of
+    ``whiten_at`` terms (:meth:`whiten`), so costs of different terms compare on one scale.
+    """
+
+    def __init__(self, model: mujoco.MjModel, recordings: list[Recording], noise_qpos: float, noise_qvel: float,
+                 nthread: int = 2, window_s: float = WINDOW_S):
+        if not (noise_qpos > 0 and noise_qvel > 0):
+            raise ValueError(f"sensor noise must be positive; got qpos {noise_qpos}, qvel {noise_qvel}")
+        self.sysid = _sysid()
+        self.sq, self.sv = float(noise_qpos), float(noise_qvel)
+        dt = recordings[0].dt
+        self.horizon = max(2, int(round(window_s / dt)))
+        self.window_s = self.horizon * dt
+        self.engine = OneStep(model, recordings, nthread=nthread, horizon=self.horizon, stride=self.horizon)
+        keep = self.engine.t_index * dt >= WARMUP_S  # windows start after the actuator history has filled
+        if not keep.any():
+            self.engine.close()
+            raise ValueError(f"recordings too short for {window_s:g} s windows after the first {WARMUP_S:g} s")
+        self.rows = np.flatnonzero(keep)
+        self.q_rec, self.v_rec = self.engine.qpos_next[self.rows], self.engine.qvel_next[self.rows]
+        self.model = self.engine.model
+        self.evaluations = 0
+        self.sd_q = self.sd_v = None
+
+    def close(self) -> None:
+        self.engine.close()
+
+    @property
+    def n(self) -> int:
+        """Number of whitened residuals."""
+        return len(self.rows) * 2 * self.model.nv
+
+    def whiten(self, terms: list[tuple[Candidate, float]]) -> None:
+        m, timing = apply(self.model, terms)
+        self.sd_q, self.sd_v = _window_spread(self.engine, self.rows, m, timing, self.sq, self.sv)
+
+    def residual(self, terms: list[tuple[Candidate, float]]) -> np.ndarray:
+        """Whitened end-state residuals of every window under ``terms`` (``n``)."""
+        self.evaluations += 1
+        m, timing = apply(self.model, terms)
+        q, v = self.engine.predict(m, timing, rows=self.rows)
+        r = np.concatenate([(_qpos_diff(self.model, q, self.q_rec) / self.sd_q).ravel(),
+                            ((v - self.v_rec) / self.sd_v).ravel()])
+        return np.where(np.isfinite(r), r, 1e6)  # a diverged window is a large residual, not a crash
+
+    def cost(self, terms: list[tuple[Candidate, float]]) -> float:
+        r = self.residual(terms)
+        return float(r @ r)
+
+    def fit(self, terms: list[tuple[Candidate, float]], free: list[int], intervals: bool = True):
+        """Refit the ``free`` terms' parameters (the others held) from their current values.
+
+        Returns ``(thetas, lo, hi, cost_before, cost_after)``; costs are sums of squares, the
+        intervals (``nan`` for held terms) are ``sysid.calculate_intervals``' 95 % half-widths.
+        """
+        sysid = self.sysid
+        theta0 = np.array([th for _, th in terms], float)
+        scale = np.array([max(abs(theta0[i]), terms[i][0].step) for i in free])
+
+        def thetas_of(x: np.ndarray) -> np.ndarray:
+            th = theta0.copy()
+            th[free] = np.asarray(x, float).reshape(-1) * scale
+            return th
+
+        def residual(x: np.ndarray) -> np.ndarray:
+            x = np.asarray(x, float)
+            if x.ndim == 2:  # finite differences may come as columns
+                return np.stack([residual(col) for col in x.T], 1)
+            return self.residual([(c, th) for (c, _), th in zip(terms, thetas_of(x))])
+
+        params = sysid.ParameterDict()
+        for k, i in enumerate(free):
+            c = terms[i][0]
+            x0 = theta0[i] / scale[k]
+            params.add(sysid.Parameter(f"{c.kind}:{c.target}", nominal=x0,
+                                       min_value=c.lower() / scale[k], max_value=x0 + REACH))
+        r0 = residual(params.as_vector())
+        with contextlib.redirect_stdout(io.StringIO()):  # the backend prints its iterations
+            opt, _ = sysid.optimize(initial_params=params, residual_fn=lambda x, _p: ([residual(x)], None, None),
+                                    optimizer="scipy", verbose=False, max_iters=MAX_ITERS, diff_step=FD_STEP)
+        x = opt.as_vector()
+        r1 = residual(x)
+        c0, c1 = float(r0 @ r0), float(r1 @ r1)
+        if not c1 < c0:  # no better than where it started: keep the start
+            x, r1, c1 = params.as_vector(), r0, c0
+        th = thetas_of(x)
+        lo, hi = [math.nan] * len(terms), [math.nan] * len(terms)
+        if intervals:
+            jac = np.stack([(residual(x + FD_INTERVAL * e) - residual(x - FD_INTERVAL * e)) / (2 * FD_INTERVAL)
+                            for e in np.eye(len(x))], 1)
+            _, half = sysid.calculate_intervals([r1], jac)
+            for k, i in enumerate(free):
+                w = float(half[k]) * scale[k]
+                lo[i], hi[i] = max(th[i] - w, terms[i][0].lower()), th[i] + w
+        return th, lo, hi, c0, c1
+
+    def test(self, accepted: list[tuple[Candidate, float]],
+             trials: list[tuple[Candidate, float]]) -> list[tuple[float, float, float, float]]:
+        """Window likelihood-ratio of each trial term added to ``accepted``: ``(gain, theta, lo, hi)``.
+
+        ``gain`` is the drop of the whitened window sum of squares when the term, started at its
+        one-step estimate, is refit on the windows (``accepted`` held); the whitening is measured
+        at ``accepted``; ``lo, hi`` the refit's 95 % interval (``nan`` for a delay).
+        """
+        self.whiten(accepted)
+        base = self.cost(accepted)
+        out = []
+        for c, theta in trials:
+            terms = list(accepted) + [(c, theta)]
+            if c.kind == "actuator_delay":
+                out.append((base - self.cost(terms), theta, math.nan, math.nan))
+                continue
+            th, lo, hi, _, c1 = self.fit(terms, [len(accepted)])
+            out.append((base - c1, float(th[-1]), lo[-1], hi[-1]))
+        return out
+
+
 def refit(model: mujoco.MjModel, recordings: list[Recording], terms: list[tuple[Candidate, float]],
           noise_qpos: float, noise_qvel: float, nthread: int = 2, window_s: float = WINDOW_S) -> MultiStepFit:
     """Refit ``terms`` (``(candidate, theta)`` from the one-step fit) on ``window_s`` windows.
@@ -113,70 +236,16 @@ def refit(model: mujoco.MjModel, recordings: list[Recording], terms: list[tuple[
     """
     if not terms:
         raise ValueError("nothing to refit: no terms")
-    if not (noise_qpos > 0 and noise_qvel > 0):
-        raise ValueError(f"sensor noise must be positive; got qpos {noise_qpos}, qvel {noise_qvel}")
-    sysid = _sysid()
-    dt = recordings[0].dt
-    horizon = max(2, int(round(window_s / dt)))
-    engine = OneStep(model, recordings, nthread=nthread, horizon=horizon, stride=horizon)
-    keep = engine.t_index * dt >= WARMUP_S  # windows start after the actuator history has filled
-    if not keep.any():
-        engine.close()
-        raise ValueError(f"recordings too short for {window_s:g} s windows after the first {WARMUP_S:g} s")
-    rows = np.flatnonzero(keep)
-    q_rec, v_rec = engine.qpos_next[rows], engine.qvel_next[rows]
-    m0, timing0 = apply(engine.model, terms)
-    sd_q, sd_v = _window_spread(engine, rows, m0, timing0, noise_qpos, noise_qvel)
-    free = [i for i, (c, _) in enumerate(terms) if c.kind != "actuator_delay"]
-    theta0 = np.array([th for _, th in terms], float)
-    scale = np.array([max(abs(theta0[i]), terms[i][0].step) for i in free])
-    evaluations = 0
-
-    def thetas_of(x: np.ndarray) -> np.ndarray:
-        th = theta0.copy()
-        th[free] = np.asarray(x, float).reshape(-1) * scale
-        return th
-
-    def residual(x: np.ndarray) -> np.ndarray:
-        """Whitened window residuals at ``x`` (``n``), or one column per column of ``x`` (``n x k``)."""
-        x = np.asarray(x, float)
-        if x.ndim == 2:  # mujoco.minimize evaluates its finite differences as columns
-            return np.stack([residual(col) for col in x.T], 1)
-        nonlocal evaluations
-        evaluations += 1
-        m, timing = apply(engine.model, [(c, t) for (c, _), t in zip(terms, thetas_of(x))])
-        q, v = engine.predict(m, timing, rows=rows)
-        r = np.concatenate([(_qpos_diff(engine.model, q, q_rec) / sd_q).ravel(), ((v - v_rec) / sd_v).ravel()])
-        return np.where(np.isfinite(r), r, 1e6)  # a diverged window is a large residual, not a crash
-
+    win = Windows(model, recordings, noise_qpos, noise_qvel, nthread=nthread, window_s=window_s)
     try:
+        win.whiten(terms)
+        free = [i for i, (c, _) in enumerate(terms) if c.kind != "actuator_delay"]
         if not free:  # delays only: nothing continuous to refit
-            r0 = residual(np.empty(0))
-            c0 = float(np.mean(r0 * r0))
-            return MultiStepFit(theta0.tolist(), [math.nan] * len(terms), [math.nan] * len(terms),
-                                c0, c0, horizon * dt, len(rows), evaluations)
-        params = sysid.ParameterDict()
-        for k, i in enumerate(free):
-            c = terms[i][0]
-            x0 = theta0[i] / scale[k]
-            params.add(sysid.Parameter(f"{c.kind}:{c.target}", nominal=x0,
-                                       min_value=c.lower() / scale[k], max_value=x0 + REACH))
-        r0 = residual(params.as_vector())
-        opt, _ = sysid.optimize(initial_params=params, residual_fn=lambda x, _p: ([residual(x)], None, None),
-                                     optimizer="scipy", verbose=False, max_iters=MAX_ITERS, diff_step=FD_STEP)
-        x = opt.as_vector()
-        r1 = residual(x)
-        c0, c1 = float(np.mean(r0 * r0)), float(np.mean(r1 * r1))
-        if not c1 < c0:  # no better than where it started: keep the one-step values
-            x, r1, c1 = params.as_vector(), r0, c0
-        jac = np.stack([(residual(x + FD_INTERVAL * e) - residual(x - FD_INTERVAL * e)) / (2 * FD_INTERVAL)
-                        for e in np.eye(len(x))], 1)
-        _, half = sysid.calculate_intervals([r1], jac)
-        th = thetas_of(x)
-        lo, hi = [math.nan] * len(terms), [math.nan] * len(terms)
-        for k, i in enumerate(free):
-            w = float(half[k]) * scale[k]
-            lo[i], hi[i] = max(th[i] - w, terms[i][0].lower()), th[i] + w
-        return MultiStepFit(th.tolist(), lo, hi, c0, c1, horizon * dt, len(rows), evaluations)
+            c0 = win.cost(terms) / win.n
+            return MultiStepFit([th for _, th in terms], [math.nan] * len(terms), [math.nan] * len(terms),
+                                c0, c0, win.window_s, len(win.rows), win.evaluations)
+        th, lo, hi, c0, c1 = win.fit(terms, free)
+        return MultiStepFit(th.tolist(), lo, hi, c0 / win.n, c1 / win.n, win.window_s, len(win.rows),
+                            win.evaluations)
     finally:
-        engine.close()
+        win.close()

@@ -134,7 +134,8 @@ def theta_of(cands: list, effect: dict, timestep: float) -> tuple:
 def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], heldout: list[Recording],
                         noise_qpos: float | None = None, noise_qvel: float | None = None, nthread: int = 2,
                         progress: Callable[[str], None] | None = None, oracle: list[dict] | None = None,
-                        extra_terms: Sequence[str] = (), refit: str = "one_step") -> tuple[dict, dict]:
+                        extra_terms: Sequence[str] = (), refit: str = "one_step",
+                        window_test: bool = True) -> tuple[dict, dict]:
     """Diagnose ``model_path`` against recordings; return ``(diagnosis, extras)``.
 
     ``diagnosis`` is the content of ``diagnosis.json`` without ``corrected_model``; ``extras``
@@ -143,6 +144,8 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     candidate kinds (:data:`dogbo.diagnose.candidates.OPTIONAL`, e.g. ``contact_offset``).
     ``refit``: ``one_step`` (the selection's joint fit), or ``multistep``: the named terms refit
     together on open-loop windows with ``mujoco.sysid`` (:mod:`dogbo.diagnose.multistep`).
+    ``window_test``: front runners below the one-step bar are tested on open-loop windows
+    (:meth:`dogbo.diagnose.multistep.Windows.test`) and accepted on a large enough gain.
     """
     if refit not in REFITS:
         raise ValueError(f"unknown refit {refit!r}; choose one of {', '.join(REFITS)}")
@@ -166,9 +169,15 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     ex0, z0 = cell_excess(r0, floor, phase, len(phases))
     located = _cells(ex0, z0, names, phases)
     cands = cand_mod.library(m, engine.qpos, engine.qvel, train[0].dt, extra=tuple(extra_terms))
+    windows = ms_mod.Windows(m, train, sq, sv, nthread=nthread) if window_test else None
     fitter = Fitter(engine, cands, floor, progress=say,
-                    refloor=lambda model: calibrate_floor(engine, phase, len(phases), sq, sv, model=model))
-    sel: Selection = fitter.select()
+                    refloor=lambda model: calibrate_floor(engine, phase, len(phases), sq, sv, model=model),
+                    confirm=windows.test if windows is not None else None)
+    try:
+        sel: Selection = fitter.select()
+    finally:
+        if windows is not None:
+            windows.close()
     # completeness: does the fitted model bring the training residual down to the noise floor?
     # An effect outside the library (backlash) is fitted by several nearest names and leaves the
     # residual far above it; then no name is confident.
@@ -263,6 +272,7 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
                       "completeness": complete, "sse_nominal": sel.sse_nominal,
                       "sse_final": sel.sse_final, "sse_floor": sel.sse_floor},
         "multistep": multistep,
+        "window_test": window_test,
         "seconds": time.perf_counter() - t0,
     }
     extras = {"excess_before": ex0, "excess_after": ex1, "dof_names": names, "phases": phases,
@@ -296,11 +306,11 @@ def diagnose(model_path: str | os.PathLike, recordings: Sequence[str | os.PathLi
              heldout: Sequence[str | os.PathLike] | None = None, noise_qpos: float | None = None,
              noise_qvel: float | None = None, nthread: int = 2, report: bool = True,
              progress: Callable[[str], None] | None = None, extra_terms: Sequence[str] = (),
-             refit: str = "one_step") -> dict:
+             refit: str = "one_step", window_test: bool = True) -> dict:
     """Diagnose ``model_path`` against recording files; write ``out_dir/diagnosis.json`` and the rest.
 
     ``extra_terms``: opt-in candidate kinds added to the library (``contact_offset``).
-    ``refit``: ``one_step`` or ``multistep`` (see :func:`diagnose_recordings`).
+    ``refit``: ``one_step`` or ``multistep``; ``window_test`` (see :func:`diagnose_recordings`).
 
     Everything is written to a temporary directory beside ``out_dir`` and moved into place at the
     end, so an interrupted run leaves nothing half-written.
@@ -325,7 +335,7 @@ def diagnose(model_path: str | os.PathLike, recordings: Sequence[str | os.PathLi
     else:
         train, held = split_by_trajectory(recs)
     diagnosis, extras = diagnose_recordings(model_path, train, held, noise_qpos, noise_qvel, nthread, progress,
-                                            extra_terms=extra_terms, refit=refit)
+                                            extra_terms=extra_terms, refit=refit, window_test=window_test)
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}."))
