@@ -2,7 +2,8 @@
 
     python scripts/bench_diagnose.py [--subject walker|biped] [--hidden frictionloss]
 
-Prints the seconds of each stage and the total (goal: <= 60 s on 2 cores), measured in one run.
+Prints the seconds of each stage and the total (goal: <= 60 s on 2 cores), measured in one run,
+with the window test (the default) and without it, side by side.
 """
 
 from __future__ import annotations
@@ -43,20 +44,22 @@ def main(argv: list[str] | None = None) -> int:
                 rec = twins.record(twin, subject.controller(nominal, i), *subject.start(nominal, i), args.seconds,
                                    B.REC_DT, rng, name=f"rec{i}", stop=subject.stop)
                 files.append(write_recording(tmp / f"rec{i}.parquet", rec))
-            marks = []
-            t0 = time.perf_counter()
-            dg = diagnose(subject.xml, files[:3], tmp / "out", heldout=files[3:], nthread=2,
-                          progress=lambda msg: marks.append((time.perf_counter() - t0, msg)))
-            total = time.perf_counter() - t0
-            print(f"{name}: {len(files) - 1} x {args.seconds:g} s at 500 Hz (+1 held out), hidden {hidden.kind} "
-                  f"{hidden.target}: verdict {dg['verdict']}, named "
-                  f"{[(e['kind'], e['target']) for e in dg['effects']]}")
-            prev = 0.0
-            for t, msg in marks:
-                if not msg.startswith("screen"):
-                    print(f"  {t - prev:6.1f} s  -> {msg}")
-                    prev = t
-            print(f"  total {total:.1f} s (goal <= 60 s)")
+            for window_test in (True, False):  # side by side: with the window test, and one-step only
+                marks = []
+                t0 = time.perf_counter()
+                dg = diagnose(subject.xml, files[:3], tmp / f"out{int(window_test)}", heldout=files[3:], nthread=2,
+                              progress=lambda msg: marks.append((time.perf_counter() - t0, msg)),
+                              window_test=window_test)
+                total = time.perf_counter() - t0
+                print(f"{name}: {len(files) - 1} x {args.seconds:g} s at 500 Hz (+1 held out), hidden {hidden.kind} "
+                      f"{hidden.target}, window test {'on' if window_test else 'off'}: verdict {dg['verdict']}, "
+                      f"named {[(e['kind'], e['target']) for e in dg['effects']]}")
+                prev = 0.0
+                for t, msg in marks:
+                    if not msg.startswith("screen"):
+                        print(f"  {t - prev:6.1f} s  -> {msg}")
+                        prev = t
+                print(f"  total {total:.1f} s (goal <= 60 s)")
     return 0
 
 

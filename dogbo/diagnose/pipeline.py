@@ -7,7 +7,9 @@ Pipeline (each step in its own module):
 3. the sensor noise, given or estimated, and the residual floor it implies (:mod:`.noise`);
 4. location: residual power over the floor per DoF x contact phase;
 5. selection and fit of named MuJoCo terms from the automatic library (:mod:`.candidates`,
-   :mod:`.fit`), with re-linearisation after each accepted term and a joint refit;
+   :mod:`.fit`), with re-linearisation after each accepted term and a joint refit; front
+   runners below the one-step bar get a window test on open-loop windows (:mod:`.multistep`,
+   ``mujoco.sysid``), which can also refit all named terms (``refit="multistep"``);
 6. what is left above the floor is reported as unexplained, located;
 7. held-out evidence: one-step NRMSE (1.0 = the noise floor) and open-loop rollout error, before
    and after; the corrected MJCF (:mod:`.model_modifier`) and a report.
