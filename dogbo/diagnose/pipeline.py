@@ -171,6 +171,9 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     ex0, z0 = cell_excess(r0, floor, phase, len(phases))
     located = _cells(ex0, z0, names, phases)
     cands = cand_mod.library(m, engine.qpos, engine.qvel, train[0].dt, extra=tuple(extra_terms))
+    # the window test whitens by both noises; an estimate of zero for one (it happens when a large
+    # mismatch swamps the estimator) leaves it to the one-step evidence alone
+    window_test = bool(window_test and sq > 0 and sv > 0)
     windows = ms_mod.Windows(m, train, sq, sv, nthread=nthread) if window_test else None
     fitter = Fitter(engine, cands, floor, progress=say,
                     refloor=lambda model: calibrate_floor(engine, phase, len(phases), sq, sv, model=model),
@@ -199,7 +202,9 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     named = [t for t in sel.terms if t.share >= MIN_SHARE]
     weak = [t for t in sel.terms if t.share < MIN_SHARE]
     multistep = None
-    if refit == "multistep" and named:
+    if refit == "multistep" and named and not (sq > 0 and sv > 0):
+        multistep = {"skipped": f"the windows are whitened by both noises; qpos {sq:.3g}, qvel {sv:.3g}"}
+    elif refit == "multistep" and named:
         say("multi-step refit")
         one_step = {f"{t.cand.kind}:{t.cand.target}": [t.theta, t.lo, t.hi] for t in named}
         ms = ms_mod.refit(m, train, [(t.cand, t.theta) for t in named], sq, sv, nthread=nthread)
