@@ -215,7 +215,11 @@ class Fitter:
             if c.kind != "actuator_delay":
                 self.held[(c.kind, c.target)] = (lo, hi)
         evidence = {f"{t.get('refit', t['best'])}": t["evidence"] for t in trace}
-        window_share = {f"{t['refit']}": t["window_share"] for t in trace if "window_share" in t}
+        # a window-accepted term's rival caps its confidence only if the rival was not accepted too
+        # (then it was a second effect, not another name for the same one)
+        names = {f"{c.kind}:{c.target}" for c, _ in accepted}
+        window_share = {f"{t['refit']}": t["window_share"] for t in trace
+                        if "window_share" in t and t.get("window_rival_term") not in names}
         terms, sse_final = self.joint_refit(accepted)
         # what is left: the best evidence of the last (rejected) screen
         left = trace[-1]["evidence"] if trace and not trace[-1].get("accepted") else 0.0
