@@ -32,7 +32,7 @@
   </asset>
 
   <worldbody>
-    <geom name="floor" size="0 0 0.05" type="plane" friction="0.496802" solref="0.00961056" material="grid"/>
+    <geom name="floor" size="0 0 0.05" type="plane" material="grid"/>
     <light pos="0 -3 4" dir="0 0.6 -0.8" type="directional"/>
     <body name="boom_yaw" pos="0 1.8161 0.93">
       <body name="boom_tube">
@@ -45,7 +45,7 @@
           <site name="imu" pos="0 0 0.15"/>
           <camera name="side" quat="0.707107 0.707107 0 0" pos="0 -4 0.07" mode="track" fovy="40"/>
           <body name="hip_left" pos="0 -0.18 0">
-            <inertial pos="0 0 0" mass="10.0537" diaginertia="0.111832 0.111832 0.111832"/>
+            <inertial pos="0 0 0" mass="17.98" diaginertia="0.2 0.2 0.2"/>
             <geom name="hip_left" size="0.11 0.06" quat="0.707105 0.707108 0 0" type="cylinder" rgba="0.3 0.3 0.35 1" mass="0"/>
             <body name="rotor_a_left" childclass="rotor">
               <joint name="rotor_a_left" damping="0" frictionloss="0"/>
@@ -61,7 +61,7 @@
               <geom name="thigh_left" size="0.02 0.25" pos="0 0 -0.25" type="capsule" mass="0"/>
               <body name="shin_left" pos="0 0 -0.5">
                 <inertial pos="0 0 -0.27" mass="1.19" diaginertia="0.03 0.03 0.001"/>
-                <joint name="knee_left" range="0.4 2.4" armature="0.415293"/>
+                <joint name="knee_left" range="0.4 2.4" armature="0.422518"/>
                 <geom name="shin_left" size="0.018 0.25" pos="0 0 -0.25" type="capsule" mass="0"/>
                 <geom name="foot_left" size="0.02" pos="0 0 -0.5" rgba="0.1 0.1 0.1 1" mass="0"/>
                 <site name="foot_left" pos="0 0 -0.5"/>
@@ -98,8 +98,8 @@
   </worldbody>
 
   <contact>
-    <pair geom1="floor" geom2="foot_left" name="ground_left" friction="0.447122 0.447122" solref="-961.056 -81.8701" solreffriction="-1000 -70"/>
-    <pair geom1="floor" geom2="foot_right" name="ground_right" friction="0.447122 0.447122" solref="-961.056 -81.8701" solreffriction="-1000 -70"/>
+    <pair geom1="floor" geom2="foot_left" name="ground_left" friction="0.9 0.9" solref="-2000 -100" solreffriction="-1000 -70"/>
+    <pair geom1="floor" geom2="foot_right" name="ground_right" friction="0.9 0.9" solref="-2000 -100" solreffriction="-1000 -70"/>
   </contact>
 
   <tendon>
