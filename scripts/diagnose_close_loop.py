@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -72,14 +73,19 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     shipped = shipped_map("5d", "simple_gears")
-    fmap = corrected_map(Path(args.corrected), shipped.grid, out / "map_shards")
+    # every cached result is keyed by what determines it: the corrected model's content (so a
+    # re-diagnosed model never reuses another model's map) and the BO run's size
+    model_key = hashlib.sha256(Path(args.corrected).read_bytes()).hexdigest()[:16]
+    fmap = corrected_map(Path(args.corrected), shipped.grid, out / "map_shards" / model_key)
     sim_walk = {"simple_gears": float(np.mean(shipped.cost < WALK_COST_THRESHOLD)), "corrected": float(np.mean(fmap["cost"] < WALK_COST_THRESHOLD))}
     hw = shipped_map("5d", "hardware")
     corr = {"simple_gears": float(np.corrcoef(shipped.dog, hw.dog)[0, 1]),
             "corrected": float(np.corrcoef(fmap["dog"], hw.dog)[0, 1])}
-    summary = {"map_walk_fraction": sim_walk, "dog_correlation_with_hardware_map": corr, "walked_by_trial": {}}
+    summary = {"corrected_model_sha256_16": model_key, "runs": args.runs, "trials": args.trials,
+               "map_walk_fraction": sim_walk, "dog_correlation_with_hardware_map": corr, "walked_by_trial": {}}
     for name, dog, cost in (("simple_gears", shipped.dog, shipped.cost), ("corrected", fmap["dog"], fmap["cost"])):
-        path = out / f"dog_{name}.parquet"
+        key = f"{model_key}_" if name == "corrected" else ""
+        path = out / f"dog_{name}_{key}r{args.runs}_t{args.trials}.parquet"
         if path.exists():
             df = pd.read_parquet(path)
         else:
