@@ -1,20 +1,25 @@
-"""Joint refit of the named terms on multi-step windows, with ``mujoco.sysid``'s least squares.
+"""Open-loop windows: the window test of front runners, and a multi-step refit, with ``mujoco.sysid``.
 
 Selection and the first fit work on teacher-forced one-step residuals (:mod:`.fit`): fast,
 linear enough to screen hundreds of candidates, but each residual carries one recording step of
-the model error against a full sample of sensor noise. Here the named terms' continuous
-parameters are refit together on open-loop windows of ``window_s`` started at recorded states
-and driven by the recorded commands: a model error accumulates over the window while the noise
-of its end state does not. The residual of a window is its end state against the recording,
-``(qpos - qpos_rec) / sigma_qpos`` and ``(qvel - qvel_rec) / sigma_qvel``; windows do not overlap,
-so their residuals are independent given the model.
+the model error against a full sample of sensor noise. Here the recordings are cut into
+non-overlapping open-loop windows of ``window_s``, each started at a recorded state and driven by
+the recorded commands: a model error accumulates over the window while the noise of its end
+state does not. A window's residual is its end state against the recording, each component
+divided by that window's own spread under sensor noise (the start's noise carried through the
+window's dynamics, measured by noisy restarts, and the end sample's noise).
 
-Optimiser and intervals are ``mujoco.sysid``'s: ``sysid.optimize`` (MuJoCo's bounded
-Levenberg-Marquardt, ``mujoco.minimize.least_squares``, finite-difference Jacobian) over a
-``sysid.ParameterDict`` of the terms in scaled units, and ``sysid.calculate_intervals``
-(Student-t intervals from the Jacobian at the optimum, the residual variance estimated from the
-fit, so model error left over widens them). Transport delays are whole model steps and stay at
-their one-step values.
+:class:`Windows` serves two uses:
+
+- :meth:`Windows.test` — the window likelihood-ratio of front runners the one-step bar leaves
+  below it (the drop of the whitened sum of squares when each is refit on the windows);
+- :func:`refit` — the opt-in joint refit of all named terms (``refit="multistep"``).
+
+Optimiser and intervals are ``mujoco.sysid``'s: ``sysid.optimize`` (its scipy trust-region
+backend with finite differences) over a ``sysid.ParameterDict`` of the terms in scaled units,
+and ``sysid.calculate_intervals`` (Student-t intervals from the Jacobian at the optimum, the
+residual variance estimated from the fit; they treat every window residual as independent).
+Transport delays are whole model steps and stay at their one-step values.
 """
 
 from __future__ import annotations
