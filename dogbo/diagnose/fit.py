@@ -247,9 +247,27 @@ class Fitter:
         if not gain > WINDOW_ACCEPT:
             return None
         best = trials[order[0]][0]
+        if best.kind in DISSIPATION:
+            # a joint's Coulomb, viscous and quadratic dissipation look alike in one speed band: each
+            # is refit on the windows, from its one-step estimate, and the largest gain kept
+            taken = {(c.kind, c.target) for c, _ in accepted}
+            start = {(c.kind, c.target): th for _, th, c in scores}
+            fits = {best.kind: (gain, best, theta, lo, hi)}
+            for x in self.cands:
+                if (x.kind in DISSIPATION and x.target == best.target and x.kind != best.kind
+                        and (x.kind, x.target) not in taken):
+                    [(g, th, lo_x, hi_x)] = self.confirm(accepted, [(x, start.get((x.kind, x.target), 0.0))])
+                    fits[x.kind] = (g, x, th, lo_x, hi_x)
+            step["window_dissipation"] = {k: float(v[0]) for k, v in fits.items()}
+            gain, best, theta, lo, hi = max(fits.values(), key=lambda v: v[0])
         rival = 0.0
-        if len(order) > 1:  # the runner-up's gain with the winner in: what it adds beyond it
-            runner = trials[order[1]]
+        # the runner-up's gain with the winner in: what it adds beyond it (the winner's own
+        # dissipation rivals are other names for it, already compared above)
+        others = [trials[i] for i in order[1:]
+                  if not (best.kind in DISSIPATION and trials[i][0].kind in DISSIPATION
+                          and trials[i][0].target == best.target)]
+        if others:
+            runner = others[0]
             rival = max(float(self.confirm(accepted + [(best, theta)], [runner])[0][0]), 0.0)
             step["window_rival_term"] = f"{runner[0].kind}:{runner[0].target}"
         return best, theta, float(gain), rival, lo, hi
