@@ -242,6 +242,34 @@ def test_window_test_tells_a_small_effect_from_noise(walker_xml, walker):
     assert gains["clean"] < WINDOW_ACCEPT / 4
 
 
+def test_window_test_refits_dissipation_rivals(walker_xml, walker):
+    """Offered only quadratic drag at a knee whose real loss is viscous damping, the window test
+    accepts the knee's viscous damping: the dissipation rivals are refit on the windows."""
+    from dogbo.diagnose.fit import Fitter
+    from dogbo.diagnose.multistep import Windows
+    from dogbo.diagnose.noise import calibrate_floor
+
+    nominal, m = walker
+    recs = _recs(walker_xml, nominal, twins.Hidden("damping", "right_knee", 0.1, 0.6), n=2, duration=3.0,
+                 sq=1e-4, sv=1e-2, seed=6)
+    engine = OneStep(nominal, recs, nthread=1)
+    phase, phases = engine.phases()
+    floor = calibrate_floor(engine, phase, len(phases), 1e-4, 1e-2)
+    cands = C.library(engine.model, engine.qpos, engine.qvel, REC_DT)
+    win = Windows(m, recs, 1e-4, 1e-2, nthread=1)
+    try:
+        fitter = Fitter(engine, cands, floor, confirm=win.test)
+        quad = next(c for c in cands if (c.kind, c.target) == ("damping_quadratic", "right_knee"))
+        step: dict = {}
+        cand, theta, gain, _, lo, hi = fitter._window_test([], [(50.0, quad.step, quad)], step)
+    finally:
+        win.close()
+        engine.close()
+    assert (cand.kind, cand.target) == ("damping", "right_knee")
+    assert step["window_dissipation"]["damping"] == gain > step["window_dissipation"]["damping_quadratic"]
+    assert abs(cand.value(theta, 0.002) - 0.6) < 0.15 and lo < theta < hi
+
+
 def test_cli_errors_and_atomic_output(tmp_path, walker_xml, walker, capsys):
     from dogbo.apps.cli import main
 
