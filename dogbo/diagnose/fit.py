@@ -214,6 +214,9 @@ class Fitter:
             accepted.append((c, theta))
             if c.kind != "actuator_delay":
                 self.held[(c.kind, c.target)] = (lo, hi)
+            if c.kind in REFLOOR and self.refloor is not None:  # as for a one-step acceptance
+                self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
+                step["floor_recalibrated"] = True
         evidence = {f"{t.get('refit', t['best'])}": t["evidence"] for t in trace}
         # a window-accepted term's rival caps its confidence only if the rival was not accepted too
         # (then it was a second effect, not another name for the same one)
