@@ -178,10 +178,7 @@ class Windows:
             th[free] = np.asarray(x, float).reshape(-1) * scale
             return th
 
-        def residual(x: np.ndarray) -> np.ndarray:
-            x = np.asarray(x, float)
-            if x.ndim == 2:  # finite differences may come as columns
-                return np.stack([residual(col) for col in x.T], 1)
+        def residual(x: np.ndarray) -> np.ndarray:  # the scipy backend passes one point at a time
             return self.residual([(c, th) for (c, _), th in zip(terms, thetas_of(x))])
 
         params = sysid.ParameterDict()
