@@ -40,6 +40,12 @@ MAX_TERMS = 8
 # its whitened window sum of squares drops by more than WINDOW_ACCEPT (calibrated on clean twins)
 PRESCREEN_EVIDENCE = 30.0
 CONFIRM_TOP = 3
+# ... joined by the WINDOW_SCREEN_TOP best of the whole pool by linearised window gain (one window
+# rollout each, multistep.Windows.screen) above WINDOW_SCREEN_MIN: a small effect that accumulates
+# over a window can rank low on one-step evidence (measured: an ankle armature +18 % at T = 8, 6th,
+# whose window gain is 3,786)
+WINDOW_SCREEN_TOP = 3
+WINDOW_SCREEN_MIN = 200.0  # half the bar: the linearised gain underestimates the refit one (2,370 vs 3,606)
 WINDOW_ACCEPT = 400.0
 KAPPA_FLOOR = 1.0  # null level of the evidence: at least what white noise gives
 DISSIPATION = ("frictionloss", "damping", "damping_quadratic")  # refit as rivals on the same joint
@@ -88,16 +94,22 @@ class Fitter:
 
     def __init__(self, engine: OneStep, cands: list[Candidate], floor: Floor, progress=None,
                  refloor: Callable[[mujoco.MjModel], Floor] | None = None,
-                 confirm: Callable[[Terms, Terms], list[tuple[float, float, float, float]]] | None = None):
+                 confirm: Callable[[Terms, Terms], list[tuple[float, float, float, float]]] | None = None,
+                 window_screen: Callable[[Terms, Terms], list[tuple[float, float]]] | None = None):
         """``refloor(model)``: the noise floor calibrated on ``model``; called after accepting a
         term that changes which contacts exist (a contact offset), whose noise gain differs.
 
         ``confirm(accepted, trials)``: the window test (:meth:`multistep.Windows.test`), a
         ``(gain, theta, lo, hi)`` per trial term; front runners the one-step evidence leaves below
         the bar are accepted on it (see :data:`WINDOW_ACCEPT`), and keep the window fit's value
-        and interval (the one-step joint refit holds them)."""
+        and interval (the one-step joint refit holds them).
+
+        ``window_screen(accepted, trials)``: the linearised window gain and estimate of each
+        ``(candidate, step)`` (:meth:`multistep.Windows.screen`); when the window test runs, the
+        best of the pool by it join the one-step front runners."""
         self.engine, self.cands = engine, cands
         self.confirm = confirm
+        self.window_screen = window_screen
         self.held: dict[tuple[str, str], tuple[float, float]] = {}
         self.nominal = engine.model
         self.h = float(engine.model.opt.timestep)
@@ -241,6 +253,16 @@ class Fitter:
         trials = [(c, th) for ev, th, c in scores[:CONFIRM_TOP] if ev >= PRESCREEN_EVIDENCE]
         if not trials:
             return None
+        if self.window_screen is not None:
+            keys = {(c.kind, c.target) for c, _ in trials}
+            rest = [(c, th) for _, th, c in scores if (c.kind, c.target) not in keys]
+            if self.progress:
+                self.progress(f"window screen of {len(rest)} candidates")
+            steps = [(c, self._secant_at(c, th) * (1.0 if c.kind == "actuator_delay" else c.step)) for c, th in rest]
+            screened = sorted(((g, th, c) for (g, th), (c, _) in zip(self.window_screen(accepted, steps), steps)),
+                              key=lambda x: -x[0])
+            step["window_screen"] = {f"{c.kind}:{c.target}": float(g) for g, _, c in screened[:2 * WINDOW_SCREEN_TOP]}
+            trials += [(c, th) for g, th, c in screened[:WINDOW_SCREEN_TOP] if g > WINDOW_SCREEN_MIN]
         if self.progress:
             self.progress(f"window test of {len(trials)} front runner(s)")
         res = self.confirm(accepted, trials)

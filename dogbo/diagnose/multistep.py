@@ -137,6 +137,7 @@ class Windows:
         self.model = self.engine.model
         self.evaluations = 0
         self.sd_q = self.sd_v = None
+        self._whitened_at: tuple | None = None
 
     def close(self) -> None:
         self.engine.close()
@@ -147,8 +148,12 @@ class Windows:
         return len(self.rows) * 2 * self.model.nv
 
     def whiten(self, terms: list[tuple[Candidate, float]]) -> None:
+        key = tuple((c.kind, c.target, float(th)) for c, th in terms)
+        if key == self._whitened_at:  # measured at these terms already (the spread is seeded)
+            return
         m, timing = apply(self.model, terms)
         self.sd_q, self.sd_v = _window_spread(self.engine, self.rows, m, timing, self.sq, self.sv)
+        self._whitened_at = key
 
     def residual(self, terms: list[tuple[Candidate, float]]) -> np.ndarray:
         """Whitened end-state residuals of every window under ``terms`` (``n``)."""
@@ -206,6 +211,35 @@ class Windows:
                 w = float(half[k]) * scale[k]
                 lo[i], hi[i] = max(th[i] - w, terms[i][0].lower()), th[i] + w
         return th, lo, hi, c0, c1
+
+    def screen(self, accepted: list[tuple[Candidate, float]],
+               trials: list[tuple[Candidate, float]]) -> list[tuple[float, float]]:
+        """Linearised window gain of each trial ``(candidate, step)`` added to ``accepted``.
+
+        One window rollout per trial: the secant ``J`` of the whitened window residuals over
+        ``step`` (in the candidate's units; its sign picks the side) predicts the drop of the sum
+        of squares at the best admissible multiple, ``(gain, theta)``. A transport delay (whole
+        steps) gets the drop at ``step`` itself. The whitening is measured at ``accepted``.
+        Cheap enough for the whole library; :meth:`test` then refits the best on the windows.
+        """
+        self.whiten(accepted)
+        r0 = self.residual(accepted)
+        base = float(r0 @ r0)
+        out = []
+        for c, step in trials:
+            r1 = self.residual(list(accepted) + [(c, step)])
+            if c.kind == "actuator_delay":
+                out.append((max(base - float(r1 @ r1), 0.0), step))
+                continue
+            j = r1 - r0
+            jj, jr = float(j @ j), float(j @ r0)
+            if not (jj > 0 and np.isfinite(jj)):
+                out.append((0.0, 0.0))
+                continue
+            theta = max(-jr / jj * step, c.lower())  # the quadratic's minimum, within the bound
+            t = theta / step
+            out.append((max(-(2.0 * t * jr + t * t * jj), 0.0), theta))
+        return out
 
     def test(self, accepted: list[tuple[Candidate, float]],
              trials: list[tuple[Candidate, float]]) -> list[tuple[float, float, float, float]]:

@@ -177,7 +177,8 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     windows = ms_mod.Windows(m, train, sq, sv, nthread=nthread) if window_test else None
     fitter = Fitter(engine, cands, floor, progress=say,
                     refloor=lambda model: calibrate_floor(engine, phase, len(phases), sq, sv, model=model),
-                    confirm=windows.test if windows is not None else None)
+                    confirm=windows.test if windows is not None else None,
+                    window_screen=windows.screen if windows is not None else None)
     try:
         sel: Selection = fitter.select()
     finally:
