@@ -40,12 +40,13 @@ MAX_TERMS = 8
 # its whitened window sum of squares drops by more than WINDOW_ACCEPT (calibrated on clean twins)
 PRESCREEN_EVIDENCE = 30.0
 CONFIRM_TOP = 3
-# ... joined by the WINDOW_SCREEN_TOP best of the whole pool by linearised window gain (one window
-# rollout each, multistep.Windows.screen) above WINDOW_SCREEN_MIN: a small effect that accumulates
-# over a window can rank low on one-step evidence (measured: an ankle armature +18 % at T = 8, 6th,
-# whose window gain is 3,786)
+# ... joined by the WINDOW_SCREEN_TOP best of the whole pool on the window screen (one window
+# rollout each, multistep.Windows.screen: a linearised estimate, the best verified by a run there)
+# whose verified drop exceeds WINDOW_SCREEN_MIN, half the bar (the refit starts at that estimate
+# and only improves on it). A small effect that accumulates over a window can rank low on one-step
+# evidence (measured: an ankle armature +18 % at T = 8, 6th, whose window gain is 3,606)
 WINDOW_SCREEN_TOP = 3
-WINDOW_SCREEN_MIN = 200.0  # half the bar: the linearised gain underestimates the refit one (2,370 vs 3,606)
+WINDOW_SCREEN_MIN = 200.0
 WINDOW_ACCEPT = 400.0
 KAPPA_FLOOR = 1.0  # null level of the evidence: at least what white noise gives
 DISSIPATION = ("frictionloss", "damping", "damping_quadratic")  # refit as rivals on the same joint
@@ -259,10 +260,12 @@ class Fitter:
             if self.progress:
                 self.progress(f"window screen of {len(rest)} candidates")
             steps = [(c, self._secant_at(c, th) * (1.0 if c.kind == "actuator_delay" else c.step)) for c, th in rest]
-            screened = sorted(((g, th, c) for (g, th), (c, _) in zip(self.window_screen(accepted, steps), steps)),
+            res = self.window_screen(accepted, steps)
+            # ranked by the drop measured at the linearised estimate (the fit starts there)
+            screened = sorted(((d, th, c) for (_, th, d), (c, _) in zip(res, steps) if np.isfinite(d)),
                               key=lambda x: -x[0])
-            step["window_screen"] = {f"{c.kind}:{c.target}": float(g) for g, _, c in screened[:2 * WINDOW_SCREEN_TOP]}
-            trials += [(c, th) for g, th, c in screened[:WINDOW_SCREEN_TOP] if g > WINDOW_SCREEN_MIN]
+            step["window_screen"] = {f"{c.kind}:{c.target}": float(d) for d, _, c in screened}
+            trials += [(c, th) for d, th, c in screened[:WINDOW_SCREEN_TOP] if d > WINDOW_SCREEN_MIN]
         if self.progress:
             self.progress(f"window test of {len(trials)} front runner(s)")
         res = self.confirm(accepted, trials)

@@ -212,15 +212,17 @@ class Windows:
                 lo[i], hi[i] = max(th[i] - w, terms[i][0].lower()), th[i] + w
         return th, lo, hi, c0, c1
 
-    def screen(self, accepted: list[tuple[Candidate, float]],
-               trials: list[tuple[Candidate, float]]) -> list[tuple[float, float]]:
-        """Linearised window gain of each trial ``(candidate, step)`` added to ``accepted``.
+    def screen(self, accepted: list[tuple[Candidate, float]], trials: list[tuple[Candidate, float]],
+               verify: int = 6) -> list[tuple[float, float, float]]:
+        """Window screen of each trial ``(candidate, step)`` added to ``accepted``: ``(gain, theta, drop)``.
 
         One window rollout per trial: the secant ``J`` of the whitened window residuals over
         ``step`` (in the candidate's units; its sign picks the side) predicts the drop of the sum
-        of squares at the best admissible multiple, ``(gain, theta)``. A transport delay (whole
-        steps) gets the drop at ``step`` itself. The whitening is measured at ``accepted``.
-        Cheap enough for the whole library; :meth:`test` then refits the best on the windows.
+        of squares at the best admissible multiple ``theta``: the linearised ``gain``. The
+        ``verify`` best by it are then run at ``theta``: ``drop`` is the drop measured there (``nan``
+        for the others); a secant across a contact event or a filter's onset can promise a drop
+        that is not there. A transport delay (whole steps) is run at ``step`` itself. The whitening
+        is measured at ``accepted``. Cheap enough for the whole library; :meth:`test` then refits.
         """
         self.whiten(accepted)
         r0 = self.residual(accepted)
@@ -229,16 +231,21 @@ class Windows:
         for c, step in trials:
             r1 = self.residual(list(accepted) + [(c, step)])
             if c.kind == "actuator_delay":
-                out.append((max(base - float(r1 @ r1), 0.0), step))
+                d = base - float(r1 @ r1)
+                out.append((max(d, 0.0), step, d))
                 continue
             j = r1 - r0
             jj, jr = float(j @ j), float(j @ r0)
             if not (jj > 0 and np.isfinite(jj)):
-                out.append((0.0, 0.0))
+                out.append((0.0, 0.0, math.nan))
                 continue
             theta = max(-jr / jj * step, c.lower())  # the quadratic's minimum, within the bound
             t = theta / step
-            out.append((max(-(2.0 * t * jr + t * t * jj), 0.0), theta))
+            out.append((max(-(2.0 * t * jr + t * t * jj), 0.0), theta, math.nan))
+        for i in sorted(range(len(out)), key=lambda i: -out[i][0])[:verify]:
+            g, theta, d = out[i]
+            if math.isnan(d) and g > 0:
+                out[i] = (g, theta, base - self.cost(list(accepted) + [(trials[i][0], theta)]))
         return out
 
     def test(self, accepted: list[tuple[Candidate, float]],
