@@ -270,6 +270,49 @@ def test_window_test_refits_dissipation_rivals(walker_xml, walker):
     assert abs(cand.value(theta, 0.002) - 0.6) < 0.15 and lo < theta < hi
 
 
+def test_window_screen_finds_a_small_armature_the_one_step_screen_ranks_low(walker_xml, walker):
+    """An ankle armature +60 % of its nominal: the window screen ranks it first of the whole
+    library (its linearised gain within 30 % of the drop measured at its estimate), the fitter's
+    window test accepts it when it is offered only a decoy front runner, and on clean recordings
+    of the same gaits nothing in the library passes the screen's bar."""
+    from dogbo.diagnose.fit import WINDOW_ACCEPT, WINDOW_SCREEN_MIN, Fitter
+    from dogbo.diagnose.multistep import Windows
+    from dogbo.diagnose.noise import calibrate_floor
+
+    nominal, m = walker
+    for name, hidden in (("armature", twins.Hidden("armature", "right_ankle", 0.01, 0.016)),
+                         ("clean", twins.Hidden("clean"))):
+        recs = _recs(walker_xml, nominal, hidden, n=3, duration=3.0, sq=1e-4, sv=1e-2, seed=7)
+        cands = C.library(m, recs[0].qpos, recs[0].qvel, REC_DT)
+        win = Windows(m, recs, 1e-4, 1e-2, nthread=1)
+        engine = OneStep(nominal, recs, nthread=1)
+        try:
+            res = win.screen([], [(c, 1.0 if c.kind == "actuator_delay" else c.step) for c in cands])
+            drops = [d for _, _, d in res]
+            # delays are run at their step; of the rest, the six best verified, the others not run
+            assert sum(np.isfinite(d) for d, c in zip(drops, cands) if c.kind != "actuator_delay") == 6
+            best = int(np.nanargmax(drops))
+            if name == "clean":
+                assert np.nanmax(drops) < WINDOW_SCREEN_MIN
+                continue
+            assert (cands[best].kind, cands[best].target) == ("armature", "right_ankle")
+            gain, theta, drop = res[best]
+            assert drop > 2 * WINDOW_ACCEPT and abs(gain - drop) < 0.3 * drop
+            assert drop == pytest.approx(win.cost([]) - win.cost([(cands[best], theta)]), rel=1e-9)
+            phase, phases = engine.phases()
+            floor = calibrate_floor(engine, phase, len(phases), 1e-4, 1e-2)
+            fitter = Fitter(engine, cands, floor, confirm=win.test, window_screen=win.screen)
+            decoy = next(c for c in cands if (c.kind, c.target) == ("mass", "torso"))
+            step: dict = {}
+            cand, theta, gain, _, lo, hi = fitter._window_test([], [(40.0, 0.01, decoy), (8.0, 0.0, cands[best])], step)
+            assert (cand.kind, cand.target) == ("armature", "right_ankle") and gain > WINDOW_ACCEPT
+            assert lo < theta < hi and abs(cand.value(theta, 0.002) - 0.016) < 0.002
+            assert "armature:right_ankle" in step["window_screen"]
+        finally:
+            win.close()
+            engine.close()
+
+
 def test_cli_errors_and_atomic_output(tmp_path, walker_xml, walker, capsys):
     from dogbo.apps.cli import main
 

@@ -15,8 +15,10 @@ Selection: the candidate with the largest ``T`` is accepted if ``T > ACCEPT_EVID
 refit by instrumental Gauss-Newton (timing terms: as both native models, integer transport delay
 and first-order lag, by sum of squares — commands are recorded exactly, so their sensitivities
 carry no input noise — the better one kept); the model is re-linearised at the accepted terms and
-the search repeats. A final joint instrumental Gauss-Newton refits all continuous terms and gives
-sandwich covariances.
+the search repeats. Below the bar (or after a rejected refit), the window test: the front runners
+with ``T >= PRESCREEN_EVIDENCE`` and the best of the rest on a window screen are refit on open-loop
+windows, and the best accepted on a large enough drop (``WINDOW_ACCEPT``). A final joint
+instrumental Gauss-Newton refits all continuous terms and gives sandwich covariances.
 """
 
 from __future__ import annotations

@@ -9,8 +9,10 @@ state does not. A window's residual is its end state against the recording, each
 divided by that window's own spread under sensor noise (the start's noise carried through the
 window's dynamics, measured by noisy restarts, and the end sample's noise).
 
-:class:`Windows` serves two uses:
+:class:`Windows` serves three uses:
 
+- :meth:`Windows.screen` — a linearised window gain of every candidate (one window rollout each),
+  the best verified by a run at their estimate: which candidates the window test refits;
 - :meth:`Windows.test` — the window likelihood-ratio of front runners the one-step bar leaves
   below it (the drop of the whitened sum of squares when each is refit on the windows);
 - :func:`refit` — the opt-in joint refit of all named terms (``refit="multistep"``).

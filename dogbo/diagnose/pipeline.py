@@ -8,8 +8,9 @@ Pipeline (each step in its own module):
 4. location: residual power over the floor per DoF x contact phase;
 5. selection and fit of named MuJoCo terms from the automatic library (:mod:`.candidates`,
    :mod:`.fit`), with re-linearisation after each accepted term and a joint refit; front
-   runners below the one-step bar get a window test on open-loop windows (:mod:`.multistep`,
-   ``mujoco.sysid``), which can also refit all named terms (``refit="multistep"``);
+   runners below the one-step bar, and the best of the library on a window screen, get a window
+   test on open-loop windows (:mod:`.multistep`, ``mujoco.sysid``), which can also refit all
+   named terms (``refit="multistep"``);
 6. what is left above the floor is reported as unexplained, located;
 7. held-out evidence: one-step NRMSE (1.0 = the noise floor) and open-loop rollout error, before
    and after; the corrected MJCF (:mod:`.model_modifier`) and a report.
