@@ -308,6 +308,22 @@ def test_window_screen_finds_a_small_armature_the_one_step_screen_ranks_low(walk
             assert (cand.kind, cand.target) == ("armature", "right_ankle") and gain > WINDOW_ACCEPT
             assert lo < theta < hi and abs(cand.value(theta, 0.002) - 0.016) < 0.002
             assert "armature:right_ankle" in step["window_screen"]
+            # drop-one: a stand-in window-accepted first (armature over all joints) goes once the
+            # true term is in; the true term stays, refit, when a term with nothing to add comes in
+            every = next(c for c in cands if (c.kind, c.target) == ("armature", "all"))
+            [(_, th_all, _, _)] = win.test([], [(every, every.step)])
+            fitter.window_keys = [("armature", "all")]
+            accepted = [(every, th_all), (cand, theta)]
+            prune: dict = {}
+            fitter._prune(accepted, prune)
+            assert [(c.kind, c.target) for c, _ in accepted] == [("armature", "right_ankle")]
+            assert prune["dropped"] == ["armature:all"] and prune["window_drop_one"]["armature:all"] < WINDOW_ACCEPT
+            fitter.window_keys, fitter.held = [("armature", "right_ankle")], {("armature", "right_ankle"): (lo, hi)}
+            accepted = [(cand, theta), (decoy, 0.0)]
+            prune = {}
+            fitter._prune(accepted, prune)
+            assert "dropped" not in prune and prune["window_drop_one"]["armature:right_ankle"] > WINDOW_ACCEPT
+            assert accepted[0][0] is cand and abs(cand.value(accepted[0][1], 0.002) - 0.016) < 0.002
         finally:
             win.close()
             engine.close()

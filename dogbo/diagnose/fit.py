@@ -114,6 +114,7 @@ class Fitter:
         self.confirm = confirm
         self.window_screen = window_screen
         self.held: dict[tuple[str, str], tuple[float, float]] = {}
+        self.window_keys: list[tuple[str, str]] = []  # window-accepted terms, in order
         self.nominal = engine.model
         self.h = float(engine.model.opt.timestep)
         self.progress = progress
@@ -213,6 +214,7 @@ class Fitter:
                     if c.kind in REFLOOR and self.refloor is not None:
                         self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
                         step["floor_recalibrated"] = True
+                    self._prune(accepted, step)
                     continue
                 step["rejected_by_refit"] = True  # the nonlinear refit found no improvement
             # below the one-step bar, or rejected by its refit: the window test may still accept
@@ -232,6 +234,8 @@ class Fitter:
             if c.kind in REFLOOR and self.refloor is not None:  # as for a one-step acceptance
                 self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
                 step["floor_recalibrated"] = True
+            self._prune(accepted, step)
+            self.window_keys.append((c.kind, c.target))
         evidence = {f"{t.get('refit', t['best'])}": t["evidence"] for t in trace}
         # a window-accepted term's rival caps its confidence only if the rival was not accepted too
         # (then it was a second effect, not another name for the same one)
@@ -250,6 +254,31 @@ class Fitter:
             t.share = min(t.share, window_share.get(f"{t.cand.kind}:{t.cand.target}", 1.0))
         return Selection(terms, sse_nominal, sse_final, self.sse_floor, trace)
 
+    def _prune(self, accepted: Terms, step: dict) -> None:
+        """Drop-one window test of the earlier window-accepted terms once a new term is in.
+
+        Several names can buy nearly the same window gain (measured: a walker leg mass +7 %,
+        1,435, and an ankle armature, 1,516, which won); the one accepted first stays only if it
+        still gains more than :data:`WINDOW_ACCEPT` given all the others, refit there (value and
+        interval); otherwise it was another name for what came later, and is dropped.
+        """
+        if self.confirm is None:
+            return
+        for key in [k for k in self.window_keys if k[0] not in REFLOOR]:
+            i = next(j for j, (c, _) in enumerate(accepted) if (c.kind, c.target) == key)
+            rest = accepted[:i] + accepted[i + 1:]
+            [(gain, theta, lo, hi)] = self.confirm(rest, [accepted[i]])
+            step.setdefault("window_drop_one", {})[f"{key[0]}:{key[1]}"] = float(gain)
+            if gain > WINDOW_ACCEPT:
+                accepted[i] = (accepted[i][0], theta)
+                if key in self.held:
+                    self.held[key] = (lo, hi)
+                continue
+            accepted.pop(i)
+            self.held.pop(key, None)
+            self.window_keys.remove(key)
+            step.setdefault("dropped", []).append(f"{key[0]}:{key[1]}")
+
     def _window_test(self, accepted: Terms, scores: list, step: dict) -> tuple | None:
         """The window test of the front runners between the prescreen and the one-step bar:
         ``(candidate, theta, gain, best rival's gain, lo, hi)`` of the best one if its gain passes."""
@@ -266,7 +295,7 @@ class Fitter:
             # ranked by the drop measured at the linearised estimate (the fit starts there)
             screened = sorted(((d, th, c) for (_, th, d), (c, _) in zip(res, steps) if np.isfinite(d)),
                               key=lambda x: -x[0])
-            step["window_screen"] = {f"{c.kind}:{c.target}": float(d) for d, _, c in screened}
+            step["window_screen"] = {f"{c.kind}:{c.target}": float(d) for d, _, c in screened[:2 * WINDOW_SCREEN_TOP]}
             trials += [(c, th) for d, th, c in screened[:WINDOW_SCREEN_TOP] if d > WINDOW_SCREEN_MIN]
         if self.progress:
             self.progress(f"window test of {len(trials)} front runner(s)")
