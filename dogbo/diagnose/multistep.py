@@ -140,6 +140,7 @@ class Windows:
         self.evaluations = 0
         self.sd_q = self.sd_v = None
         self._whitened_at: tuple | None = None
+        self._held_at: tuple | None = None
 
     def close(self) -> None:
         self.engine.close()
@@ -224,9 +225,11 @@ class Windows:
         ``verify`` best by it are then run at ``theta``: ``drop`` is the drop measured there (``nan``
         for the others); a secant across a contact event or a filter's onset can promise a drop
         that is not there. A transport delay (whole steps) is run at ``step`` itself. The whitening
-        is measured at ``accepted``. Cheap enough for the whole library; :meth:`test` then refits.
+        is measured at ``accepted``, whose continuous terms are refit on the windows first
+        (:meth:`refit_held`). Cheap enough for the whole library; :meth:`test` then refits.
         """
         self.whiten(accepted)
+        accepted = self.refit_held(accepted)[0]  # as the window test compares (see refit_held)
         r0 = self.residual(accepted)
         base = float(r0 @ r0)
         out = []
@@ -250,6 +253,25 @@ class Windows:
                 out[i] = (g, theta, base - self.cost(list(accepted) + [(trials[i][0], theta)]))
         return out
 
+    def refit_held(self, accepted: list[tuple[Candidate, float]]) -> tuple[list[tuple[Candidate, float]], float]:
+        """``accepted`` with its continuous terms refit together on the windows, and its cost.
+
+        The window test compares nested fits on the same windows: a trial's gain is what it adds
+        beyond the best window fit of the terms already named, not the correction of their one-step
+        values it could also buy (a stand-in correlated with an imperfect large term). Cached.
+        """
+        key = tuple((c.kind, c.target, float(th)) for c, th in accepted)
+        if self._held_at is not None and self._held_at[0] == key:
+            return self._held_at[1], self._held_at[2]
+        free = [i for i, (c, _) in enumerate(accepted) if c.kind != "actuator_delay"]
+        if free:
+            th, _, _, _, cost = self.fit(list(accepted), free, intervals=False)
+            held = [(c, float(t)) for (c, _), t in zip(accepted, th)]
+        else:
+            held, cost = list(accepted), self.cost(accepted)
+        self._held_at = (key, held, cost)
+        return held, cost
+
     def test(self, accepted: list[tuple[Candidate, float]],
              trials: list[tuple[Candidate, float]]) -> list[tuple[float, float, float, float]]:
         """Window likelihood-ratio of each trial term added to ``accepted``: ``(gain, theta, lo, hi)``.
@@ -259,10 +281,10 @@ class Windows:
         at ``accepted``; ``lo, hi`` the refit's 95 % interval (``nan`` for a delay).
         """
         self.whiten(accepted)
-        base = self.cost(accepted)
+        held, base = self.refit_held(accepted)
         out = []
         for c, theta in trials:
-            terms = list(accepted) + [(c, theta)]
+            terms = held + [(c, theta)]
             if c.kind == "actuator_delay":
                 out.append((base - self.cost(terms), theta, math.nan, math.nan))
                 continue
