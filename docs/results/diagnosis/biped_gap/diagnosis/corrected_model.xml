@@ -51,11 +51,11 @@
             <inertial pos="0 0 0" mass="17.98" diaginertia="0.2 0.2 0.2"/>
             <geom name="hip_left" size="0.11 0.06" quat="0.707105 0.707108 0 0" type="cylinder" rgba="0.3 0.3 0.35 1" mass="0"/>
             <body name="rotor_a_left" childclass="rotor">
-              <joint name="rotor_a_left" damping="0" frictionloss="15.0093"/>
+              <joint name="rotor_a_left" damping="0" frictionloss="14.9751"/>
               <geom quat="0.707105 0.707108 0 0" mass="0.01"/>
             </body>
             <body name="rotor_b_left" childclass="rotor">
-              <joint name="rotor_b_left" damping="0 0.347855" frictionloss="13.0382"/>
+              <joint name="rotor_b_left" damping="0 0.300406" frictionloss="13.2114"/>
               <geom quat="0.707105 0.707108 0 0" mass="0.01"/>
             </body>
             <body name="thigh_left" childclass="link">
@@ -79,7 +79,7 @@
               <geom quat="0.707105 0.707108 0 0" mass="0.01"/>
             </body>
             <body name="rotor_b_right" childclass="rotor">
-              <joint name="rotor_b_right" damping="0 0.349083" frictionloss="12.9431"/>
+              <joint name="rotor_b_right" damping="0 0.313936" frictionloss="13.0757"/>
               <geom quat="0.707105 0.707108 0 0" mass="0.01"/>
             </body>
             <body name="thigh_right" childclass="link">
