@@ -98,7 +98,7 @@ class Fitter:
     def __init__(self, engine: OneStep, cands: list[Candidate], floor: Floor, progress=None,
                  refloor: Callable[[mujoco.MjModel], Floor] | None = None,
                  confirm: Callable[[Terms, Terms], list[tuple[float, float, float, float]]] | None = None,
-                 window_screen: Callable[[Terms, Terms], list[tuple[float, float]]] | None = None):
+                 window_screen: Callable[[Terms, Terms], list[tuple[float, float, float]]] | None = None):
         """``refloor(model)``: the noise floor calibrated on ``model``; called after accepting a
         term that changes which contacts exist (a contact offset), whose noise gain differs.
 
@@ -107,9 +107,10 @@ class Fitter:
         the bar are accepted on it (see :data:`WINDOW_ACCEPT`), and keep the window fit's value
         and interval (the one-step joint refit holds them).
 
-        ``window_screen(accepted, trials)``: the linearised window gain and estimate of each
-        ``(candidate, step)`` (:meth:`multistep.Windows.screen`); when the window test runs, the
-        best of the pool by it join the one-step front runners."""
+        ``window_screen(accepted, trials)``: the linearised window gain, its estimate and the drop
+        measured there (``nan`` where not run) of each ``(candidate, step)``
+        (:meth:`multistep.Windows.screen`); when the window test runs, the best of the pool by
+        the measured drop join the one-step front runners (see :data:`WINDOW_SCREEN_MIN`)."""
         self.engine, self.cands = engine, cands
         self.confirm = confirm
         self.window_screen = window_screen

@@ -276,9 +276,10 @@ class Windows:
              trials: list[tuple[Candidate, float]]) -> list[tuple[float, float, float, float]]:
         """Window likelihood-ratio of each trial term added to ``accepted``: ``(gain, theta, lo, hi)``.
 
-        ``gain`` is the drop of the whitened window sum of squares when the term, started at its
-        one-step estimate, is refit on the windows (``accepted`` held); the whitening is measured
-        at ``accepted``; ``lo, hi`` the refit's 95 % interval (``nan`` for a delay).
+        ``gain`` is the drop of the whitened window sum of squares when the term, started at
+        ``theta`` (its one-step or screened estimate), is refit on the windows, from ``accepted``
+        refit there first and then held (nested fits, :meth:`refit_held`); the whitening is
+        measured at ``accepted``; ``lo, hi`` the refit's 95 % interval (``nan`` for a delay).
         """
         self.whiten(accepted)
         held, base = self.refit_held(accepted)
