@@ -81,8 +81,12 @@ def main(argv: list[str] | None = None) -> int:
     hw = shipped_map("5d", "hardware")
     corr = {"simple_gears": float(np.corrcoef(shipped.dog, hw.dog)[0, 1]),
             "corrected": float(np.corrcoef(fmap["dog"], hw.dog)[0, 1])}
+    hw_walk = hw.cost < WALK_COST_THRESHOLD  # the share of grid points whose walk verdict agrees
+    agree = {"simple_gears": float(np.mean((shipped.cost < WALK_COST_THRESHOLD) == hw_walk)),
+             "corrected": float(np.mean((fmap["cost"] < WALK_COST_THRESHOLD) == hw_walk))}
     summary = {"corrected_model_sha256_16": model_key, "runs": args.runs, "trials": args.trials,
-               "map_walk_fraction": sim_walk, "dog_correlation_with_hardware_map": corr, "walked_by_trial": {}}
+               "map_walk_fraction": sim_walk, "dog_correlation_with_hardware_map": corr,
+               "walk_agreement_with_hardware_map": agree, "mean_best_cost_at_last_trial": {}, "walked_by_trial": {}}
     for name, dog, cost in (("simple_gears", shipped.dog, shipped.cost), ("corrected", fmap["dog"], fmap["cost"])):
         key = f"{model_key}_" if name == "corrected" else ""
         path = out / f"dog_{name}_{key}r{args.runs}_t{args.trials}.parquet"
@@ -100,6 +104,7 @@ def main(argv: list[str] | None = None) -> int:
             first = df[df.walked].groupby("run").trial.min()
             walked = pd.Series({t: float((first <= t).sum()) / args.runs for t in sorted(df.trial.unique())})
         summary["walked_by_trial"][name] = {int(k): float(v) for k, v in walked.items()}
+        summary["mean_best_cost_at_last_trial"][name] = float(df[df.trial == df.trial.max()].best_cost.mean())
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     print(json.dumps(summary, indent=1))
     return 0

@@ -218,6 +218,31 @@ def test_multistep_refit_recovers_a_damping(walker_xml, walker):
         refit(m, recs, [(cand, start)], 0.0, 1e-2)
 
 
+def test_window_test_compares_nested_fits(walker_xml, walker):
+    """A knee damping named 30 % low: the window test refits it on the windows before a trial is
+    scored (close to the truth, at a lower cost), so a stand-in at the same knee gains only what
+    it adds beyond it, less than it gains with the damping held at its biased value."""
+    from dogbo.diagnose.multistep import Windows
+
+    nominal, m = walker
+    recs = _recs(walker_xml, nominal, twins.Hidden("damping", "right_knee", 0.1, 2.0), n=3, duration=3.0,
+                 sq=1e-4, sv=1e-2, seed=4)
+    cands = C.library(m, recs[0].qpos, recs[0].qvel, REC_DT)
+    damp = next(c for c in cands if (c.kind, c.target) == ("damping", "right_knee"))
+    quad = next(c for c in cands if (c.kind, c.target) == ("damping_quadratic", "right_knee"))
+    biased = [(damp, 0.7 * 2.0 - damp.nominal)]
+    win = Windows(m, recs, 1e-4, 1e-2, nthread=1)
+    try:
+        win.whiten(biased)
+        held, cost = win.refit_held(biased)
+        assert abs(damp.value(held[0][1], 0.002) - 2.0) < 0.1 and cost < win.cost(biased)
+        [(nested, _, _, _)] = win.test(biased, [(quad, quad.step)])
+        *_, c1 = win.fit(biased + [(quad, quad.step)], [1], intervals=False)
+        assert nested < 0.5 * (win.cost(biased) - c1)
+    finally:
+        win.close()
+
+
 def test_window_test_tells_a_small_effect_from_noise(walker_xml, walker):
     """A knee damping of 0.1 -> 0.35 N m s/rad passes the window test by far, and the same term
     tested on clean recordings of the same gaits stays far below the bar."""
