@@ -22,7 +22,29 @@ def load_results(root: str | Path) -> pd.DataFrame:
         raise ValueError(f"result tables lack columns {sorted(missing)}")
     if "variant" in df.columns:  # a method run with non-default options is its own line and row
         df["method"] = df["variant"].fillna(df["method"])
+    df["method"] = _engine_label(df)
     return df
+
+
+#: engine settings that are part of a line's label when they differ from the default
+_ENGINE_DEFAULTS = {"refit_gate": True, "warm_start": False}
+
+
+def _engine_label(df: pd.DataFrame) -> pd.Series:
+    """``method`` with ``[refit_gate=False]`` (etc.) appended where a table left the engine's
+    default, so a method run with and without the refit gate gives two lines, not one mixed one."""
+    label = df["method"].astype(str)
+    for field, default in _ENGINE_DEFAULTS.items():
+        if field not in df.columns:
+            continue
+        off = df[field].notna() & (df[field].astype(bool) != default)
+        if not off.any():
+            continue
+        tag = f"{field}={not default}"
+        bracket = label.str.endswith("]")
+        label = label.where(~(off & bracket), label.str[:-1] + "," + tag + "]")
+        label = label.where(~(off & ~bracket), label + "[" + tag + "]")
+    return label
 
 
 def curves(df: pd.DataFrame) -> pd.DataFrame:

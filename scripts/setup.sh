@@ -5,12 +5,15 @@
 # torch goes in first. A torch already in .venv (for instance your own CUDA build) is kept;
 # otherwise $DOGBO_TORCH (default torch==2.13.0, the CPU build this machine has on disk) is
 # installed, because a bare "torch>=2.2" resolved by pip would fetch a multi-GB CUDA build.
-# Env: PYTHON (interpreter for the venv, default python3), DOGBO_TORCH.
+# The other packages are constrained to the versions in constraints.txt (verified together);
+# DOGBO_CONSTRAINTS=none resolves freely instead, DOGBO_CONSTRAINTS=FILE uses another file.
+# Env: PYTHON (interpreter for the venv, default python3), DOGBO_TORCH, DOGBO_CONSTRAINTS.
 set -euo pipefail
 
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 PYTHON="${PYTHON:-python3}"
 DOGBO_TORCH="${DOGBO_TORCH:-torch==2.13.0}"
+DOGBO_CONSTRAINTS="${DOGBO_CONSTRAINTS:-constraints.txt}"
 
 if [[ ! -x .venv/bin/python ]]; then
     "$PYTHON" -c 'import sys; sys.exit(sys.version_info < (3, 11))' \
@@ -30,6 +33,11 @@ else
     "$VPY" -m pip install --quiet "$DOGBO_TORCH"
 fi
 
-echo "==> installing dogbo (editable) with the dev extra"
-"$VPY" -m pip install --quiet -e ".[dev]"
+if [[ "$DOGBO_CONSTRAINTS" == none ]]; then
+    echo "==> installing dogbo (editable) with the dev extra, unconstrained"
+    "$VPY" -m pip install --quiet -e ".[dev]"
+else
+    echo "==> installing dogbo (editable) with the dev extra, constrained by $DOGBO_CONSTRAINTS"
+    "$VPY" -m pip install --quiet -c "$DOGBO_CONSTRAINTS" -e ".[dev]"
+fi
 echo "==> .venv ready: . .venv/bin/activate"

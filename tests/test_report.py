@@ -69,3 +69,19 @@ def test_method_label_names_the_options_that_differ_from_the_defaults():
     assert method_label("adjusted_dog", defaults) == "adjusted_dog"
     assert method_label("adjusted_dog", {**defaults, "mismatch_space": "phi", "learn_scale": True}) == \
         "adjusted_dog[learn_scale=True,mismatch_space=phi]"
+
+
+def test_a_setting_off_the_engine_defaults_is_its_own_line(tmp_path):
+    df = fake_results(tmp_path)
+    for name, gate, variant in (("gated", True, "dog"), ("ungated", False, "dog"),
+                                ("ungated_phi", False, "dog[mismatch_space=phi]")):
+        part = df[df.method == "adjusted_dog"].copy()
+        part["method"], part["variant"], part["refit_gate"] = "dog", variant, gate
+        if not gate:  # the ungated runs never walk
+            part["best_cost"], part["walked_so_far"] = 99.0, False
+        part.to_parquet(tmp_path / f"{name}.parquet")
+    table = report.summary_table(report.load_results(tmp_path)).set_index("method")
+    assert table.loc["dog", "walked@10"] == pytest.approx(1.0)
+    assert table.loc["dog[refit_gate=False]", "walked@10"] == 0.0
+    assert table.loc["dog[mismatch_space=phi,refit_gate=False]", "runs"] == 4
+    assert table.loc["se", "walked@10"] == pytest.approx(0.75)  # a table without the column
