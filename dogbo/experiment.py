@@ -120,6 +120,26 @@ def setting_data(setting: Setting, feature_map: SimulationMap) -> SettingData:
     return SettingData(grid=grid, phi_sim=phi, cost_sim=cost, nruns=setting.runs)
 
 
+def platform_tag() -> str:
+    """What a table's hardware outcomes depend on beyond the setting: CPU, numpy, MuJoCo.
+
+    A 30 s trial on a perturbed robot is chaotic: rounding that differs between CPUs or
+    library builds can turn a fall into a walk, so traces are identical only on the same kind
+    of machine and library versions; this string records which.
+    """
+    import platform
+
+    import mujoco
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return f"{cpu}; {platform.system()} {platform.machine()}; numpy {np.__version__}; mujoco {mujoco.__version__}"
+
+
 def hardware(setting: Setting, nthread: int = 2) -> engine.Evaluate:
     """The "real robot": each run's own perturbed ``hardware`` robot, 30 s trials, batched."""
     space = registry.space(setting.controller)
@@ -171,7 +191,10 @@ def run(
     df = engine.run_setting(cfg, data, journal.wrap(hardware(setting, nthread)), progress=progress)
     for field in dataclasses.fields(setting):
         if field.name not in ("method", "method_options"):
-            df[field.name] = getattr(setting, field.name)
+            # the engine's ``seed`` column is each run's seed (its robot's draw); the setting's
+            # seed, from which those derive, goes beside it
+            df["setting_seed" if field.name == "seed" else field.name] = getattr(setting, field.name)
+    df["platform"] = platform_tag()
     df["method_options"] = json.dumps(dict(setting.method_options), sort_keys=True, default=str)
     df["variant"] = method_label(setting.method, dict(setting.method_options))
     df["setting_key"] = setting.key()

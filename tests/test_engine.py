@@ -27,7 +27,7 @@ def toy():
     return SettingData(grid=grid, phi_sim=phi, cost_sim=cost(grid), nruns=R), evaluate
 
 
-@pytest.mark.parametrize("method", ["se", "dog", "adjusted_dog", "adjusted_dog_1d", "cost_prior"])
+@pytest.mark.parametrize("method", ["se", "dog", "adjusted_dog", "adjusted_dog_1d", "cost_prior", "random"])
 def test_methods_run_and_are_reproducible(method):
     data, evaluate = toy()
     cfg = engine.EngineConfig(method=method, nruns=R, ntrials=6, seed=3)
@@ -51,6 +51,25 @@ def test_bo_beats_random_on_toy():
     rand = np.mean([np.sort(data.cost_sim.numpy()[np.random.default_rng(s).choice(N, 12, replace=False)])[0]
                     for s in range(200)])
     assert final < rand
+
+
+def test_random_search_is_uniform_over_the_unevaluated_points_and_seeded_per_run():
+    data, evaluate = toy()
+    cfg = engine.EngineConfig(method="random", nruns=R, ntrials=30, seed=3)
+    a = engine.run_setting(cfg, data, evaluate)
+    init = engine.initial_points(cfg, N)
+    first = a[a.trial <= 2].pivot(index="run", columns="trial", values="grid_index").to_numpy()
+    assert np.array_equal(first, init)  # the same random start as every other method
+    assert (a.groupby("run").grid_index.nunique() == 30).all()
+    # another seed gives other picks; fewer runs leave each run's picks as they were
+    b = engine.run_setting(engine.EngineConfig(method="random", nruns=R, ntrials=30, seed=4), data, evaluate)
+    assert not np.array_equal(a.grid_index.to_numpy(), b.grid_index.to_numpy())
+    data2 = SettingData(grid=data.grid, phi_sim=data.phi_sim, cost_sim=data.cost_sim, nruns=2)
+    c = engine.run_setting(engine.EngineConfig(method="random", nruns=2, ntrials=30, seed=3), data2, evaluate)
+    assert np.array_equal(c.grid_index.to_numpy(), a[a.run < 2].grid_index.to_numpy())
+    # picks after the start spread over the whole grid: mean index near N/2, both halves hit
+    later = a[a.trial > 2].grid_index.to_numpy()
+    assert abs(later.mean() - N / 2) < 0.15 * N and (later < N / 2).mean() == pytest.approx(0.5, abs=0.15)
 
 
 def test_initial_points_distinct_and_seeded():

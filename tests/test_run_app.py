@@ -32,6 +32,9 @@ def test_one_setting_writes_tidy_parquet(tmp_path):
                 "method_options", "variant"):
         assert col in df.columns, col
     assert (df.variant == "dog").all()  # the defaults: no options in the label
+    # each run's own seed (its robot's draw) is kept; the setting's seed is beside it
+    assert sorted(df.seed.unique()) == [1, 2] and (df.setting_seed == 0).all()
+    assert df.platform.str.contains("numpy").all() and df.platform.str.contains("mujoco").all()
     assert (tmp_path / "out" / "result.json").exists()
 
 

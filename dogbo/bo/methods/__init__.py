@@ -8,7 +8,7 @@ import inspect
 from dogbo.bo.methods.base import Method, SettingData, TrialResult
 
 _REGISTRY: dict[str, type[Method]] = {}
-_MODULES = ("se", "dog", "adjusted_dog", "cost_prior", "ite")
+_MODULES = ("se", "dog", "adjusted_dog", "cost_prior", "ite", "random_search")
 
 
 def register(cls: type[Method]) -> type[Method]:

@@ -1,0 +1,3 @@
+# random search over the candidate grid (no model): the baseline that shows how hard a setting is
+name: random
+options: {}
