@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from dogbo import maps
+from dogbo.bo import engine
+from dogbo.gait import WALK_COST_THRESHOLD
 from dogbo.sim import rollout
 from dogbo.sim.controllers import registry
 
@@ -39,6 +41,15 @@ def main(argv: list[str] | None = None) -> None:
 
     fmap = maps.shipped_map(args.controller, args.level)
     space = registry.space(args.controller)
+    if min(args.runs) < 0:
+        ap.error(f"--runs are 0-based run numbers, >= 0; got {min(args.runs)}")
+    if not 1 <= args.n <= len(fmap.dog):
+        ap.error(f"--n must be in 1..{len(fmap.dog)} (the map's size); got {args.n}")
+    if args.episode <= 0:
+        ap.error(f"--episode must be > 0 s; got {args.episode}")
+    # each run's robot, exactly as a BO setting with this seed draws it
+    run_seeds = engine.run_seeds(engine.EngineConfig(method="random", nruns=max(args.runs) + 1,
+                                                     seed=args.setting_seed))
     rows = np.random.default_rng(0).choice(len(fmap.dog), args.n, replace=False)
     x, phi = space.from_unit(fmap.grid[rows]), fmap.dog[rows]
     edges = [-np.inf, *args.bins, np.inf]
@@ -49,10 +60,10 @@ def main(argv: list[str] | None = None) -> None:
     out = {"controller": args.controller, "level": args.level, "perturbation": args.perturbation,
            "n": args.n, "episode_s": args.episode, "bins": labels, "robots": {}}
     for run in args.runs:
-        seed = 1000 * args.setting_seed + run + 1  # engine.run_seeds
+        seed = int(run_seeds[run])
         r = rollout.simulate("hardware", args.controller, x, duration_s=args.episode,
                              perturbation=args.perturbation, seeds=np.full(args.n, seed), nthread=args.nthread)
-        walked = r.outcome.cost < 50
+        walked = r.outcome.cost < WALK_COST_THRESHOLD
         by_bin = [float(walked[(phi > a) & (phi <= b)].mean()) if np.any((phi > a) & (phi <= b)) else None
                   for a, b in zip(edges[:-1], edges[1:])]
         med = dict(zip(space.free, np.median(x[walked], axis=0).round(3).tolist())) if walked.any() else {}

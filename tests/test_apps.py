@@ -67,3 +67,17 @@ def test_dogbo_elites_builds_exports_and_plots(tmp_path):
 def test_dogbo_elites_unknown_descriptor_is_named(tmp_path):
     res = run_elites(tmp_path, "+descriptor.ranges.duty=[0.4,0.7]")
     assert res.returncode != 0 and "unknown ['duty']" in res.stderr
+
+
+def test_robot_difficulty_script_simulates_the_runs_robots(tmp_path):
+    out = tmp_path / "difficulty.json"
+    script = __import__("pathlib").Path(__file__).resolve().parents[1] / "scripts" / "robot_difficulty.py"
+    cmd = [sys.executable, str(script), "--runs", "0", "4", "--n", "6", "--episode", "0.3",
+           "--nthread", "1", "--setting-seed", "2", "--out", str(out)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    data = json.loads(out.read_text())
+    assert [r["seed"] for r in data["robots"].values()] == [2001, 2005]  # engine.run_seeds of seed 2
+    assert len(data["bins"]) == 5 and all(0.0 <= r["walked"] <= 1.0 for r in data["robots"].values())
+    bad = subprocess.run([*cmd[:2], "--runs", "0", "--n", "0"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "--n must be in 1..20000" in bad.stderr

@@ -63,7 +63,8 @@ def test_random_search_is_uniform_over_the_unevaluated_points_and_seeded_per_run
     assert (a.groupby("run").grid_index.nunique() == 30).all()
     # another seed gives other picks; fewer runs leave each run's picks as they were
     b = engine.run_setting(engine.EngineConfig(method="random", nruns=R, ntrials=30, seed=4), data, evaluate)
-    assert not np.array_equal(a.grid_index.to_numpy(), b.grid_index.to_numpy())
+    pa, pb = (t[t.trial > 2].grid_index.to_numpy() for t in (a, b))
+    assert np.abs(pa - pb).mean() > N / 10  # the picks themselves, not only the start, change
     data2 = SettingData(grid=data.grid, phi_sim=data.phi_sim, cost_sim=data.cost_sim, nruns=2)
     c = engine.run_setting(engine.EngineConfig(method="random", nruns=2, ntrials=30, seed=3), data2, evaluate)
     assert np.array_equal(c.grid_index.to_numpy(), a[a.run < 2].grid_index.to_numpy())
