@@ -81,3 +81,73 @@ def test_robot_difficulty_script_simulates_the_runs_robots(tmp_path):
     assert len(data["bins"]) == 5 and all(0.0 <= r["walked"] <= 1.0 for r in data["robots"].values())
     bad = subprocess.run([*cmd[:2], "--runs", "0", "--n", "0"], capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "--n must be in 1..20000" in bad.stderr
+
+
+def _probe_module():
+    import importlib.util
+    path = __import__("pathlib").Path(__file__).resolve().parents[1] / "scripts" / "probe_sensing_delay.py"
+    spec = importlib.util.spec_from_file_location("probe_sensing_delay", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_sensing_delay_probe_delays_the_state_and_the_spring_deflection():
+    import dataclasses
+
+    from dogbo.sim.robot import PlanarState
+
+    probe = _probe_module()
+
+    class Recorder:
+        def __init__(self):
+            self.seen = []
+
+        def control(self, s):
+            self.seen.append(s)
+            return np.zeros(1)
+
+        def select(self, keep):
+            pass
+
+    def state(k, nsim=3):
+        rows = np.arange(nsim, dtype=float)[:, None]
+        one = {f.name: np.full(nsim, 100.0 * k + i) for i, f in enumerate(dataclasses.fields(PlanarState))
+               if f.name in ("x", "z", "pitch", "xd", "zd", "pitchd")}
+        legs = {f.name: 100.0 * k + 10 * (i + 1) + rows + np.array([0.0, 0.5])
+                for i, f in enumerate(dataclasses.fields(PlanarState)) if f.name not in one}
+        return PlanarState(**one, **legs)
+
+    rec = Recorder()
+    ctrl = probe.DelayedSensing(rec, gait=2, loop=1)
+    states = [state(k) for k in range(6)]
+    for s in states:
+        ctrl.control(s)
+    for k, got in enumerate(rec.seen):
+        seen, then = states[max(0, k - 2)], states[max(0, k - 1)]
+        np.testing.assert_array_equal(got.pitch, seen.pitch)  # the gait sees k - 2
+        np.testing.assert_array_equal(got.thigh, seen.thigh)
+        np.testing.assert_array_equal(got.rotor_a - got.thigh, then.rotor_a - then.thigh)  # loop: k - 1
+        np.testing.assert_allclose(got.rotor_bd - got.thighd - got.kneed,
+                                   then.rotor_bd - then.thighd - then.kneed)
+    # dropping a simulation drops it from the history too
+    keep = np.array([True, False, True])
+    ctrl.select(keep)
+    ctrl.control(PlanarState(**{f.name: getattr(states[0], f.name)[keep]
+                                for f in dataclasses.fields(PlanarState)}))
+    np.testing.assert_array_equal(rec.seen[-1].pitch, states[4].pitch[keep])
+
+
+def test_sensing_delay_probe_script_runs(tmp_path):
+    out = tmp_path / "probe.json"
+    script = __import__("pathlib").Path(__file__).resolve().parents[1] / "scripts" / "probe_sensing_delay.py"
+    cmd = [sys.executable, str(script), "--n", "16", "--episode", "0.3", "--settings", "0:0", "0:2",
+           "--nthread", "1", "--out", str(out)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["level"], r["gait_delay_ms"], r["loop_delay_ms"]) for r in rows] == [
+        ("simple_gears", 0, 0), ("hardware", 0, 0), ("hardware", 0, 2)]
+    assert all(0.0 <= r["walk_fraction"] <= 1.0 for r in rows)
+    bad = subprocess.run([*cmd[:2], "--settings", "1"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "GAIT:LOOP" in bad.stderr
