@@ -14,11 +14,13 @@ every feature map, behaviour map and BO result stale):
   ``link now + deflection then`` is exactly a delayed deflection).
 
 The delays are applied by wrapping the controller the simulator builds, so the simulator's code
-(and the shipped maps' keys) stay as they are. For each setting it simulates the same Sobol points
+(and the shipped maps' keys) stay as they are; ``--gains`` sets the torque loop's gains (on every
+level) for the run, to see whether a slower loop tolerates more delay. For each setting it simulates the same Sobol points
 of the 5-D box for 5 s on ``hardware`` and prints the walking fraction, the DoG distribution and
 the correlation with ``simple_gears`` on the same points.
 
     python scripts/probe_sensing_delay.py --n 1024 --out docs/results/sensing_delay_probe.json
+    python scripts/probe_sensing_delay.py --gains 20:0.26 --settings 0:0 0:1 0:2 0:3
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from scipy.stats import pearsonr, spearmanr
 from dogbo.gait import WALK_COST_THRESHOLD
 from dogbo.maps import sobol_grid
 from dogbo.sim import rollout
-from dogbo.sim.controllers import registry
+from dogbo.sim.controllers import legs, registry
 
 #: (gait delay, loop delay) in ticks of 1 ms
 SETTINGS = ((0, 0), (2, 0), (5, 0), (10, 0), (20, 0), (0, 1), (0, 2), (0, 3), (5, 1))
@@ -80,19 +82,24 @@ class DelayedSensing:
 
 
 def simulate(level: str, X: np.ndarray, gait: int = 0, loop: int = 0, episode_s: float = 5.0,
-             nthread: int = 2):
-    """Episodes of the 5-D controller on ``level`` (``X``: ``n x 5``) with sensing delays in ticks."""
+             nthread: int = 2, gains: tuple[float, float] | None = None):
+    """Episodes of the 5-D controller on ``level`` (``X``: ``n x 5``) with sensing delays in ticks;
+    ``gains``: the spring-torque loop's (K_P, K_D) instead of the controller's."""
     make = registry.make
+    kp_kd = legs.TORQUE_LOOP_KP, legs.TORQUE_LOOP_KD
 
     def delayed(name, robot, params):
         c = make(name, robot, params)
         return DelayedSensing(c, gait, loop) if (gait or loop) else c
 
     rollout.registry.make = delayed
+    if gains is not None:
+        legs.TORQUE_LOOP_KP, legs.TORQUE_LOOP_KD = gains
     try:
         return rollout.simulate(level, "5d", X, duration_s=episode_s, nthread=nthread).outcome
     finally:
         rollout.registry.make = make
+        legs.TORQUE_LOOP_KP, legs.TORQUE_LOOP_KD = kp_kd
 
 
 def _pair(ap: argparse.ArgumentParser, text: str) -> tuple[int, int]:
@@ -103,6 +110,16 @@ def _pair(ap: argparse.ArgumentParser, text: str) -> tuple[int, int]:
     if gait < 0 or loop < 0:
         ap.error(f"delays must be >= 0 ms; got {text!r}")
     return gait, loop
+
+
+def _gains(ap: argparse.ArgumentParser, text: str) -> tuple[float, float]:
+    try:
+        kp, kd = (float(v) for v in text.split(":"))
+    except ValueError:
+        ap.error(f"--gains takes KP:KD, e.g. 20:0.26; got {text!r}")
+    if not (kp >= 0 and kd >= 0):
+        ap.error(f"torque-loop gains must be >= 0; got {text!r}")
+    return kp, kd
 
 
 def summary(dog: np.ndarray, cost: np.ndarray, ref_dog: np.ndarray) -> dict:
@@ -122,6 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episode", type=float, default=5.0, help="episode length, s (maps: 5)")
     ap.add_argument("--settings", nargs="+", default=None, metavar="GAIT:LOOP",
                     help="delay pairs in ms (ticks), e.g. 0:1 5:0 (default: the study's nine)")
+    ap.add_argument("--gains", default=None, metavar="KP:KD",
+                    help="spring-torque loop gains for every level (default: the controller's "
+                         f"{legs.TORQUE_LOOP_KP:g}:{legs.TORQUE_LOOP_KD:g})")
     ap.add_argument("--nthread", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     args = ap.parse_args(argv)
@@ -130,16 +150,18 @@ def main(argv: list[str] | None = None) -> int:
     if not args.episode > 0:
         ap.error(f"--episode must be positive; got {args.episode}")
     settings = SETTINGS if args.settings is None else tuple(_pair(ap, s) for s in args.settings)
+    gains = None if args.gains is None else _gains(ap, args.gains)
     X = registry.space("5d").from_unit(sobol_grid(5, args.n, seed=0))
-    ref = simulate("simple_gears", X, episode_s=args.episode, nthread=args.nthread)
+    ref = simulate("simple_gears", X, episode_s=args.episode, nthread=args.nthread, gains=gains)
     rows = [{"level": "simple_gears", "gait_delay_ms": 0, "loop_delay_ms": 0,
              **summary(ref.dog, ref.cost, ref.dog)}]
     for gait, loop in settings:
         t0 = time.perf_counter()
-        out = simulate("hardware", X, gait, loop, args.episode, args.nthread)
+        out = simulate("hardware", X, gait, loop, args.episode, args.nthread, gains)
         rows.append({"level": "hardware", "gait_delay_ms": gait, "loop_delay_ms": loop,
                      **summary(out.dog, out.cost, ref.dog), "wall_s": time.perf_counter() - t0})
-    print(f"{args.n} Sobol points of the 5-D box, {args.episode:g} s episodes")
+    kp, kd = gains or (legs.TORQUE_LOOP_KP, legs.TORQUE_LOOP_KD)
+    print(f"{args.n} Sobol points of the 5-D box, {args.episode:g} s episodes, torque loop K_P {kp:g}, K_D {kd:g}")
     print("level          gait ms  loop ms  walks  DoG>10  median  Pearson/Spearman vs simple_gears")
     for r in rows:
         print(f"{r['level']:<14} {r['gait_delay_ms']:>7}  {r['loop_delay_ms']:>7}  {r['walk_fraction']:5.1%}"
@@ -148,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"n": args.n, "episode_s": args.episode, "rows": rows}, indent=1) + "\n")
+        tmp.write_text(json.dumps({"n": args.n, "episode_s": args.episode,
+                                   "torque_loop_kp": kp, "torque_loop_kd": kd, "rows": rows}, indent=1) + "\n")
         tmp.replace(args.out)
     return 0
 

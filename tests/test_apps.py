@@ -142,12 +142,28 @@ def test_sensing_delay_probe_script_runs(tmp_path):
     out = tmp_path / "probe.json"
     script = __import__("pathlib").Path(__file__).resolve().parents[1] / "scripts" / "probe_sensing_delay.py"
     cmd = [sys.executable, str(script), "--n", "16", "--episode", "0.3", "--settings", "0:0", "0:2",
-           "--nthread", "1", "--out", str(out)]
+           "--gains", "20:0.26", "--nthread", "1", "--out", str(out)]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
-    rows = json.loads(out.read_text())["rows"]
+    data = json.loads(out.read_text())
+    assert (data["torque_loop_kp"], data["torque_loop_kd"]) == (20.0, 0.26)
+    rows = data["rows"]
     assert [(r["level"], r["gait_delay_ms"], r["loop_delay_ms"]) for r in rows] == [
         ("simple_gears", 0, 0), ("hardware", 0, 0), ("hardware", 0, 2)]
     assert all(0.0 <= r["walk_fraction"] <= 1.0 for r in rows)
     bad = subprocess.run([*cmd[:2], "--settings", "1"], capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "GAIT:LOOP" in bad.stderr
+
+
+def test_sensing_delay_probe_restores_the_torque_loop_gains():
+    from dogbo.sim.controllers import legs
+
+    probe = _probe_module()
+    before = legs.TORQUE_LOOP_KP, legs.TORQUE_LOOP_KD
+    X = registry.space("5d").nominal_free()[None]
+    slow = probe.simulate("hardware", X, episode_s=0.3, nthread=1, gains=(0.0, 0.0))
+    assert (legs.TORQUE_LOOP_KP, legs.TORQUE_LOOP_KD) == before
+    plain = probe.simulate("hardware", X, episode_s=0.3, nthread=1)
+    np.testing.assert_array_equal(plain.dog, rollout.simulate("hardware", "5d", X, duration_s=0.3,
+                                                                nthread=1).outcome.dog)
+    assert not np.array_equal(slow.distance_m, plain.distance_m)  # the gains were in effect
