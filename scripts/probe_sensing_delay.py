@@ -147,6 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.n < 16:
         ap.error(f"--n must be at least 16; got {args.n}")
+    if args.nthread < 1:
+        ap.error(f"--nthread must be at least 1; got {args.nthread}")
     if not args.episode > 0:
         ap.error(f"--episode must be positive; got {args.episode}")
     settings = SETTINGS if args.settings is None else tuple(_pair(ap, s) for s in args.settings)

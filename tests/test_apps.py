@@ -1,11 +1,14 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 
 from dogbo.sim import rollout, viz
 from dogbo.sim.controllers import registry
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
 def run_sim(tmp_path, *overrides):
@@ -71,7 +74,7 @@ def test_dogbo_elites_unknown_descriptor_is_named(tmp_path):
 
 def test_robot_difficulty_script_simulates_the_runs_robots(tmp_path):
     out = tmp_path / "difficulty.json"
-    script = __import__("pathlib").Path(__file__).resolve().parents[1] / "scripts" / "robot_difficulty.py"
+    script = SCRIPTS / "robot_difficulty.py"
     cmd = [sys.executable, str(script), "--runs", "0", "4", "--n", "6", "--episode", "0.3",
            "--nthread", "1", "--setting-seed", "2", "--out", str(out)]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
@@ -85,8 +88,7 @@ def test_robot_difficulty_script_simulates_the_runs_robots(tmp_path):
 
 def _probe_module():
     import importlib.util
-    path = __import__("pathlib").Path(__file__).resolve().parents[1] / "scripts" / "probe_sensing_delay.py"
-    spec = importlib.util.spec_from_file_location("probe_sensing_delay", path)
+    spec = importlib.util.spec_from_file_location("probe_sensing_delay", SCRIPTS / "probe_sensing_delay.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -140,7 +142,7 @@ def test_sensing_delay_probe_delays_the_state_and_the_spring_deflection():
 
 def test_sensing_delay_probe_script_runs(tmp_path):
     out = tmp_path / "probe.json"
-    script = __import__("pathlib").Path(__file__).resolve().parents[1] / "scripts" / "probe_sensing_delay.py"
+    script = SCRIPTS / "probe_sensing_delay.py"
     cmd = [sys.executable, str(script), "--n", "16", "--episode", "0.3", "--settings", "0:0", "0:2",
            "--gains", "20:0.26", "--nthread", "1", "--out", str(out)]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
