@@ -112,6 +112,13 @@ def _pair(ap: argparse.ArgumentParser, text: str) -> tuple[int, int]:
     return gait, loop
 
 
+def _check_tick(ap: argparse.ArgumentParser) -> None:
+    """The delays are counted in control ticks; say so if a tick is not the 1 ms they assume."""
+    dt = rollout.get_robot("hardware").dt
+    if abs(dt - 1e-3) > 1e-12:
+        ap.error(f"the delays are whole 1 ms ticks, but the hardware model's step is {dt * 1e3:g} ms")
+
+
 def _gains(ap: argparse.ArgumentParser, text: str) -> tuple[float, float]:
     try:
         kp, kd = (float(v) for v in text.split(":"))
@@ -152,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.episode > 0:
         ap.error(f"--episode must be positive; got {args.episode}")
     settings = SETTINGS if args.settings is None else tuple(_pair(ap, s) for s in args.settings)
+    _check_tick(ap)
     gains = None if args.gains is None else _gains(ap, args.gains)
     X = registry.space("5d").from_unit(sobol_grid(5, args.n, seed=0))
     ref = simulate("simple_gears", X, episode_s=args.episode, nthread=args.nthread, gains=gains)

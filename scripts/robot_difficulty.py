@@ -47,6 +47,8 @@ def main(argv: list[str] | None = None) -> None:
         ap.error(f"--n must be in 1..{len(fmap.dog)} (the map's size); got {args.n}")
     if args.episode <= 0:
         ap.error(f"--episode must be > 0 s; got {args.episode}")
+    if args.nthread < 1:
+        ap.error(f"--nthread must be at least 1; got {args.nthread}")
     # each run's robot, exactly as a BO setting with this seed draws it
     run_seeds = engine.run_seeds(engine.EngineConfig(method="random", nruns=max(args.runs) + 1,
                                                      seed=args.setting_seed))

@@ -72,18 +72,28 @@ def test_dogbo_elites_unknown_descriptor_is_named(tmp_path):
     assert res.returncode != 0 and "unknown ['duty']" in res.stderr
 
 
-def test_robot_difficulty_script_simulates_the_runs_robots(tmp_path):
-    out = tmp_path / "difficulty.json"
-    script = SCRIPTS / "robot_difficulty.py"
-    cmd = [sys.executable, str(script), "--runs", "0", "4", "--n", "6", "--episode", "0.3",
-           "--nthread", "1", "--setting-seed", "2", "--out", str(out)]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+def run_script(name: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(SCRIPTS / name), *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+def script_json(tmp_path, name: str, *args: str) -> dict:
+    """Run ``scripts/name`` with ``args`` and ``--out``; the JSON it wrote."""
+    out = tmp_path / "out.json"
+    res = run_script(name, *args, "--out", str(out))
     assert res.returncode == 0, res.stderr[-2000:]
-    data = json.loads(out.read_text())
+    return json.loads(out.read_text())
+
+
+def test_robot_difficulty_script_simulates_the_runs_robots(tmp_path):
+    data = script_json(tmp_path, "robot_difficulty.py", "--runs", "0", "4", "--n", "6", "--episode", "0.3",
+                       "--nthread", "1", "--setting-seed", "2")
     assert [r["seed"] for r in data["robots"].values()] == [2001, 2005]  # engine.run_seeds of seed 2
     assert len(data["bins"]) == 5 and all(0.0 <= r["walked"] <= 1.0 for r in data["robots"].values())
-    bad = subprocess.run([*cmd[:2], "--runs", "0", "--n", "0"], capture_output=True, text=True, timeout=300)
+    bad = run_script("robot_difficulty.py", "--runs", "0", "--n", "0")
     assert bad.returncode != 0 and "--n must be in 1..20000" in bad.stderr
+    bad = run_script("robot_difficulty.py", "--runs", "0", "--nthread", "0")
+    assert bad.returncode != 0 and "--nthread must be at least 1" in bad.stderr
 
 
 def _probe_module():
@@ -141,20 +151,17 @@ def test_sensing_delay_probe_delays_the_state_and_the_spring_deflection():
 
 
 def test_sensing_delay_probe_script_runs(tmp_path):
-    out = tmp_path / "probe.json"
-    script = SCRIPTS / "probe_sensing_delay.py"
-    cmd = [sys.executable, str(script), "--n", "16", "--episode", "0.3", "--settings", "0:0", "0:2",
-           "--gains", "20:0.26", "--nthread", "1", "--out", str(out)]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr[-2000:]
-    data = json.loads(out.read_text())
+    data = script_json(tmp_path, "probe_sensing_delay.py", "--n", "16", "--episode", "0.3",
+                       "--settings", "0:0", "0:2", "--gains", "20:0.26", "--nthread", "1")
     assert (data["torque_loop_kp"], data["torque_loop_kd"]) == (20.0, 0.26)
     rows = data["rows"]
     assert [(r["level"], r["gait_delay_ms"], r["loop_delay_ms"]) for r in rows] == [
         ("simple_gears", 0, 0), ("hardware", 0, 0), ("hardware", 0, 2)]
     assert all(0.0 <= r["walk_fraction"] <= 1.0 for r in rows)
-    bad = subprocess.run([*cmd[:2], "--settings", "1"], capture_output=True, text=True, timeout=300)
-    assert bad.returncode != 0 and "GAIT:LOOP" in bad.stderr
+    for args, message in ((["--settings", "1"], "GAIT:LOOP"), (["--settings", "0:-1"], "must be >= 0"),
+                          (["--gains", "20"], "KP:KD"), (["--n", "4"], "--n must be at least 16")):
+        bad = run_script("probe_sensing_delay.py", *args)
+        assert bad.returncode != 0 and message in bad.stderr, (args, bad.stderr[-500:])
 
 
 def test_sensing_delay_probe_restores_the_torque_loop_gains():
