@@ -4,9 +4,9 @@ Public API::
 
     from dogbo import DoGKernel, AdjustedDoGKernel, FeatureTable, as_feature_map
 
-Layers: ``dogbo.kernels`` / ``dogbo.features`` (torch, GPyTorch; no simulator), ``dogbo.bo``
+Layers: ``dogbo.gp.kernels`` / ``dogbo.gp.features`` (torch, GPyTorch; no simulator), ``dogbo.bo``
 (methods, lockstep engine, discrete LogEI; receives the hardware as a callable), ``dogbo.sim`` and
-``dogbo.gait`` (MuJoCo biped, controllers, DoG and cost; no GPs), ``dogbo.maps`` (feature maps),
+``dogbo.sim.gait`` (MuJoCo biped, controllers, DoG and cost; no GPs), ``dogbo.maps.features`` (feature maps),
 ``dogbo.experiment`` and ``dogbo.apps`` (wiring and command-line entry points).
 """
 
@@ -15,11 +15,11 @@ from importlib import import_module
 __version__ = "0.1.0"
 
 _EXPORTS = {
-    "DoGKernel": "dogbo.kernels",
-    "AdjustedDoGKernel": "dogbo.kernels",
-    "FeatureTable": "dogbo.features",
-    "FeatureMap": "dogbo.features",
-    "as_feature_map": "dogbo.features",
+    "DoGKernel": "dogbo.gp.kernels",
+    "AdjustedDoGKernel": "dogbo.gp.kernels",
+    "FeatureTable": "dogbo.gp.features",
+    "FeatureMap": "dogbo.gp.features",
+    "as_feature_map": "dogbo.gp.features",
 }
 __all__ = sorted(_EXPORTS)
 

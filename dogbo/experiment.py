@@ -3,7 +3,7 @@
 A *setting* is (controller, method, simulator level of the map, perturbation, runs, trials,
 seed, ...). Its results are one tidy Parquet file named by a hash of the setting, so a sweep that
 is killed and restarted skips every finished setting and loses none; a setting killed midway
-resumes from its trial journal (:mod:`dogbo.journal`) without simulating its finished trials again.
+resumes from its trial journal (:mod:`dogbo.results.journal`) without simulating its finished trials again.
 """
 
 from __future__ import annotations
@@ -21,12 +21,13 @@ import numpy as np
 import pandas as pd
 import torch
 
-from dogbo import elites, maps
+from dogbo.maps import elites
+from dogbo.maps import features as maps
 from dogbo.bo import engine
 from dogbo.bo import methods as registry_methods
 from dogbo.bo.methods.base import SettingData, TrialResult
-from dogbo.gait import WALK_COST_THRESHOLD
-from dogbo.journal import TrialJournal
+from dogbo.sim.gait import WALK_COST_THRESHOLD
+from dogbo.results.journal import TrialJournal
 from dogbo.sim import perturb, rollout
 from dogbo.sim.controllers import registry
 from dogbo.sim.robot import check_level

@@ -23,7 +23,7 @@ from botorch.exceptions.warnings import InputDataWarning
 from botorch.optim.closures import get_loss_closure
 from gpytorch.mlls import ExactMarginalLogLikelihood
 
-from dogbo import gpfit
+from dogbo.gp import fit as gpfit
 from dogbo.bo import acquisition
 from dogbo.bo import methods as registry
 from dogbo.bo.methods import base

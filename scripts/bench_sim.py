@@ -31,7 +31,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 from scipy.stats import qmc
 
-from dogbo import maps
+from dogbo.maps import features as maps
 from dogbo.sim import rollout
 from dogbo.sim.controllers import registry
 

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from dogbo.diagnose import benchmark as B
-
+from dogbo.diagnose import scoring
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -61,20 +61,16 @@ def main(argv: list[str] | None = None) -> int:
     scores = {}
     for path in sorted(out.glob("*.jsonl")):
         rows = B.load(path)
-        scores[path.stem] = B.score(rows)
+        scores[path.stem] = scoring.score(rows)
         if "_clean" not in path.stem:  # clean-only files: a false-alarm rate, nothing to picture
-            from dogbo.diagnose.report import benchmark_figures
-
-            benchmark_figures(rows, out, path.stem)
+            scoring.benchmark_figures(rows, out, path.stem)
     # each subject's blind benchmark pooled with its per-class supplement (same draws, classes cycled)
     for main_file in sorted(out.glob("*_classes.jsonl")):
         subject = main_file.stem[: -len("_classes")]
         if (out / f"{subject}.jsonl").exists():
             rows = B.load(out / f"{subject}.jsonl") + B.load(main_file)
-            scores[f"{subject}_pooled"] = B.score(rows)
-            from dogbo.diagnose.report import benchmark_figures
-
-            benchmark_figures(rows, out, f"{subject}_pooled")
+            scores[f"{subject}_pooled"] = scoring.score(rows)
+            scoring.benchmark_figures(rows, out, f"{subject}_pooled")
     (out / "score.json").write_text(json.dumps(scores, indent=1))
     print(json.dumps(scores, indent=1))
     return 0

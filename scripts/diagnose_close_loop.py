@@ -28,8 +28,8 @@ from tqdm import tqdm
 from dogbo.bo import engine
 from dogbo.bo.methods.base import SettingData
 from dogbo.experiment import Setting, hardware
-from dogbo.gait import WALK_COST_THRESHOLD
-from dogbo.maps import shipped_map
+from dogbo.sim.gait import WALK_COST_THRESHOLD
+from dogbo.maps.features import shipped_map
 from dogbo.sim import rollout
 from dogbo.sim.controllers import registry
 

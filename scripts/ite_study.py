@@ -21,7 +21,8 @@ import numpy as np
 import pandas as pd
 from scipy.stats import spearmanr
 
-from dogbo import elites, report
+from dogbo.maps import elites
+from dogbo.results import report
 from dogbo.sim import rollout
 
 

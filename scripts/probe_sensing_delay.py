@@ -36,8 +36,8 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import pearsonr, spearmanr
 
-from dogbo.gait import WALK_COST_THRESHOLD
-from dogbo.maps import sobol_grid
+from dogbo.sim.gait import WALK_COST_THRESHOLD
+from dogbo.maps.features import sobol_grid
 from dogbo.sim import rollout
 from dogbo.sim.controllers import legs, registry
 

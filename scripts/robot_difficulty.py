@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dogbo import maps
+from dogbo.maps import features as maps
 from dogbo.bo import engine
-from dogbo.gait import WALK_COST_THRESHOLD
+from dogbo.sim.gait import WALK_COST_THRESHOLD
 from dogbo.sim import rollout
 from dogbo.sim.controllers import registry
 

@@ -7,8 +7,8 @@ from botorch.models import SingleTaskGP
 from botorch.optim import optimize_acqf_discrete
 from gpytorch.kernels import ScaleKernel
 from gpytorch.mlls import ExactMarginalLogLikelihood
-from dogbo.features import FeatureTable
-from dogbo.kernels import DoGKernel
+from dogbo.gp.features import FeatureTable
+from dogbo.gp.kernels import DoGKernel
 
 def phi(X):  # the user's "cheap simulation": two smooth features of x in [0, 1]^2
     x1, x2 = 15 * X[..., 0] - 5, 15 * X[..., 1]

@@ -10,11 +10,11 @@ import argparse
 import sys
 import time
 
+from dogbo.diagnose import diagnose
+from dogbo.diagnose.recordings import RecordingError
+
 
 def _diagnose(args: argparse.Namespace) -> int:
-    from dogbo.diagnose import diagnose
-    from dogbo.diagnose.recordings import RecordingError
-
     t0 = time.perf_counter()
 
     def say(msg: str) -> None:

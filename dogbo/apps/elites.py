@@ -12,10 +12,11 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
-from dogbo import behaviour, elites
+from dogbo.sim import behaviour
+from dogbo.maps import elites
 from dogbo.apps._conf import config_dir
 
-log = logging.getLogger("dogbo.elites")
+log = logging.getLogger("dogbo.maps.elites")
 
 
 def _per_descriptor(cfg: DictConfig, what: str) -> tuple:

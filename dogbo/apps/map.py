@@ -12,7 +12,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
-from dogbo import maps
+from dogbo.maps import features as maps
 from dogbo.apps._conf import config_dir
 
 log = logging.getLogger("dogbo.map")

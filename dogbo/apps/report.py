@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from dogbo import report
+from dogbo.results import report
 
 
 def main(argv: list[str] | None = None) -> None:

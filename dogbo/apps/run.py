@@ -12,8 +12,11 @@ from omegaconf import DictConfig, OmegaConf
 import torch
 from tqdm import tqdm
 
-from dogbo import elites, experiment, maps
+from dogbo import experiment
+from dogbo.maps import elites
+from dogbo.maps import features as maps
 from dogbo.apps._conf import config_dir
+from dogbo.bo import methods
 
 log = logging.getLogger("dogbo.run")
 
@@ -63,8 +66,6 @@ def run(cfg: DictConfig) -> Path:
     # small GP linear algebra is far slower with several OpenMP threads on a busy machine
     torch.set_num_threads(int(cfg.torch_threads))
     setting = setting_of(cfg)
-    from dogbo.bo import methods
-
     methods.get(setting.method)  # unknown / not yet implemented methods fail before any work
     feature_map = load_feature_map(cfg)
     bar = tqdm(total=setting.trials, desc=f"{setting.method} p={setting.perturbation:g}", unit="trial")

@@ -15,8 +15,8 @@ from botorch.acquisition.analytic import _log_ei_helper
 from botorch.models import SingleTaskGP
 from gpytorch.kernels import ScaleKernel
 
-from dogbo.crosscov import SharedRBF
-from dogbo.kernels import DoGKernel
+from dogbo.gp.crosscov import SharedRBF
+from dogbo.gp.kernels import DoGKernel
 
 log = logging.getLogger("dogbo.acquisition")
 
@@ -123,7 +123,7 @@ def _fast_cross_covariance(kernel, train_x: torch.Tensor):
     """``(SharedRBF, features)`` for the kernels with a fast cross-covariance, else ``(None, None)``.
 
     An RBF(-ARD) kernel on x (optionally scaled) needs no features (``features`` is None); a
-    :class:`~dogbo.kernels.DoGKernel` (or the adjusted one) with an RBF base kernel works on its
+    :class:`~dogbo.gp.kernels.DoGKernel` (or the adjusted one) with an RBF base kernel works on its
     features: ``features(xc)`` maps a ``1 x c x d`` block to ``1 x c x m`` or ``R x c x m``.
     """
     fast = SharedRBF.of(kernel, train_x)

@@ -13,7 +13,6 @@ import copy
 import dataclasses
 import importlib.util
 import json
-import math
 import os
 import time
 from pathlib import Path
@@ -25,9 +24,11 @@ import numpy as np
 from dogbo.diagnose import twins
 from dogbo.diagnose.pipeline import diagnose_recordings
 from dogbo.diagnose.residual import matched_model
+from dogbo.sim.controllers import registry
+from dogbo.sim.robot import build_robot, build_spec
+from dogbo.sim.start import initial_state
 
 REC_DT = 0.002  # 500 Hz recordings
-MIN_CONFIDENCE = 0.5  # an effect at or above this confidence is a confident name
 
 
 @dataclasses.dataclass
@@ -57,10 +58,6 @@ def walker_subject() -> Subject:
 
 def biped_subject(workdir: str | os.PathLike) -> Subject:
     """The dogbo biped without boom, written as an MJCF, walking under the reactive controller."""
-    from dogbo.sim.controllers import registry
-    from dogbo.sim.robot import build_robot, build_spec
-    from dogbo.sim.rollout import initial_state
-
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     xml = workdir / "biped_no_boom.xml"
@@ -172,119 +169,3 @@ def load(path: str | os.PathLike) -> list[dict]:
             continue
         rows[row["seed"]] = row  # a seed run twice (a resumed run): the last one counts
     return [rows[s] for s in sorted(rows)]
-
-
-# -- scoring -------------------------------------------------------------------------------------
-def relocate(row: dict) -> dict:
-    """A row's ``unexplained`` and ``verdict`` under the current location bars.
-
-    Rows store the cells that were significant when they ran; the bars only ever rose since, and
-    the z-score bar is unchanged, so today's significant cells are a subset that these stored
-    cells determine. The fit and the named effects do not depend on the bars.
-    """
-    from dogbo.diagnose import pipeline as D
-
-    def keep(cells: list[dict]) -> list[dict]:
-        pooled = {c["dof"] for c in cells if c["phase"] == "all" and c["excess"] > D.LOC_EXCESS_ALL}
-        return [c for c in cells if c["dof"] in pooled
-                and c["excess"] > (D.LOC_EXCESS_ALL if c["phase"] == "all" else D.LOC_EXCESS_PHASE)]
-
-    row = dict(row)
-    row["unexplained"] = keep(row["unexplained"])
-    located = keep(row["located"])
-    named = [e for e in row["effects"] if e["confidence"] >= D.MIN_SHARE]
-    if not named and not located and not row["unexplained"]:
-        row["verdict"] = "no_mismatch"
-    elif named and not row["unexplained"]:
-        row["verdict"] = "named"
-    elif named:
-        row["verdict"] = "named_and_unexplained"
-    else:
-        row["verdict"] = "unexplained"
-        row["unexplained"] = row["unexplained"] or located
-    return row
-
-
-def _top(row: dict) -> dict | None:
-    eff = [e for e in row["effects"] if e["confidence"] >= MIN_CONFIDENCE]
-    return max(eff, key=lambda e: e["confidence"]) if eff else None
-
-
-def _located(effect: dict, hidden: dict) -> bool:
-    """The named target is the hidden one, or a body no recording can tell from it (an alias)."""
-    return effect["target"] == hidden["target"] or hidden["target"] in effect.get("aliases", ())
-
-
-def score(rows: list[dict]) -> dict:
-    """The benchmark's numbers (see docs/diagnosis.md for their definitions)."""
-    rows = [relocate(r) for r in rows]
-    by = lambda k: [r for r in rows if r["hidden"]["kind"] == k]  # noqa: E731
-    clean = by("clean")
-    out: dict = {"twins": len(rows)}
-    out["false_positive_rate"] = (float(np.mean([r["verdict"] != "no_mismatch" for r in clean])) if clean else None,
-                                  len(clean))
-    classes = [k for k in twins.CLASSES if k not in ("clean", "backlash")]
-    acc, loc, mag = {}, {}, {}
-    errors = []
-    for k in classes:
-        rs = by(k)
-        if not rs:
-            continue
-        hits = [(_top(r) or {}).get("kind") == k for r in rs]
-        acc[k] = (float(np.mean(hits)), len(rs))
-        right = [r for r, h in zip(rs, hits) if h]
-        if right:
-            loc[k] = (float(np.mean([_located(_top(r), r["hidden"]) for r in right])), len(right))
-            for r in right:
-                e, hd = _top(r), r["hidden"]
-                if not _located(e, hd):
-                    continue
-                true = hd["value"] - hd["nominal"]
-                fit = e["value"] - e["nominal"]
-                errors.append({"kind": k, "error": abs(fit - true) / abs(true) if true else math.nan,
-                               "in_interval": bool(e["interval"][0] <= hd["value"] <= e["interval"][1])})
-    out["class_accuracy"] = acc
-    out["location_accuracy_given_class"] = loc
-    errs = [e["error"] for e in errors if np.isfinite(e["error"])]
-    out["median_magnitude_error"] = (float(np.median(errs)) if errs else None, len(errs))
-    out["interval_coverage"] = (float(np.mean([e["in_interval"] for e in errors])) if errors else None, len(errors))
-    for k in classes:
-        ek = [e["error"] for e in errors if e["kind"] == k and np.isfinite(e["error"])]
-        if ek:
-            mag[k] = (float(np.median(ek)), len(ek))
-    out["median_magnitude_error_by_class"] = mag
-    timing = by("actuator_delay") + by("actuator_lag")
-    told = [r for r in timing if (_top(r) or {}).get("kind") in ("actuator_delay", "actuator_lag")]
-    out["delay_vs_lag"] = (float(np.mean([_top(r)["kind"] == r["hidden"]["kind"] for r in told])) if told else None,
-                           len(told))
-    gaps = []
-    for r in rows:
-        f = r["fit"]["heldout_one_step_nrmse"]
-        if r["hidden"]["kind"] in ("clean", "backlash") or f["oracle"] is None:
-            continue
-        gap = f["before"] - f["oracle"]
-        gaps.append((gap, f["before"] - f["after"]))
-    if gaps:
-        g = np.array(gaps)
-        big = g[:, 0] > 0.01  # twins where the oracle is measurably better than the nominal model
-        out["oracle_gap_closed"] = (float(g[big, 1].sum() / g[big, 0].sum()) if big.any() else None, int(big.sum()))
-        out["oracle_gap_closed_median"] = (float(np.median(g[big, 1] / g[big, 0])) if big.any() else None, int(big.sum()))
-    bl = by("backlash")
-    if bl:
-        out["backlash_confident_wrong_name"] = (float(np.mean([_top(r) is not None for r in bl])), len(bl))
-        out["backlash_located_unexplained"] = (float(np.mean([
-            any(u["dof"] == r["hidden"]["target"] for u in r["unexplained"]) for r in bl])), len(bl))
-    out["seconds_median"] = float(np.median([r["seconds"] for r in rows])) if rows else None
-    return out
-
-
-def confusion(rows: list[dict]) -> tuple[list[str], list[str], np.ndarray]:
-    """Counts of hidden class (rows) x top named class (columns; ``none`` = nothing named)."""
-    hidden = [k for k in twins.CLASSES if any(r["hidden"]["kind"] == k for r in rows)]
-    named = [k for k in twins.CLASSES if k not in ("clean", "backlash")] + ["damping_quadratic", "none"]
-    mat = np.zeros((len(hidden), len(named)), int)
-    for r in rows:
-        t = _top(r)
-        col = named.index(t["kind"]) if t and t["kind"] in named else named.index("none")
-        mat[hidden.index(r["hidden"]["kind"]), col] += 1
-    return hidden, named, mat

@@ -121,7 +121,7 @@ def _actuated_dofs(model: mujoco.MjModel) -> set[int]:
             if model.actuator_trntype[a] in (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))}
 
 
-def _root_joint(model: mujoco.MjModel, j: int) -> bool:
+def root_joint(model: mujoco.MjModel, j: int) -> bool:
     """Whether joint ``j`` is (part of) the floating base: see the module docstring."""
     if model.jnt_type[j] == int(mujoco.mjtJoint.mjJNT_FREE):
         return True
@@ -224,7 +224,7 @@ def ground_values(model: mujoco.MjModel, g: int) -> tuple[float, float, float]:
     return float(model.geom_solref[g, 0]), float(model.geom_solref[g, 1]), float(model.geom_friction[g, 0])
 
 
-def _touching(model: mujoco.MjModel, g: int) -> list[int]:
+def touching(model: mujoco.MjModel, g: int) -> list[int]:
     out = []
     for o in range(model.ngeom):
         if model.geom_bodyid[o] == 0:
@@ -259,7 +259,7 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
     cands: list[Candidate] = []
     joint_dofs = []
     for j in range(model.njnt):
-        if _root_joint(model, j) or model.jnt_type[j] not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+        if root_joint(model, j) or model.jnt_type[j] not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
             continue
         dof = int(model.jnt_dofadr[j])
         joint_dofs.append(dof)
@@ -307,7 +307,7 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
                                aliases=tuple(bname(o) for o in cl[1:])))
     for g in ground_geoms(model):
         gname = model.geom(g).name or f"geom:{g}"
-        idx = (g, *_touching(model, g))
+        idx = (g, *touching(model, g))
         pairs = tuple(ground_pairs(model, g))
         tc, dr, mu = ground_values(model, g)
         # MuJoCo clamps the time constant at two timesteps (refsafe)
@@ -319,7 +319,7 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
         seen: set[int] = set()
         for g in ground_geoms(model):
             others = [int(model.pair_geom2[p] if model.pair_geom1[p] == g else model.pair_geom1[p])
-                      for p in ground_pairs(model, g)] + _touching(model, g)
+                      for p in ground_pairs(model, g)] + touching(model, g)
             for o in others:
                 if o in seen:
                     continue

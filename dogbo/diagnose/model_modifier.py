@@ -11,7 +11,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from dogbo.diagnose.candidates import (KINDS, _root_joint, _touching, contact_pairs, ground_geoms, ground_pairs,
+from dogbo.diagnose.candidates import (KINDS, root_joint, touching, contact_pairs, ground_geoms, ground_pairs,
                                        ground_values)
 
 
@@ -21,7 +21,7 @@ def _joint_targets(model: mujoco.MjModel, target: str) -> list[str]:
             raise ValueError(f"no joint named {target!r} in the model")
         return [target]
     return [model.joint(j).name for j in range(model.njnt)
-            if not _root_joint(model, j) and model.jnt_type[j] in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))]
+            if not root_joint(model, j) and model.jnt_type[j] in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))]
 
 
 def _actuator_targets(model: mujoco.MjModel, target: str) -> list[int]:
@@ -125,7 +125,7 @@ def apply_effect(spec: mujoco.MjSpec, model: mujoco.MjModel, kind: str, target: 
         else:
             pair.friction[0] = float(model.pair_friction[p, 0] * ratio)
             pair.friction[1] = float(model.pair_friction[p, 1] * ratio)
-    for o in (g, *_touching(model, g)):
+    for o in (g, *touching(model, g)):
         geom = spec.geoms[o]
         if kind == "ground_stiffness":
             geom.solref[0] = float(model.geom_solref[o, 0] * ratio)

@@ -31,11 +31,12 @@ import numpy as np
 
 from dogbo.diagnose import candidates as cand_mod
 from dogbo.diagnose import multistep as ms_mod
-from dogbo.diagnose.fit import Fitter, Selection
+from dogbo.diagnose.fit import WARMUP_S, Fitter, Selection
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.noise import calibrate_floor, cell_excess, estimate_noise, estimate_qvel_noise
-from dogbo.diagnose.recordings import Recording, load_recordings, split_by_trajectory
-from dogbo.diagnose.residual import OneStep, dof_names, rollout_error
+from dogbo.diagnose.recordings import MIN_SAMPLES, Recording, RecordingError, load_recordings, split_by_trajectory
+from dogbo.diagnose.report import write_report
+from dogbo.diagnose.residual import OneStep, contact_phases, dof_names, rollout_error
 
 LOC_Z = 8.0  # a cell is significant above this z-score of its excess power ...
 LOC_EXCESS_ALL = 4.0  # ... and this relative excess over the floor, pooled over phases; a
@@ -77,9 +78,6 @@ def _cells(excess: np.ndarray, z: np.ndarray, names: list[str], phases: list[str
 
 def check_lengths(train: list[Recording], heldout: list[Recording]) -> None:
     """Training recordings must outlast the unfitted start; held-out ones the rollout horizon."""
-    from dogbo.diagnose.fit import WARMUP_S
-    from dogbo.diagnose.recordings import MIN_SAMPLES, RecordingError
-
     for rec in train:
         need = WARMUP_S + MIN_SAMPLES * rec.dt
         if rec.duration_s < need:
@@ -291,8 +289,6 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
 
 def contact_phases_like(engine: OneStep, phases: list[str]) -> tuple[np.ndarray, list[str]]:
     """Contact phases of ``engine``'s samples coded with the training set's phase names."""
-    from dogbo.diagnose.residual import contact_phases
-
     codes, names = contact_phases(engine.model, engine.qpos)
     lookup = {n: (phases.index(n) if n in phases else (phases.index("other") if "other" in phases else 0))
               for n in names}
@@ -353,8 +349,6 @@ def diagnose(model_path: str | os.PathLike, recordings: Sequence[str | os.PathLi
                                     tmp / "corrected_model.xml")
         diagnosis["corrected_model"] = corrected.name
         if report:
-            from dogbo.diagnose.report import write_report
-
             write_report(tmp, diagnosis, extras)
         _write_atomic(tmp / "diagnosis.json", json.dumps(diagnosis, indent=2, default=float))
         if out_dir.exists():

@@ -1,4 +1,4 @@
-"""Pictures and the Markdown report of a diagnosis, and the blind benchmark's figures."""
+"""Pictures and the Markdown report of a diagnosis."""
 
 from __future__ import annotations
 
@@ -93,39 +93,3 @@ def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
               "", "![residual heat map](residuals.png)", "", "![held-out overlay](overlay.png)", "",
               f"Corrected model: `{diagnosis.get('corrected_model', 'corrected_model.xml')}`.", ""]
     (out / "report.md").write_text("\n".join(lines))
-
-
-def benchmark_figures(rows: list[dict], out: Path, name: str) -> None:
-    """Confusion matrix and detection-limit curve of a benchmark's rows."""
-    from dogbo.diagnose.benchmark import _located, _top, confusion
-
-    hidden, named, mat = confusion(rows)
-    fig, ax = plt.subplots(figsize=(9, 5))
-    ax.imshow(mat / np.maximum(mat.sum(1, keepdims=True), 1), cmap="Blues", vmin=0, vmax=1)
-    for i in range(mat.shape[0]):
-        for j in range(mat.shape[1]):
-            if mat[i, j]:
-                ax.text(j, i, str(mat[i, j]), ha="center", va="center", fontsize=7)
-    ax.set_xticks(range(len(named)), named, rotation=60, ha="right", fontsize=7)
-    ax.set_yticks(range(len(hidden)), hidden, fontsize=7)
-    ax.set_xlabel("named (most confident effect)")
-    ax.set_ylabel("hidden")
-    ax.set_title(f"{name}: {len(rows)} twins", fontsize=9)
-    fig.savefig(out / f"{name}_confusion.png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    kinds = sorted({r["hidden"]["kind"] for r in rows} - {"clean", "backlash"})
-    for k in kinds:
-        rs = sorted([r for r in rows if r["hidden"]["kind"] == k], key=lambda r: r["hidden"]["size"])
-        size = np.array([r["hidden"]["size"] for r in rs])
-        ok = np.array([(_top(r) or {}).get("kind") == k and _located(_top(r), r["hidden"]) for r in rs], float)
-        ax.plot(size, ok + np.random.default_rng(0).uniform(-0.04, 0.04, len(ok)), "o", ms=4, label=k)
-    ax.set_xscale("log")
-    ax.set_xlabel("effect size (relative to its scale, see docs)")
-    ax.set_ylabel("named correctly (class and target)")
-    ax.set_yticks([0, 1], ["no", "yes"])
-    ax.legend(fontsize=6, ncol=2)
-    ax.set_title(f"{name}: detection limit", fontsize=9)
-    fig.savefig(out / f"{name}_detection.png", dpi=110, bbox_inches="tight")
-    plt.close(fig)

@@ -19,7 +19,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from dogbo.diagnose.candidates import _root_joint, dof_inertia, ground_geoms, ground_values
+from dogbo.diagnose.candidates import root_joint, dof_inertia, ground_geoms, ground_values
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.recordings import Recording
 
@@ -51,7 +51,7 @@ def _loguniform(rng: np.random.Generator, lo: float, hi: float) -> float:
 
 def hinge_joints(model: mujoco.MjModel) -> list[int]:
     """Non-root hinge joints: the targets of joint effects and backlash."""
-    return [j for j in range(model.njnt) if not _root_joint(model, j)
+    return [j for j in range(model.njnt) if not root_joint(model, j)
             and model.jnt_type[j] == int(mujoco.mjtJoint.mjJNT_HINGE)]
 
 

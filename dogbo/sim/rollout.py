@@ -17,19 +17,12 @@ import mujoco
 import numpy as np
 from mujoco.batch import Batch, SimulationError
 
-from dogbo import gait
-from dogbo.sim import perturb
+from dogbo.sim import actuation, gait, perturb
+from dogbo.sim.start import initial_state
 from dogbo.sim.controllers import legs, registry
 from dogbo.sim.robot import (
-    BOOM_RADIUS_M, GRAVITY_MPS2, PIVOT_HEIGHT_M, SPRING_STIFFNESS_NM_PER_RAD, TORQUE_LIMIT_NM,
-    Robot, build_robot, check_level, motor_torque_limit,
+    BOOM_RADIUS_M, Robot, build_robot, check_level,
 )
-
-# Start state s0
-START_HIP_HEIGHT_M = 0.90
-START_SPEED_MPS = 1.0
-START_STANCE_FOOT_X_M = 0.05  # stance foot ahead of the hip
-START_SWING_FOOT = (-0.20, 0.05)  # swing foot behind the hip, lifted (x, height), m
 
 # Fall detection (SPEC §4)
 FALL_PITCH_RAD = np.deg2rad(60.0)
@@ -39,7 +32,6 @@ FALL_SPEED_MPS = 2.0
 FALL_AIRBORNE_S = 1.0
 JOINT_LIMIT_MARGIN_RAD = 0.01
 DIVERGED_SPEED = 1e3  # rad/s or m/s in any joint: a numerical blow-up, not a fall
-BREAKAWAY_SPEED_RADPS = 0.05  # rotor speed over which the friction falls from breakaway to Coulomb
 CONTACT_HEIGHT_M = 0.0  # foot bottom at or below the ground surface: in contact
 
 # warnings after which a simulation's state is not to be trusted (MuJoCo resets it)
@@ -59,38 +51,6 @@ def get_robot(level: str) -> Robot:
     if level not in _ROBOTS:
         _ROBOTS[level] = build_robot(level)
     return _ROBOTS[level]
-
-
-def initial_state(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
-    """s0 as ``(qpos, qvel)``, the same for every episode on this level."""
-    m = robot.model
-    qpos, qvel = m.qpos0.copy(), np.zeros(m.nv)
-    z = START_HIP_HEIGHT_M
-    r0, r1, r2 = robot.root
-    if robot.boom:
-        beta = np.arcsin((PIVOT_HEIGHT_M - z) / BOOM_RADIUS_M)
-        qpos[r1] = beta
-        qvel[r0] = START_SPEED_MPS / (BOOM_RADIUS_M * np.cos(beta))
-    else:
-        qpos[r1] = z - PIVOT_HEIGHT_M
-        qvel[r0] = START_SPEED_MPS
-    stance_xz = (START_STANCE_FOOT_X_M, -(z - legs.FOOT_RADIUS_M))
-    swing_xz = (START_SWING_FOOT[0], START_SWING_FOOT[1] + legs.FOOT_RADIUS_M - z)
-    weight = robot.mass_kg * GRAVITY_MPS2
-    for leg, (px, pz), loaded in ((1, stance_xz, True), (0, swing_xz, False)):
-        a_a, a_b = legs.inverse_kinematics(np.array(px), np.array(pz))
-        qpos[robot.thigh[leg]] = a_a
-        qpos[robot.knee[leg]] = a_b - a_a
-        ta, tb = legs.force_to_torque(a_a, a_b, 0.0, weight if loaded else 0.0)
-        qpos[robot.rotor_a[leg]] = a_a + ta / SPRING_STIFFNESS_NM_PER_RAD
-        qpos[robot.rotor_b[leg]] = a_b + tb / SPRING_STIFFNESS_NM_PER_RAD
-        if loaded:  # foot at rest on the ground: J(q) q̇ = -v_hip
-            j = legs.L_SEG * np.array([[-np.cos(a_a), -np.cos(a_b)], [np.sin(a_a), np.sin(a_b)]])
-            ad = np.linalg.solve(j, [-START_SPEED_MPS, 0.0])
-            for idx, rate in ((robot.thigh[leg], ad[0]), (robot.knee[leg], ad[1] - ad[0]),
-                              (robot.rotor_a[leg], ad[0]), (robot.rotor_b[leg], ad[1])):
-                qvel[idx] = rate
-    return qpos, qvel
 
 
 @dataclasses.dataclass
@@ -306,17 +266,14 @@ def simulate(
         # --- control and actuation
         u = ctrl_obj.control(st)
         w = v[:, rotor_idx] if isinstance(sel, slice) else qvel[sel][:, rotor_idx]  # rotor speeds, rad/s
-        if robot.motor_envelope:
-            # DC-motor torque-speed envelope while motoring; the current limit while braking
-            lim = np.where(u[:, act_idx] * w > 0, motor_torque_limit(w), TORQUE_LIMIT_NM)
-            u[:, act_idx] = np.clip(u[:, act_idx], -lim, lim)
+        u[:, act_idx] = actuation.limit_motor_torque(robot, u[:, act_idx], w)
         ctrl[sel] = u
         if ctrl_log is not None:
             ctrl_log[sel, k] = u
         if robot.breakaway_nm > 0:
             # frictionloss holds the breakaway value; sliding gets back the part above Coulomb
             qf = np.zeros((alive.size, m.nv))
-            qf[:, rotor_idx] = robot.breakaway_nm * np.tanh(w / BREAKAWAY_SPEED_RADPS)
+            qf[:, rotor_idx] = actuation.breakaway_torque(robot, w)
             qfrc[sel] = qf
         try:
             batch.step(ids=None if isinstance(sel, slice) else alive)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dogbo.gait import GaitSignals
+from dogbo.sim.gait import GaitSignals
 from dogbo.sim.controllers import legs
 from dogbo.sim.robot import Robot
 

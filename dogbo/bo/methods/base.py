@@ -24,7 +24,7 @@ import torch
 from botorch.exceptions.warnings import InputDataWarning
 from botorch.models import SingleTaskGP
 
-from dogbo import gpfit
+from dogbo.gp import fit as gpfit
 from dogbo.bo import acquisition
 
 log = logging.getLogger("dogbo.bo")

@@ -8,7 +8,7 @@ from gpytorch.means import Mean
 
 from dogbo.bo.methods import register
 from dogbo.bo.methods.base import Method, cost_to_y
-from dogbo.features import FeatureTable
+from dogbo.gp.features import FeatureTable
 
 
 class TableMean(Mean):

@@ -7,8 +7,8 @@ from gpytorch.kernels import ScaleKernel
 
 from dogbo.bo.methods import register
 from dogbo.bo.methods.base import Method
-from dogbo.features import FeatureTable
-from dogbo.kernels import DoGKernel
+from dogbo.gp.features import FeatureTable
+from dogbo.gp.kernels import DoGKernel
 
 
 @register

@@ -2,7 +2,7 @@
 
 The candidates are the elites of a MAP-Elites behaviour map (the setting's grid, one row per
 filled cell) and the GP lives in behaviour-descriptor space: k(x, x′) = Matérn-5/2(b(x), b(x′))
-with b the elite's descriptor scaled to [0, 1], a :class:`~dogbo.kernels.DoGKernel` over a
+with b the elite's descriptor scaled to [0, 1], a :class:`~dogbo.gp.kernels.DoGKernel` over a
 descriptor table. Its prior mean is the cell's simulated performance ``(50 − cost_sim) / 25`` (the
 outcome scale of every method), so after n trials
 
@@ -30,8 +30,8 @@ from dogbo.bo import acquisition
 from dogbo.bo.methods import register
 from dogbo.bo.methods.base import Method, Proposal, cost_to_y, torch_threads
 from dogbo.bo.methods.cost_prior import TableMean
-from dogbo.features import FeatureTable
-from dogbo.kernels import DoGKernel
+from dogbo.gp.features import FeatureTable
+from dogbo.gp.kernels import DoGKernel
 
 
 def _positive(name: str, value: float, allow_zero: bool = False) -> float:

@@ -34,6 +34,9 @@ UPPER = np.array([1.0, 0.7, 0.1, -200.0, -50.0, 0.7854, 1.2, 3500.0, 350.0])
 # k_placement nominal 0.5 (reference: 0.1): see docs/simulation.md, 'Nominal parameters'
 NOMINAL = np.array([0.5, 0.3, 0.0, -1000.0, -150.0, 0.0, 0.95, 3000.0, 300.0])
 
+#: bump when a change of this module changes a simulated number (it keys the 5d/9d maps)
+VERSION = 1
+
 SPACES = {
     "5d": ParamSpace("5d", NAMES, UNITS, LOWER, UPPER, NOMINAL, NAMES[:5]),
     "9d": ParamSpace("9d", NAMES, UNITS, LOWER, UPPER, NOMINAL, NAMES),

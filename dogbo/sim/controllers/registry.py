@@ -6,10 +6,11 @@ that defines
 * ``SPACES``: ``{name: ParamSpace}``, the controllers it provides, and
 * ``Controller``: a class built as ``Controller(robot, full_params)`` (``nsim x len(names)``),
 
+* ``VERSION``: an integer bumped whenever a change of the module changes a simulated number
+  (the maps of its controllers are keyed by it, see :mod:`dogbo.maps.store`),
+
 is found here, so adding a controller never edits this file (nor the feature maps' keys of the
-others). A module may also define ``SOURCES``: globs, relative to the ``dogbo`` package, of further
-files that determine its simulations (a subpackage's own files); :mod:`dogbo.maps` hashes them into
-the keys of that module's maps only. A controller object may define ``start_state()`` returning
+others). A controller object may define ``start_state()`` returning
 ``(qpos, qvel)`` for its episodes (default: :func:`dogbo.sim.rollout.initial_state`).
 """
 
@@ -58,9 +59,13 @@ def space(name: str) -> ParamSpace:
     return CONTROLLERS[name]
 
 
-def sources(name: str) -> tuple[str, ...]:
-    """Globs (relative to the ``dogbo`` package) of the files only controller ``name`` depends on."""
-    return tuple(getattr(_module(name), "SOURCES", ()))
+def version(name: str) -> int:
+    """The declared ``VERSION`` of the module that implements controller ``name``."""
+    module = _module(name)
+    v = getattr(module, "VERSION", None)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise RuntimeError(f"controller module {module.__name__} declares no integer VERSION")
+    return v
 
 
 def make(name: str, robot: Robot, params: np.ndarray):

@@ -38,16 +38,15 @@ from __future__ import annotations
 import numpy as np
 
 from dogbo.sim.controllers import legs
+from dogbo.sim.controllers.vnmc import handover
 from dogbo.sim.controllers.vnmc import muscle as mu
 from dogbo.sim.controllers.vnmc import params as P
 from dogbo.sim.controllers.vnmc import reflex
+from dogbo.sim.controllers.vnmc.geometry import MIN_DELTA_RAD, VIRTUAL_SEGMENT_M, segment_torques, virtual_leg
 from dogbo.sim.robot import (
     BOOM_RADIUS_M, GRAVITY_MPS2, LEG_SIDES, PIVOT_HEIGHT_M, SPRING_STIFFNESS_NM_PER_RAD, PlanarState, Robot,
 )
 
-VIRTUAL_SEGMENT_M = 0.48
-MIN_DELTA_RAD = 1.0 * np.pi / 180.0
-MAX_AXIAL_N = 3000.0
 KNEE_DELAY_S = 0.005
 VELOCITY_FILTER_S = 0.1
 CONTACT_ON_M = 0.002  # foot bottom within 2 mm of the ground: touchdown
@@ -80,29 +79,6 @@ class DelayLine:
         self.buf = self.buf[:, keep]
 
 
-def virtual_leg(length: np.ndarray, phi_rel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(δ, φ_H, φ_K) of the virtual leg from ATRIAS's leg length (m) and relative leg angle (rad)."""
-    ratio = np.minimum(length / (2 * VIRTUAL_SEGMENT_M), np.cos(MIN_DELTA_RAD))
-    delta = np.arccos(ratio)
-    return delta, np.pi + phi_rel - delta, np.pi - 2.0 * delta
-
-
-def segment_torques(tau_h: np.ndarray, tau_k: np.ndarray, delta: np.ndarray, knee: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """ATRIAS spring torques (τ_A, τ_B) that realise virtual hip/knee torques (N m)."""
-    f_axial = np.clip((tau_h + 2.0 * tau_k) / (2 * VIRTUAL_SEGMENT_M * np.sin(delta)), -MAX_AXIAL_N, MAX_AXIAL_N)
-    arm = legs.L_SEG * np.sin(0.5 * knee)
-    return 0.5 * tau_h + f_axial * arm, 0.5 * tau_h - f_axial * arm
-
-
-def virtual_torques(tau_a: np.ndarray, tau_b: np.ndarray, delta: np.ndarray, knee: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of :func:`segment_torques` (without the axial clip): (τ_H, τ_K) from (τ_A, τ_B)."""
-    tau_h = tau_a + tau_b
-    f_axial = (tau_a - tau_b) / (2.0 * legs.L_SEG * np.sin(0.5 * knee))
-    return tau_h, 0.5 * (f_axial * 2 * VIRTUAL_SEGMENT_M * np.sin(delta) - tau_h)
-
-
 class VNMController:
     """The 50-D virtual neuromuscular controller for ``nsim`` simulations of one robot.
 
@@ -112,8 +88,6 @@ class VNMController:
     """
 
     def __init__(self, robot: Robot, params: np.ndarray):
-        from dogbo.sim.controllers.vnmc import handover
-
         params = np.asarray(params, dtype=np.float64)
         if params.ndim != 2 or params.shape[1] != len(P.NAMES):
             raise ValueError(f"VNMController takes {len(P.NAMES)} multipliers, nsim x 50; got {params.shape}")

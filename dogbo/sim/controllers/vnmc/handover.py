@@ -15,9 +15,12 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from dogbo.sim import actuation
 from dogbo.sim.controllers import legs, reactive
 from dogbo.sim.controllers.vnmc import muscle as mu
-from dogbo.sim.robot import SPRING_STIFFNESS_NM_PER_RAD, TORQUE_LIMIT_NM, Robot, motor_torque_limit
+from dogbo.sim.controllers.vnmc.geometry import virtual_leg, virtual_torques
+from dogbo.sim.robot import SPRING_STIFFNESS_NM_PER_RAD, Robot
+from dogbo.sim.start import initial_state
 
 HANDOVER_STEPS = 10
 HANDOVER_AFTER_TOUCHDOWN_S = 0.15
@@ -44,11 +47,9 @@ class Handover:
 
 
 def _reactive_until_handover(robot: Robot) -> tuple[float, np.ndarray, np.ndarray, int]:
-    from dogbo.sim import rollout  # late: rollout imports the controller registry
-
     m = robot.model
     d = mujoco.MjData(m)
-    d.qpos[:], d.qvel[:] = rollout.initial_state(robot)
+    d.qpos[:], d.qvel[:] = initial_state(robot)
     mujoco.mj_forward(m, d)
     ctrl = reactive.ReactiveController(robot, reactive.SPACES["5d"].full(reactive.SPACES["5d"].nominal_free()))
     rotor = np.concatenate([robot.rotor_a, robot.rotor_b])
@@ -61,13 +62,11 @@ def _reactive_until_handover(robot: Robot) -> tuple[float, np.ndarray, np.ndarra
             return t, d.qpos.copy(), d.qvel.copy(), int(ctrl.stance[0])
         u = ctrl.control(st)[0].copy()
         w = d.qvel[rotor]
-        if robot.motor_envelope:
-            lim = np.where(u[act] * w > 0, motor_torque_limit(w), TORQUE_LIMIT_NM)
-            u[act] = np.clip(u[act], -lim, lim)
+        u[act] = actuation.limit_motor_torque(robot, u[act], w)
         d.ctrl[:] = u
         if robot.breakaway_nm > 0:
             d.qfrc_applied[:] = 0.0
-            d.qfrc_applied[rotor] = robot.breakaway_nm * np.tanh(w / rollout.BREAKAWAY_SPEED_RADPS)
+            d.qfrc_applied[rotor] = actuation.breakaway_torque(robot, w)
         mujoco.mj_step(m, d)
         if int(ctrl.stance[0]) != prev:
             prev, count, t_td = int(ctrl.stance[0]), count + 1, t + robot.dt
@@ -77,8 +76,6 @@ def _reactive_until_handover(robot: Robot) -> tuple[float, np.ndarray, np.ndarra
 def muscle_state(robot: Robot, qpos: np.ndarray, qvel: np.ndarray, stance: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(activation, CE length, force), each ``(2, 6)``, matched to the springs' torques at ``qpos``."""
-    from dogbo.sim.controllers.vnmc.controller import virtual_leg, virtual_torques
-
     p = mu.leg_muscles(robot.mass_kg)
     s = robot.planar(qpos[None], qvel[None])
     thigh, knee = s.thigh[0], s.knee[0]

@@ -5,7 +5,8 @@ import copy
 import numpy as np
 import pytest
 
-from dogbo import behaviour, elites
+from dogbo.sim import behaviour
+from dogbo.maps import elites
 from dogbo.sim import rollout
 
 TINY = elites.EliteSpec("5d", "simple_gears", evaluations=360, init=120, batch_size=120, episode_s=1.5)

@@ -4,9 +4,10 @@ A map is the table BO looks its features up in (SPEC §6): ``N`` scrambled Sobol
 controller's unit cube, each simulated once for ``episode_s`` seconds on one fidelity level from the
 common start state, with its DoG feature, DoG 4-vector, walking cost and status.
 
-Maps are cached by content: :meth:`MapSpec.key` hashes everything that determines the numbers (the
-spec, the compiled model of the level, the controller's parameter box, the source text of the
-simulator and gait code, the MuJoCo version), so a changed model or code never reuses a stale map.
+Maps are cached by content: :meth:`MapSpec.key` hashes everything declared to determine the numbers
+(the spec, the compiled model of the level, the controller's parameter box, the simulator's and the
+controller's version constants, the MuJoCo version; :mod:`dogbo.maps.store`), so a changed model or
+simulator never reuses a stale map.
 :func:`build_map` simulates in shards written one by one, so a killed build resumes where it
 stopped. Layout of ``cache_dir/<key>/``::
 
@@ -22,19 +23,16 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import datetime as _dt
-import hashlib
 import json
 import logging
 import math
 import multiprocessing
-import os
 import time
 import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import numpy as np
 import pandas as pd
 import pyarrow as pa
@@ -42,74 +40,18 @@ import pyarrow.parquet as pq
 from scipy.stats import qmc
 from tqdm.auto import tqdm
 
-from dogbo import gait
+from dogbo.sim import gait
 from dogbo.sim import robot as _robot
 from dogbo.sim import rollout
+from dogbo.maps import store
 from dogbo.sim.controllers import registry
 
-log = logging.getLogger("dogbo.maps")
+log = logging.getLogger("dogbo.maps.features")
 
 MAP_FORMAT = 1  # layout of shards, parquet and meta; part of the key
-STATUSES = (gait.STATUS_WALKED, gait.STATUS_FELL, gait.STATUS_DIVERGED)  # shard status codes 0, 1, 2
 MAP_FILE = "map.parquet"
 META_FILE = "meta.json"
-SHIPPED_MAPS_DIR = "maps"  # under the package's assets
 _PARQUET_META_KEY = b"dogbo.map"
-
-# Source files whose text determines the numbers of a map, relative to the dogbo package; a
-# controller adds its own files (``registry.sources``). The registry is name-to-module dispatch
-# only: a controller's numbers are in its module, which is hashed.
-CODE_GLOBS = ("sim/*.py", "sim/controllers/*.py", "gait.py")
-CODE_EXCLUDE = ("sim/viz.py", "sim/controllers/registry.py")  # pictures; dispatch
-
-
-# --- fingerprint pieces ---------------------------------------------------------------------------
-
-def _sha256(data: str | bytes) -> str:
-    return hashlib.sha256(data.encode() if isinstance(data, str) else data).hexdigest()
-
-
-def code_files(package_dir: str | Path | None = None, controller: str | None = None) -> list[Path]:
-    """The source files hashed into :func:`code_version` (of ``controller``'s maps), sorted."""
-    root = Path(package_dir) if package_dir is not None else Path(__file__).resolve().parent
-    globs = CODE_GLOBS + (registry.sources(controller) if controller is not None else ())
-    files = sorted({p for g in globs for p in root.glob(g)
-                    if p.is_file() and p.relative_to(root).as_posix() not in CODE_EXCLUDE})
-    if not files:
-        raise FileNotFoundError(f"no simulator sources ({', '.join(globs)}) under {root}")
-    return files
-
-
-def code_version(package_dir: str | Path | None = None, controller: str | None = None) -> str:
-    """sha256 of the simulator and gait sources (:data:`CODE_GLOBS`, plus ``controller``'s own
-    files): relative paths and text.
-
-    Line endings are normalised, so a checkout with CRLF endings and an installed wheel agree.
-    """
-    root = Path(package_dir) if package_dir is not None else Path(__file__).resolve().parent
-    h = hashlib.sha256()
-    for path in code_files(root, controller):
-        text = path.read_bytes().replace(b"\r\n", b"\n")
-        h.update(path.relative_to(root).as_posix().encode() + b"\0")
-        h.update(_sha256(text).encode() + b"\n")
-    return h.hexdigest()
-
-
-def model_hash(level: str) -> str:
-    """sha256 of the MJCF of a fidelity level (``build_spec(level).to_xml()``)."""
-    return _sha256(_robot.build_spec(level).to_xml())
-
-
-def _space_dict(space) -> dict[str, Any]:
-    return {
-        "controller": space.controller,
-        "names": list(space.names),
-        "units": list(space.units),
-        "free": list(space.free),
-        "lower": [float(v) for v in space.lower],
-        "upper": [float(v) for v in space.upper],
-        "nominal": [float(v) for v in space.nominal],
-    }
 
 
 def sobol_grid(dim: int, n: int, seed: int = 0) -> np.ndarray:
@@ -175,18 +117,12 @@ class MapSpec:
 
     def fingerprint(self) -> dict[str, Any]:
         """Everything hashed into :meth:`key`, as plain JSON data."""
-        return {
-            "format": MAP_FORMAT,
-            "spec": self.to_dict(),
-            "model_sha256": model_hash(self.level),
-            "param_space": _space_dict(self.space),
-            "code_version": code_version(controller=self.controller),
-            "mujoco": mujoco.__version__,
-        }
+        return {"format": MAP_FORMAT, "spec": self.to_dict(),
+                **store.simulation_fingerprint(self.controller, self.level)}
 
     def key(self) -> str:
         """Content hash (first 16 hex digits of a sha256) of :meth:`fingerprint`."""
-        return _sha256(json.dumps(self.fingerprint(), sort_keys=True, separators=(",", ":")))[:16]
+        return store.key_of(self.fingerprint())
 
     def describe(self) -> str:
         return (f"{self.controller} on {self.level}, {self.grid_size} points, "
@@ -230,19 +166,19 @@ class FeatureMapData:
         for name, a in (("status", status), ("fall_reason", fall_reason)):
             if a.shape != (n,):
                 raise ValueError(f"map column {name!r} has shape {a.shape}, expected {(n,)}{where}")
-        _check_finite("dog", arrays["dog"], where)
-        _check_finite("cost", arrays["cost"], where)
+        store.check_finite("dog", arrays["dog"], where)
+        store.check_finite("cost", arrays["cost"], where)
         for k in range(4):
-            _check_finite(f"dog4_{k}", arrays["dog4"][:, k], where)
+            store.check_finite(f"dog4_{k}", arrays["dog4"][:, k], where)
         for k in range(grid.shape[1]):
             col = grid[:, k]
-            _check_finite(f"u_{k}", col, where)
+            store.check_finite(f"u_{k}", col, where)
             if col.min() < 0 or col.max() > 1:
                 raise ValueError(f"map column 'u_{k}' leaves the unit cube [0, 1]{where}")
-        bad = ~np.isin(status, STATUSES)
+        bad = ~np.isin(status, store.STATUSES)
         if bad.any():
             raise ValueError(f"map column 'status' has unknown value {str(status[bad][0])!r} "
-                             f"(allowed: {', '.join(STATUSES)}){where}")
+                             f"(allowed: {', '.join(store.STATUSES)}){where}")
         if not isinstance(self.meta, dict) or "spec" not in self.meta:
             raise ValueError(f"map meta data lacks its spec{where}")
         spec = self.meta["spec"]
@@ -311,7 +247,7 @@ class FeatureMapData:
         cols["dog"] = self.dog
         cols.update({f"dog4_{k}": self.dog4[:, k] for k in range(4)})
         cols["cost"] = self.cost
-        cols["status"] = pd.Categorical(self.status, categories=list(STATUSES))
+        cols["status"] = pd.Categorical(self.status, categories=list(store.STATUSES))
         cols["fall_reason"] = pd.Categorical(self.fall_reason)
         return pd.DataFrame(cols)
 
@@ -338,41 +274,14 @@ class FeatureMapData:
         )
 
 
-def _check_finite(name: str, a: np.ndarray, where: str) -> None:
-    bad = ~np.isfinite(a)
-    if bad.any():
-        rows = np.flatnonzero(bad)
-        more = ", ..." if rows.size > 5 else ""
-        raise ValueError(f"map column {name!r} has {rows.size} NaN/inf value(s) "
-                         f"(rows {', '.join(map(str, rows[:5]))}{more}){where}")
-
-
 # --- files ---------------------------------------------------------------------------------------
-
-def _atomic_write(path: Path, write) -> None:
-    """Write ``path`` via a temporary file in the same directory and ``os.replace``."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def _json_bytes(obj: Any) -> bytes:
-    return (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode()
-
 
 def _write_parquet(data: FeatureMapData, path: Path) -> None:
     table = pa.Table.from_pandas(data.to_frame(), preserve_index=False)
     schema_meta = dict(table.schema.metadata or {})
     schema_meta[_PARQUET_META_KEY] = json.dumps(data.meta, sort_keys=True).encode()
     table = table.replace_schema_metadata(schema_meta)
-    _atomic_write(path, lambda f: pq.write_table(table, f))
+    store.atomic_write(path, lambda f: pq.write_table(table, f))
 
 
 def load_map(path_or_dir: str | Path) -> FeatureMapData:
@@ -412,7 +321,7 @@ def export_map(data: FeatureMapData, dest_dir: str | Path, name: str | None = No
     dest = Path(dest_dir)
     dest.mkdir(parents=True, exist_ok=True)
     name = name or f"{data.controller}_{data.level}"
-    _atomic_write(dest / f"{name}.json", lambda f: f.write(_json_bytes(data.meta)))
+    store.atomic_write(dest / f"{name}.json", lambda f: f.write(store.json_bytes(data.meta)))
     _write_parquet(data, dest / f"{name}.parquet")
     return dest / f"{name}.parquet"
 
@@ -426,25 +335,10 @@ def rebuild_command(spec: MapSpec, export: str | None = None) -> str:
 def stale_reasons(meta: dict[str, Any], spec: MapSpec | None = None) -> list[str]:
     """What changed between a map's stored fingerprint and today's (empty: it is current)."""
     spec = spec or MapSpec.from_dict(meta["spec"])
-    now = spec.fingerprint()
-    then = meta.get("fingerprint") or {}
-    labels = {
-        "format": "the map file format", "spec": "the map spec", "model_sha256": "the robot model",
-        "param_space": "the controller's parameter box", "code_version": "the simulator code",
-        "mujoco": "the MuJoCo version",
-    }
-    out = [f"{labels[k]} ({_short(then.get(k))} -> {_short(now[k])})" for k in now if then.get(k) != now[k]]
+    out = store.stale_reasons(meta.get("fingerprint") or {}, spec.fingerprint())
     if not out and meta.get("key") != spec.key():
         out.append(f"the key ({meta.get('key')} -> {spec.key()})")
     return out
-
-
-def _short(v: Any) -> str:
-    """A fingerprint entry for a message: hashes cut to 12 digits, anything else to 60 characters."""
-    if isinstance(v, str) and len(v) == 64:
-        return v[:12]
-    s = v if isinstance(v, str) else json.dumps(v, sort_keys=True)
-    return s if len(s) <= 60 else s[:57] + "..."
 
 
 def shipped_map(controller: str, level: str, grid_size: int | None = None,
@@ -458,16 +352,10 @@ def shipped_map(controller: str, level: str, grid_size: int | None = None,
     registry.space(controller)
     _robot.check_level(level)
     name = f"{controller}_{level}.parquet"
-    if maps_dir is not None:
-        path = Path(maps_dir) / name
-    else:
-        try:
-            path = _robot.asset_path(f"{SHIPPED_MAPS_DIR}/{name}")
-        except FileNotFoundError:
-            path = None
+    path = Path(maps_dir) / name if maps_dir is not None else store.shipped_path(name)
     if path is None or not path.is_file():
         hint = f"dogbo-map controller={controller} simulator={level} export=assets/maps"
-        raise FileNotFoundError(f"no shipped feature map {SHIPPED_MAPS_DIR}/{name}; build it with `{hint}`")
+        raise FileNotFoundError(f"no shipped feature map {store.SHIPPED_MAPS_DIR}/{name}; build it with `{hint}`")
     data = load_map(path)
     data.check_for(controller, grid_size)
     if data.level != level:
@@ -513,7 +401,7 @@ def _simulate_shard(spec: MapSpec, rows: np.ndarray, start: int, stop: int, nthr
         "start": np.int64(start), "stop": np.int64(stop), "grid": rows,
         "dog": np.asarray(o.dog, np.float64), "dog4": np.asarray(o.dog4, np.float64),
         "cost": np.asarray(o.cost, np.float64),
-        "status": np.array([STATUSES.index(s) for s in o.status], np.int8),
+        "status": np.array([store.STATUSES.index(s) for s in o.status], np.int8),
         "fall_reason": np.asarray(r.fall_reason).astype(str),
         "sim_steps": np.int64(r.sim_steps), "wall_s": np.float64(r.wall_s),
     }
@@ -582,19 +470,18 @@ def build_map(spec: MapSpec, cache_dir: str | Path, shard_size: int = 1000, nthr
               disable=not progress, smoothing=0.1) as bar:
         for i, s in _shards(spec, grid, [bounds[i] for i in todo], todo, nthread, workers):
             a, b = bounds[i]
-            _atomic_write(shard_path(map_dir, i), lambda f: np.savez(f, **s))
+            store.atomic_write(shard_path(map_dir, i), lambda f: np.savez(f, **s))
             shards[i] = s
             bar.update(b - a)
             bar.set_postfix(walk=f"{np.mean(s['status'] == 0):.0%}")
     cat = {k: np.concatenate([s[k] for s in shards]) for k in ("dog", "dog4", "cost", "status", "fall_reason")}
-    status = np.array(STATUSES)[cat["status"]]
+    status = np.array(store.STATUSES)[cat["status"]]
     walking = float(np.mean(status == gait.STATUS_WALKED))
     meta = {
         "format": MAP_FORMAT,
         "key": key,
         "spec": spec.to_dict(),
         "fingerprint": fingerprint,
-        "code_version": fingerprint["code_version"],
         "dim": spec.dim,
         "free": list(spec.space.free),
         "columns": [*(f"u_{k}" for k in range(spec.dim)), "dog", *(f"dog4_{k}" for k in range(4)),
@@ -613,7 +500,7 @@ def build_map(spec: MapSpec, cache_dir: str | Path, shard_size: int = 1000, nthr
     data = FeatureMapData(grid=grid, dog=cat["dog"], dog4=cat["dog4"], cost=cat["cost"],
                           status=status, fall_reason=cat["fall_reason"], meta=meta,
                           path=map_dir / MAP_FILE)
-    _atomic_write(map_dir / META_FILE, lambda f: f.write(_json_bytes(meta)))
+    store.atomic_write(map_dir / META_FILE, lambda f: f.write(store.json_bytes(meta)))
     _write_parquet(data, map_dir / MAP_FILE)
     log.info("map %s: %d points in %.1f s (simulation %.1f s, %d steps), %.1f %% walk",
              key, n, meta["wall_s"], meta["sim_wall_s"], meta["sim_steps"], 100 * walking)

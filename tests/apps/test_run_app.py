@@ -6,7 +6,9 @@ import sys
 import pandas as pd
 import pytest
 
-from dogbo import elites, experiment, maps
+from dogbo import experiment
+from dogbo.maps import elites
+from dogbo.maps import features as maps
 
 TINY = ["controller=5d", "map.source=cache", "map.grid_size=24", "map.episode_s=0.5",
         "runs=2", "trials=3", "hardware_episode_s=0.5", "nthread=1"]
@@ -167,7 +169,7 @@ def test_journal_of_another_setting_or_changed_trial_is_not_replayed(tmp_path):
     import torch
 
     from dogbo.bo.methods.base import TrialResult
-    from dogbo.journal import TrialJournal
+    from dogbo.results.journal import TrialJournal
 
     def evaluate(X, seeds):
         evaluated.append(X.clone())

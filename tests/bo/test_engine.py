@@ -264,7 +264,7 @@ def test_feature_kernel_fast_path_equals_the_kernel(name):
 def test_every_trial_fit_starts_from_the_defaults(name):
     """The adjusted kernel persists across trials (it holds the mismatch GP); its base kernel's
     hyperparameters must not: a new model starts where the first one did, not at the last fit."""
-    from dogbo import gpfit
+    from dogbo.gp import fit as gpfit
 
     data, evaluate = toy()
     method = methods.get(name)(data)

@@ -8,7 +8,7 @@ import numpy as np
 from dogbo.sim import rollout, viz
 from dogbo.sim.controllers import registry
 
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
 
 
 def run_sim(tmp_path, *overrides):

@@ -1,7 +1,6 @@
 import dataclasses
 import json
 import os
-import shutil
 import subprocess
 import sys
 import warnings
@@ -12,11 +11,13 @@ import pandas as pd
 import pytest
 from scipy.stats import qmc
 
-from dogbo import maps
+import dogbo.sim
+from dogbo.maps import features as maps
+from dogbo.maps import store
 from dogbo.sim import rollout
-from dogbo.sim.controllers import registry
+from dogbo.sim.controllers import reactive, registry
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 TINY = maps.MapSpec("5d", "hardware", grid_size=24, episode_s=1.0)
 SIMULATE = rollout.simulate
 
@@ -57,46 +58,42 @@ def test_key_changes_with_every_spec_field():
     assert maps.MapSpec("5d", "hardware", 24, episode_s=1).key() == TINY.key()  # 1 == 1.0
 
 
-def test_key_changes_with_code_model_params_and_mujoco(monkeypatch):
+def test_key_changes_with_versions_model_params_and_mujoco(monkeypatch):
     base = TINY.key()
     with monkeypatch.context() as m:
-        m.setattr(maps, "code_version", lambda package_dir=None, controller=None: "0" * 64)
+        m.setattr(dogbo.sim, "SIMULATOR_VERSION", dogbo.sim.SIMULATOR_VERSION + 1)
         assert TINY.key() != base
     with monkeypatch.context() as m:
-        m.setattr(maps, "model_hash", lambda level: "0" * 64)
+        m.setattr(reactive, "VERSION", reactive.VERSION + 1)
+        assert TINY.key() != base
+    with monkeypatch.context() as m:
+        m.setattr(store, "model_hash", lambda level: "0" * 64)
         assert TINY.key() != base
     with monkeypatch.context() as m:
         sp = registry.space("5d")
         m.setitem(registry.CONTROLLERS, "5d", dataclasses.replace(sp, upper=sp.upper * 1.01))
         assert TINY.key() != base
     with monkeypatch.context() as m:
-        m.setattr(maps.mujoco, "__version__", "0.0.0")
+        m.setattr(store.mujoco, "__version__", "0.0.0")
         assert TINY.key() != base
     assert TINY.key() == base
 
 
-def test_code_version_hashes_the_simulator_sources(tmp_path):
-    pkg = Path(maps.__file__).parent
-    files = maps.code_files()
-    rel = {p.relative_to(pkg).as_posix() for p in files}
-    assert {"gait.py", "sim/rollout.py", "sim/robot.py", "sim/controllers/reactive.py"} <= rel
-    for p in files:
-        dst = tmp_path / p.relative_to(pkg)
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(p, dst)
-    (tmp_path / "maps.py").write_text("# not simulator code\n")
-    assert "sim/controllers/registry.py" not in rel  # dispatch only: adding a controller keeps others' keys
-    assert maps.code_version(tmp_path) == maps.code_version()
-    target = tmp_path / "sim" / "controllers" / "reactive.py"
-    text = target.read_bytes()
-    target.write_bytes(text.replace(b"\n", b"\r\n"))  # a CRLF checkout: same version
-    assert maps.code_version(tmp_path) == maps.code_version()
-    target.write_bytes(text + b"# a change\n")
-    assert maps.code_version(tmp_path) != maps.code_version()
+def test_a_controllers_version_enters_only_its_own_keys(monkeypatch):
+    vnmc_key, base = maps.MapSpec("50d", "hardware", 4, episode_s=1.0).key(), TINY.key()
+    monkeypatch.setattr(reactive, "VERSION", reactive.VERSION + 1)
+    assert TINY.key() != base
+    assert maps.MapSpec("50d", "hardware", 4, episode_s=1.0).key() == vnmc_key
+
+
+def test_a_controller_without_a_declared_version_is_refused(monkeypatch):
+    monkeypatch.delattr(reactive, "VERSION")
+    with pytest.raises(RuntimeError, match="declares no integer VERSION"):
+        TINY.key()
 
 
 def test_key_is_stable_across_processes():
-    code = "from dogbo import maps; print(maps.MapSpec('5d', 'hardware', 24, episode_s=1.0).key())"
+    code = "from dogbo.maps import features as maps; print(maps.MapSpec('5d', 'hardware', 24, episode_s=1.0).key())"
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                          cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO), "PYTHONHASHSEED": "123"})
     assert res.returncode == 0, res.stderr[-2000:]
@@ -137,7 +134,8 @@ def test_build_writes_the_map_and_its_meta(ref):
     assert "status" in df.columns and len(df) == 24
     meta = json.loads((d / "meta.json").read_text())
     assert meta["spec"] == TINY.to_dict() and meta["key"] == TINY.key()
-    assert meta["code_version"] == maps.code_version(controller="5d")
+    assert meta["fingerprint"]["simulator_version"] == dogbo.sim.SIMULATOR_VERSION
+    assert meta["fingerprint"]["controller_version"] == reactive.VERSION
     assert meta["sim_steps"] > 0 and meta["wall_s"] > 0 and meta["created"]
     assert meta["walking_fraction"] == pytest.approx(ref.walked.mean())
     assert 0 < meta["walking_fraction"] < 1  # this grid has walkers and fallers
@@ -278,8 +276,8 @@ def test_shipped_map_found_checked_and_stale(ref, tmp_path, monkeypatch):
         maps.shipped_map("5d", "no_boom")
     with pytest.raises(ValueError, match="24 points, not 20000"):
         maps.shipped_map("5d", "hardware", grid_size=20000)
-    monkeypatch.setattr(maps, "code_version", lambda package_dir=None, controller=None: "f" * 64)
-    with pytest.raises(ValueError, match=r"stale: the simulator code .* Rebuild it with `dogbo-map "
+    monkeypatch.setattr(dogbo.sim, "SIMULATOR_VERSION", dogbo.sim.SIMULATOR_VERSION + 1)
+    with pytest.raises(ValueError, match=r"stale: the simulator version .* Rebuild it with `dogbo-map "
                                          r"controller=5d simulator=hardware grid_size=24 episode_s=1"):
         maps.shipped_map("5d", "hardware")
 
@@ -326,23 +324,3 @@ def test_app_bad_names(tmp_path):
     res = run_app(tmp_path, "simulator=moon", f"hydra.run.dir={tmp_path / 'run'}")
     assert res.returncode != 0 and "Available options in 'simulator'" in res.stdout
     assert all(s in res.stdout for s in ("hardware", "simple_gears", "no_boom"))
-
-
-def test_a_controllers_own_sources_enter_only_its_keys(tmp_path, monkeypatch):
-    pkg = Path(maps.__file__).parent
-    for p in maps.code_files():
-        dst = tmp_path / p.relative_to(pkg)
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(p, dst)
-    base = maps.code_version(tmp_path, "5d")
-    assert registry.sources("5d") == ()  # the reactive controller is all in sim/controllers/*.py
-    assert base == maps.code_version(tmp_path)
-    own = tmp_path / "sim" / "controllers" / "newctl"
-    own.mkdir()
-    (own / "law.py").write_text("GAIN = 1.0\n")
-    monkeypatch.setattr(registry, "sources", lambda name: ("sim/controllers/newctl/*.py",) if name == "9d" else ())
-    assert maps.code_version(tmp_path, "5d") == base  # another controller's files: key unchanged
-    with_own = maps.code_version(tmp_path, "9d")
-    assert with_own != base
-    (own / "law.py").write_text("GAIN = 2.0\n")
-    assert maps.code_version(tmp_path, "9d") != with_own

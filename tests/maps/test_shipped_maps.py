@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from dogbo import elites, maps
+from dogbo.maps import elites
+from dogbo.maps import features as maps
 from dogbo.sim import rollout
 from dogbo.sim.robot import LEVELS
 

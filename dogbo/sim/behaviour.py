@@ -29,7 +29,7 @@ from __future__ import annotations
 import dataclasses
 import numpy as np
 
-from dogbo import gait
+from dogbo.sim import gait
 
 NAMES = ("step_period", "speed", "torso_pitch")
 UNITS = ("s", "m/s", "rad")

@@ -1,4 +1,4 @@
-"""The lean marginal likelihood of dogbo.gpfit against GPyTorch's own, and the fits it gives."""
+"""The lean marginal likelihood of dogbo.gp.fit against GPyTorch's own, and the fits it gives."""
 
 from __future__ import annotations
 
@@ -17,8 +17,9 @@ from gpytorch.kernels import MaternKernel, RBFKernel, ScaleKernel
 from gpytorch.means import ZeroMean
 from gpytorch.mlls import ExactMarginalLogLikelihood
 
-from dogbo import AdjustedDoGKernel, DoGKernel, gpfit
-from dogbo.features import as_feature_map
+from dogbo import AdjustedDoGKernel, DoGKernel
+from dogbo.gp import fit as gpfit
+from dogbo.gp.features import as_feature_map
 
 
 def _data(batch=(6,), n=12, d=4, m=1, seed=0):

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from dogbo.sim import rollout as R
+from dogbo.sim import start
 from dogbo.sim.controllers import registry
 from dogbo.sim.robot import LEVELS
 
@@ -106,8 +107,8 @@ def test_initial_state_is_fixed_and_preloaded():
     q2, v2 = R.initial_state(robot)
     assert np.array_equal(q1, q2) and np.array_equal(v1, v2)
     st = robot.planar(q1[None], v1[None])
-    assert st.z[0] == pytest.approx(R.START_HIP_HEIGHT_M)
-    assert st.xd[0] == pytest.approx(R.START_SPEED_MPS)
+    assert st.z[0] == pytest.approx(start.START_HIP_HEIGHT_M)
+    assert st.xd[0] == pytest.approx(start.START_SPEED_MPS)
     # stance springs preloaded (right leg), swing springs relaxed (left leg)
     assert abs(q1[robot.rotor_a[1]] - q1[robot.thigh[1]]) > 1e-3
     assert q1[robot.rotor_a[0]] == pytest.approx(q1[robot.thigh[0]])

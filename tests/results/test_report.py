@@ -2,7 +2,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from dogbo import report
+from dogbo.results import report
 from dogbo.apps import report as report_app
 
 

@@ -3,7 +3,7 @@
 Every run of a BO setting (and every run's mismatch GP) evaluates its kernel on the same candidate
 grid. For an ARD RBF kernel that structure turns R kernel evaluations, each on its own rescaled
 copy of the candidates, into one matrix product. Used by the acquisition
-(:mod:`dogbo.bo.acquisition`) and by the mismatch mean on a feature table (:mod:`dogbo.kernels`).
+(:mod:`dogbo.bo.acquisition`) and by the mismatch mean on a feature table (:mod:`dogbo.gp.kernels`).
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ class SharedRBF:
     def of_features(cls, kernel, train_features: torch.Tensor) -> "SharedRBF | None":
         """The fast form of ``Scale(FeatureKernel(RBF))`` (or without the scale) on the features the
         inner kernel's RBF sees, for a kernel with a ``base_kernel`` RBF on all its feature columns
-        (``dogbo.kernels.DoGKernel``); None otherwise. ``train_features``: ``R x n x m``."""
+        (``dogbo.gp.kernels.DoGKernel``); None otherwise. ``train_features``: ``R x n x m``."""
         outputscale = None
         if type(kernel) is ScaleKernel and kernel.active_dims is None:
             outputscale, kernel = kernel.outputscale, kernel.base_kernel

@@ -18,7 +18,7 @@ hyperparameters are the ones BoTorch's own path finds.
 
 Recognised: a ``SingleTaskGP``-like ``ExactGP`` with one batched input tensor
 (``batch_shape x n x d``), no input transform, a ``RBFKernel`` or ``ScaleKernel(RBFKernel)`` on all
-columns -- or a :class:`~dogbo.kernels.DoGKernel` whose only trainable parameters are its base
+columns -- or a :class:`~dogbo.gp.kernels.DoGKernel` whose only trainable parameters are its base
 ``RBFKernel``'s (its features of the training inputs are then fixed during the fit) -- any mean
 module, and a ``GaussianLikelihood`` or ``FixedNoiseGaussianLikelihood`` (without learned extra
 noise). Anything else is fitted through GPyTorch's own loss.
@@ -60,7 +60,7 @@ from linear_operator.utils.warnings import NumericalWarning
 
 __all__ = ["ExactRBFLoss", "fit", "fit_lbfgsb_per_member"]
 
-log = logging.getLogger("dogbo.gpfit")
+log = logging.getLogger("dogbo.gp.fit")
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -160,11 +160,11 @@ class ExactRBFLoss:
 
 
 def _is_fixed_feature_kernel(kernel) -> bool:
-    """A :class:`~dogbo.kernels.DoGKernel` on all columns whose only trainable parameters are its
-    base kernel's: an RBF on its features, which stay fixed while the hyperparameters are fitted."""
-    from dogbo.kernels import DoGKernel  # lazy: the kernels use this module for the mismatch GP
-
-    if not isinstance(kernel, DoGKernel) or kernel.active_dims is not None:
+    """A feature kernel (a :class:`~dogbo.gp.kernels.DoGKernel`: ``features(x)`` and a
+    ``base_kernel`` on them) on all columns whose only trainable parameters are its base kernel's:
+    an RBF on its features, which stay fixed while the hyperparameters are fitted."""
+    if (not callable(getattr(kernel, "features", None)) or not hasattr(kernel, "base_kernel")
+            or kernel.active_dims is not None):
         return False
     own = {id(p) for p in kernel.base_kernel.parameters()}
     return all(id(p) in own for p in kernel.parameters())

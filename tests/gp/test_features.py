@@ -1,4 +1,4 @@
-"""Tests for dogbo.features: FeatureTable exact lookup and validation, as_feature_map."""
+"""Tests for dogbo.gp.features: FeatureTable exact lookup and validation, as_feature_map."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from dogbo.features import FeatureMap, FeatureTable, as_feature_map
+from dogbo.gp.features import FeatureMap, FeatureTable, as_feature_map
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -230,7 +230,7 @@ def test_large_table_lookup_of_200k_rows():
 
 
 def test_hash_collisions_never_return_a_wrong_row(monkeypatch):
-    import dogbo.features as features
+    import dogbo.gp.features as features
 
     # a deliberately weak hash (the column sum) so that distinct rows share keys
     monkeypatch.setattr(features, "_row_keys", lambda rows, coeffs: rows.astype(np.float64).sum(axis=1))

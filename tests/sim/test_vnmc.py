@@ -4,6 +4,7 @@ import pytest
 from dogbo.sim import rollout as R
 from dogbo.sim.controllers import registry
 from dogbo.sim.controllers.vnmc import controller as C
+from dogbo.sim.controllers.vnmc import geometry as G
 from dogbo.sim.controllers.vnmc import muscle as mu
 from dogbo.sim.controllers.vnmc import params as P
 
@@ -123,20 +124,20 @@ def test_virtual_leg_torques_virtual_work():
     knee = rng.uniform(0.7, 1.6, 200)
     phi_rel = rng.uniform(-0.5, 0.5, 200)
     length = 2 * 0.5 * np.cos(knee / 2)
-    delta, phi_h, phi_k = C.virtual_leg(length, phi_rel)
-    assert np.allclose(2 * C.VIRTUAL_SEGMENT_M * np.cos(delta), length)
+    delta, phi_h, phi_k = G.virtual_leg(length, phi_rel)
+    assert np.allclose(2 * G.VIRTUAL_SEGMENT_M * np.cos(delta), length)
     tau_h, tau_k = rng.normal(size=(2, 200)) * 30
-    ta, tb = C.segment_torques(tau_h, tau_k, delta, knee)
+    ta, tb = G.segment_torques(tau_h, tau_k, delta, knee)
     # τ_A δa_A + τ_B δa_B = τ_H δφ_H + τ_K δφ_K for a small motion of the segments
     eps = 1e-6
     da, db = rng.normal(size=(2, 200))
     a_a, a_b = phi_rel - knee / 2, phi_rel + knee / 2
     a2, b2 = a_a + eps * da, a_b + eps * db
-    _, h2, k2 = C.virtual_leg(2 * 0.5 * np.cos((b2 - a2) / 2), (a2 + b2) / 2)
+    _, h2, k2 = G.virtual_leg(2 * 0.5 * np.cos((b2 - a2) / 2), (a2 + b2) / 2)
     lhs = ta * da + tb * db
     rhs = tau_h * (h2 - phi_h) / eps + tau_k * (k2 - phi_k) / eps
     assert np.allclose(lhs, rhs, rtol=1e-4, atol=1e-3)
-    back_h, back_k = C.virtual_torques(ta, tb, delta, knee)
+    back_h, back_k = G.virtual_torques(ta, tb, delta, knee)
     assert np.allclose(back_h, tau_h) and np.allclose(back_k, tau_k)
 
 
@@ -179,7 +180,7 @@ def test_nominal_walks_30s(level):
 
 
 def test_map_of_the_50d_controller(tmp_path):
-    from dogbo import maps
+    from dogbo.maps import features as maps
 
     data = maps.build_map(maps.MapSpec("50d", "no_boom", 4, episode_s=0.3), tmp_path, nthread=1, progress=False)
     assert data.grid.shape == (4, 50)
@@ -187,16 +188,9 @@ def test_map_of_the_50d_controller(tmp_path):
     assert np.all(data.x() >= 0.75) and np.all(data.x() <= 1.25)
 
 
-def test_vnmc_sources_enter_only_the_50d_keys():
-    from dogbo import maps
-
-    own = set(maps.code_files(controller="50d")) - set(maps.code_files(controller="5d"))
-    assert {p.name for p in own} == {"controller.py", "muscle.py", "reflex.py", "params.py", "handover.py", "__init__.py"}
-    assert all(p.parent.name == "vnmc" for p in own)
-
-
 def test_bo_run_with_the_50d_controller(tmp_path):
-    from dogbo import experiment, maps
+    from dogbo import experiment
+    from dogbo.maps import features as maps
 
     fmap = maps.build_map(maps.MapSpec("50d", "hardware", 8, episode_s=0.3), tmp_path / "maps", nthread=1,
                           progress=False)

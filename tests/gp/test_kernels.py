@@ -1,4 +1,4 @@
-"""Tests for dogbo.kernels: DoGKernel and AdjustedDoGKernel, alone and inside BoTorch."""
+"""Tests for dogbo.gp.kernels: DoGKernel and AdjustedDoGKernel, alone and inside BoTorch."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ from botorch.optim import optimize_acqf_discrete
 from gpytorch.kernels import RBFKernel, ScaleKernel
 from gpytorch.mlls import ExactMarginalLogLikelihood
 
-import dogbo.kernels as dk
-from dogbo.features import FeatureTable, as_feature_map
-from dogbo.kernels import AdjustedDoGKernel, DoGKernel
+import dogbo.gp.kernels as dk
+from dogbo.gp.features import FeatureTable, as_feature_map
+from dogbo.gp.kernels import AdjustedDoGKernel, DoGKernel
 
 D = 3
 M = 2
@@ -647,7 +647,7 @@ def test_public_api():
     import dogbo
     from dogbo import AdjustedDoGKernel, DoGKernel, FeatureTable  # noqa: F401
 
-    assert DoGKernel is dogbo.kernels.DoGKernel and FeatureTable is dogbo.features.FeatureTable
+    assert DoGKernel is dogbo.gp.kernels.DoGKernel and FeatureTable is dogbo.gp.features.FeatureTable
     assert set(dogbo.__all__) >= {"DoGKernel", "AdjustedDoGKernel", "FeatureTable"}
 
 

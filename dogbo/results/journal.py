@@ -21,7 +21,7 @@ import torch
 from dogbo.bo.engine import Evaluate
 from dogbo.bo.methods.base import TrialResult
 
-log = logging.getLogger("dogbo.journal")
+log = logging.getLogger("dogbo.results.journal")
 
 
 class TrialJournal:

@@ -10,7 +10,7 @@ r"""GPyTorch kernels on simulation-informed features (Determinants of Gait).
 Shapes follow BoTorch: inputs ``batch_shape x n x d``, features ``batch_shape x n x m``.
 Design notes (see also ``docs/kernels.md``):
 
-* The feature map (possibly a 200k-row :class:`~dogbo.features.FeatureTable`) and the mismatch
+* The feature map (possibly a 200k-row :class:`~dogbo.gp.features.FeatureTable`) and the mismatch
   GP live in a *shared state* object whose ``__deepcopy__`` returns itself.  GPyTorch deep-copies
   kernels in ``Kernel.__getitem__`` / ``expand_batch`` (and BoTorch deep-copies models, e.g. for
   fantasies); those copies share the state instead of copying or slicing the table.  The state is
@@ -23,7 +23,7 @@ Design notes (see also ``docs/kernels.md``):
   kernel on ``cat([train, test])`` in eval mode) reuses the cached rows.  The cache is dropped
   whenever the shared state changes (a generation counter) and is never copied.
 
-This module imports only torch, gpytorch, botorch and numpy (plus :mod:`dogbo.features`).
+This module imports only torch, gpytorch, botorch and numpy (plus :mod:`dogbo.gp.features`).
 """
 
 from __future__ import annotations
@@ -44,9 +44,9 @@ from gpytorch.means import ZeroMean
 from gpytorch.utils.warnings import GPInputWarning
 from torch import Tensor
 
-from dogbo import gpfit
-from dogbo.crosscov import SharedRBF
-from dogbo.features import FeatureMap, FeatureTable
+from dogbo.gp import fit as gpfit
+from dogbo.gp.crosscov import SharedRBF
+from dogbo.gp.features import FeatureMap, FeatureTable
 
 __all__ = ["DoGKernel", "AdjustedDoGKernel"]
 
@@ -210,7 +210,7 @@ def _check_feature_map(feature_map: Any) -> int:
     if isinstance(m, bool) or not isinstance(m, int) or m < 1:
         raise TypeError(
             "feature_map must have an integer attribute num_features >= 1 "
-            "(wrap a plain function with dogbo.features.as_feature_map)"
+            "(wrap a plain function with dogbo.gp.features.as_feature_map)"
         )
     return m
 
@@ -265,9 +265,9 @@ class DoGKernel(Kernel):
     r"""Kernel on features of the inputs: :math:`k(x, x') = k_{base}(\phi(x), \phi(x'))`.
 
     Args:
-        feature_map: a :class:`~dogbo.features.FeatureMap` ``... x n x d -> ... x n x m`` (a
-            :class:`~dogbo.features.FeatureTable` or a function wrapped by
-            :func:`~dogbo.features.as_feature_map`).  It is held by reference in a shared state
+        feature_map: a :class:`~dogbo.gp.features.FeatureMap` ``... x n x d -> ... x n x m`` (a
+            :class:`~dogbo.gp.features.FeatureTable` or a function wrapped by
+            :func:`~dogbo.gp.features.as_feature_map`).  It is held by reference in a shared state
             (never copied, never a buffer) and is not trained.
         base_kernel: kernel on the ``m`` feature columns.  Default
             ``RBFKernel(ard_num_dims=m, batch_shape=batch_shape)``; for a FeatureTable its
@@ -580,7 +580,7 @@ class _MismatchState(_SharedState):
 
     def grid_mean(self, grid: Tensor) -> Optional[Tensor]:
         r"""Posterior mean of :math:`g` on GP input rows ``N x d'`` shared by all members (see
-        :meth:`gp_inputs`), ``B x N x m`` (units of d), through :class:`~dogbo.crosscov.SharedRBF`;
+        :meth:`gp_inputs`), ``B x N x m`` (units of d), through :class:`~dogbo.gp.crosscov.SharedRBF`;
         None unless g's kernel is RBF."""
         pr = self._pred
         train = pr["train"]  # *bs (x m) x k x d
@@ -769,7 +769,7 @@ class AdjustedDoGKernel(DoGKernel):
 
     Args:
         feature_map: :math:`\phi_{sim}`, ``... x n x d -> ... x n x m``.  With a
-            :class:`~dogbo.features.FeatureTable`, :math:`\bar g` is precomputed on the whole grid
+            :class:`~dogbo.gp.features.FeatureTable`, :math:`\bar g` is precomputed on the whole grid
             after each update (``B x N x m`` float64) and looked up by row index.
         base_kernel: kernel on :math:`\phi_{adj}`; default RBF-ARD with ``2m`` ("concat") or
             ``m`` ("difference") lengthscales and ``batch_shape`` (which it must match).

@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from dogbo.diagnose import candidates as C
-from dogbo.diagnose import twins
+from dogbo.diagnose import scoring, twins
 from dogbo.diagnose.pipeline import theta_of
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.noise import estimate_noise
@@ -395,9 +395,9 @@ def test_benchmark_smoke(tmp_path, walker_xml):
     rows = B.run(subject, 2, out, first_seed=1000)
     assert [r["seed"] for r in rows] == [1000, 1001] and len(B.load(out)) == 2
     assert B.run(subject, 2, out, first_seed=1000) == rows  # resumed: nothing recomputed
-    s = B.score(rows)
+    s = scoring.score(rows)
     assert s["twins"] == 2 and "class_accuracy" in s
-    hidden, named, mat = B.confusion(rows)
+    hidden, named, mat = scoring.confusion(rows)
     assert mat.sum() == 2
 
 
@@ -565,12 +565,12 @@ _TREE = """
 def test_root_joints_are_the_floating_base():
     """The unactuated multi-joint base under static bodies is the root; actuated or single hinges are not."""
     m = mujoco.MjModel.from_xml_string(_TREE)
-    roots = [m.joint(j).name for j in range(m.njnt) if C._root_joint(m, j)]
+    roots = [m.joint(j).name for j in range(m.njnt) if C.root_joint(m, j)]
     assert roots == ["bx", "bz", "by"]
     assert [m.joint(j).name for j in twins.hinge_joints(m)] == ["hip", "shoulder", "pivot"]
     # an actuator on a base joint makes it a driven joint, not a floating base
     driven = mujoco.MjModel.from_xml_string(_TREE.replace('<motor joint="hip"/>', '<motor joint="bx"/>'))
-    assert not any(C._root_joint(driven, j) for j in range(driven.njnt))
+    assert not any(C.root_joint(driven, j) for j in range(driven.njnt))
 
 
 def test_mirrored_welded_bodies_are_one_mass_candidate():
@@ -589,12 +589,10 @@ def test_mirrored_welded_bodies_are_one_mass_candidate():
 
 
 def test_alias_counts_as_located():
-    from dogbo.diagnose import benchmark as B
-
     e = {"kind": "mass", "target": "hip_left", "aliases": ["hip_right"]}
-    assert B._located(e, {"target": "hip_right"}) and B._located(e, {"target": "hip_left"})
-    assert not B._located(e, {"target": "torso"})
-    assert not B._located({"kind": "mass", "target": "hip_left"}, {"target": "hip_right"})
+    assert scoring.located(e, {"target": "hip_right"}) and scoring.located(e, {"target": "hip_left"})
+    assert not scoring.located(e, {"target": "torso"})
+    assert not scoring.located({"kind": "mass", "target": "hip_left"}, {"target": "hip_right"})
 
 
 def test_stratified_twins_cycle_the_classes(walker):

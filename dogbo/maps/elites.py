@@ -1,7 +1,7 @@
 """MAP-Elites behaviour maps in simulation: the first half of Intelligent Trial and Error (IT&E).
 
 MAP-Elites (Mouret & Clune 2015; Cully et al. 2015) fills a grid over behaviour-descriptor space
-(:mod:`dogbo.behaviour`) with the best controller found for each cell. Here every generation is one
+(:mod:`dogbo.sim.behaviour`) with the best controller found for each cell. Here every generation is one
 batched simulation: ``init`` uniform random controllers first, then generations of ``batch_size``
 offspring made by the iso+line variation of Vassiliades & Mouret (2018) from uniformly chosen
 elites. An offspring enters its cell if the cell is empty or it walks at a lower cost (the
@@ -13,9 +13,10 @@ The archive and the variation operator are those of `pyribs <https://pyribs.org>
 whole generation, ``add`` takes a whole batch. pyribs' ``Scheduler`` is not used: it would hand
 every offspring to the archive, and those without a descriptor must not enter.
 
-Maps are cached by content like the feature maps (:mod:`dogbo.maps`): the key hashes the spec,
-the model of the level, the controller's box, the simulator, gait, descriptor and MAP-Elites code,
-and the MuJoCo and pyribs versions. After every generation the archive, the variation operator's
+Maps are cached by content like the feature maps (:mod:`dogbo.maps.store`): the key hashes the spec,
+the model of the level, the controller's box, the simulator's, the controller's and this module's
+version constants (:data:`ELITES_VERSION`, the descriptor included), and the MuJoCo and pyribs
+versions. After every generation the archive, the variation operator's
 random state and the history are written atomically to ``state.pkl``, so a killed build resumes
 at the generation it was in and ends with the same map as an uninterrupted one. Layout of
 ``cache_dir/<key>/``::
@@ -31,7 +32,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
-import hashlib
 import json
 import logging
 import math
@@ -41,34 +41,25 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from dogbo import behaviour, maps
+from dogbo.maps import store
+from dogbo.sim import behaviour
 from dogbo.sim import robot as _robot
 from dogbo.sim import rollout
 from dogbo.sim.controllers import registry
 
-log = logging.getLogger("dogbo.elites")
+log = logging.getLogger("dogbo.maps.elites")
 
 ELITES_FORMAT = 1
 ELITES_FILE = "elites.parquet"
 META_FILE = "meta.json"
 STATE_FILE = "state.pkl"
 SHIPPED_PREFIX = "elites_"  # assets/maps/elites_<controller>_<level>.parquet
-_OWN_CODE = ("behaviour.py", "elites.py")  # with maps.CODE_GLOBS: the code that determines a map
-
-
-def code_version(controller: str | None = None) -> str:
-    """sha256 of the simulator and gait sources (as :func:`maps.code_version` of ``controller``)
-    plus this module and the descriptor's."""
-    root = Path(__file__).resolve().parent
-    h = hashlib.sha256(maps.code_version(root, controller).encode())
-    for name in _OWN_CODE:
-        h.update(name.encode() + b"\0" + (root / name).read_bytes().replace(b"\r\n", b"\n"))
-    return h.hexdigest()
+#: bump when a change of this module or of :mod:`dogbo.sim.behaviour` changes a behaviour map
+ELITES_VERSION = 1
 
 
 def _ribs_version() -> str:
@@ -151,16 +142,13 @@ class EliteSpec:
             "format": ELITES_FORMAT,
             "spec": self.to_dict(),
             "descriptor": behaviour.NAMES,
-            "model_sha256": maps.model_hash(self.level),
-            "param_space": maps._space_dict(self.space),
-            "code_version": code_version(self.controller),
-            "mujoco": mujoco.__version__,
+            **store.simulation_fingerprint(self.controller, self.level),
+            "elites_version": ELITES_VERSION,
             "ribs": _ribs_version(),
         }
 
     def key(self) -> str:
-        text = json.dumps(self.fingerprint(), sort_keys=True, separators=(",", ":"), default=list)
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
+        return store.key_of(json.loads(json.dumps(self.fingerprint(), default=list)))
 
     def describe(self) -> str:
         return (f"MAP-Elites of {self.controller} on {self.level}, {self.evaluations} evaluations of "
@@ -174,7 +162,7 @@ class EliteMap:
     """A behaviour map in memory: one row per filled cell.
 
     cell: ``M`` flat cell index; grid: ``M x d`` elite controllers on the unit cube;
-    descriptor: ``M x 3`` their behaviour descriptors in physical units (:mod:`dogbo.behaviour`);
+    descriptor: ``M x 3`` their behaviour descriptors in physical units (:mod:`dogbo.sim.behaviour`);
     cost: ``M`` simulated cost; dog: ``M`` DoG; status: ``M`` str; found_at: ``M`` evaluation index.
     """
 
@@ -199,7 +187,7 @@ class EliteMap:
             if a.shape != shape:
                 raise ValueError(f"behaviour map column {name!r} has shape {a.shape}, expected {shape}{where}")
         for name in ("grid", "descriptor", "cost"):
-            maps._check_finite(name, np.asarray(getattr(self, name), float), where)
+            store.check_finite(name, np.asarray(getattr(self, name), float), where)
         if m and (self.grid.min() < 0 or self.grid.max() > 1):
             raise ValueError(f"behaviour map controllers must lie in the unit cube{where}")
         if len(np.unique(self.cell)) != m:
@@ -298,8 +286,8 @@ def export_elites(data: EliteMap, dest_dir: str | Path, name: str | None = None)
     dest = Path(dest_dir)
     dest.mkdir(parents=True, exist_ok=True)
     name = name or f"{SHIPPED_PREFIX}{data.controller}_{data.level}"
-    maps._atomic_write(dest / f"{name}.json", lambda f: f.write(maps._json_bytes(data.meta)))
-    maps._atomic_write(dest / f"{name}.parquet", lambda f: data.to_frame().to_parquet(f, index=False))
+    store.atomic_write(dest / f"{name}.json", lambda f: f.write(store.json_bytes(data.meta)))
+    store.atomic_write(dest / f"{name}.parquet", lambda f: data.to_frame().to_parquet(f, index=False))
     return dest / f"{name}.parquet"
 
 
@@ -313,22 +301,18 @@ def stale_reasons(meta: dict[str, Any], spec: EliteSpec | None = None) -> list[s
     """What changed between a map's stored fingerprint and today's (empty: it is current)."""
     spec = spec or EliteSpec.from_dict(meta["spec"])
     now = json.loads(json.dumps(spec.fingerprint(), default=list))
-    then = meta.get("fingerprint") or {}
-    return [f"{k} ({maps._short(then.get(k))} -> {maps._short(v)})" for k, v in now.items() if then.get(k) != v]
+    return store.stale_reasons(meta.get("fingerprint") or {}, now)
 
 
 def shipped_elites(controller: str, level: str, maps_dir: str | Path | None = None) -> EliteMap:
     """The behaviour map shipped as ``assets/maps/elites_<controller>_<level>.parquet``, checked
-    for staleness like :func:`maps.shipped_map`."""
+    for staleness like :func:`dogbo.maps.features.shipped_map`."""
     registry.space(controller)
     _robot.check_level(level)
     name = f"{SHIPPED_PREFIX}{controller}_{level}.parquet"
-    try:
-        path = Path(maps_dir) / name if maps_dir is not None else _robot.asset_path(f"{maps.SHIPPED_MAPS_DIR}/{name}")
-    except FileNotFoundError:
-        path = None
+    path = Path(maps_dir) / name if maps_dir is not None else store.shipped_path(name)
     if path is None or not path.is_file():
-        raise FileNotFoundError(f"no shipped behaviour map {maps.SHIPPED_MAPS_DIR}/{name}; build it with "
+        raise FileNotFoundError(f"no shipped behaviour map {store.SHIPPED_MAPS_DIR}/{name}; build it with "
                                 f"`dogbo-elites controller={controller} simulator={level} export=assets/maps`")
     data = load_elites(path)
     if data.level != level:
@@ -351,7 +335,7 @@ def evaluate(spec: EliteSpec, u: np.ndarray, first_seed: int, nthread: int = 2) 
     desc, valid = behaviour.describe(r.signals, r.outcome)
     return {"desc": desc, "valid": valid, "cost": np.asarray(r.outcome.cost, float),
             "dog": np.asarray(r.outcome.dog, float),
-            "status": np.array([maps.STATUSES.index(s) for s in r.outcome.status], np.int8)}
+            "status": np.array([store.STATUSES.index(s) for s in r.outcome.status], np.int8)}
 
 
 def _new_state(spec: EliteSpec) -> dict[str, Any]:
@@ -377,7 +361,7 @@ def _offspring(spec: EliteSpec, state: dict[str, Any], n: int) -> np.ndarray:
 
 
 def _save_state(path: Path, state: dict[str, Any]) -> None:
-    maps._atomic_write(path, lambda f: pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL))
+    store.atomic_write(path, lambda f: pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL))
 
 
 def _load_state(path: Path, key: str) -> dict[str, Any] | None:
@@ -457,10 +441,10 @@ def build_elites(spec: EliteSpec, cache_dir: str | Path, nthread: int = 2, progr
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
     data = EliteMap(cell=t["index"].astype(np.int64), grid=t["solution"], descriptor=t["measures"],
-                    cost=t["cost"], dog=t["dog"], status=np.array(maps.STATUSES)[t["status"]],
+                    cost=t["cost"], dog=t["dog"], status=np.array(store.STATUSES)[t["status"]],
                     found_at=t["found_at"], meta=meta, path=out_dir / ELITES_FILE)
-    maps._atomic_write(out_dir / META_FILE, lambda f: f.write(maps._json_bytes(meta)))
-    maps._atomic_write(out_dir / ELITES_FILE, lambda f: data.to_frame().to_parquet(f, index=False))
+    store.atomic_write(out_dir / META_FILE, lambda f: f.write(store.json_bytes(meta)))
+    store.atomic_write(out_dir / ELITES_FILE, lambda f: data.to_frame().to_parquet(f, index=False))
     log.info("behaviour map %s: %d of %d cells filled (%.0f %% walk) in %.1f s", key, filled,
              spec.descriptors.ncells, 100 * walking, meta["wall_s"])
     return data

@@ -1,4 +1,4 @@
-"""Tests for dogbo.gait on hand-built synthetic gaits with known answers."""
+"""Tests for dogbo.sim.gait on hand-built synthetic gaits with known answers."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 import pytest
 
-from dogbo import gait
-from dogbo.gait import (
+from dogbo.sim import gait
+from dogbo.sim.gait import (
     GaitOutcome,
     GaitSignals,
     dog_features,
