@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Build the dogbo wheel and check it works on its own: fresh venv in a temp dir, torch 2.13.0
-# (the CPU build on this machine's disk) first, then the wheel, then -- from a directory where
-# the source tree is not importable -- compile the hardware model, take one MuJoCo step and
-# run a 50 ms nominal 5-D rollout.
+# Build the dogbo wheel (failing on any setuptools warning) and check it works on its own: fresh
+# venv in a temp dir, torch 2.13.0 (the CPU build on this machine's disk) first, then the wheel
+# with the core dependencies only -- the kernels import and fit a GP without MuJoCo -- then with
+# the `all` extra, and -- from a directory where the source tree is not importable -- compile the
+# hardware model, take one MuJoCo step and run a 50 ms nominal 5-D rollout.
 #
 # Usage: bash scripts/check_wheel.sh       (PYTHON=python3.11 to pick the interpreter)
 # Env:   KEEP_TMP=1 keeps the temp dir for inspection.
@@ -49,7 +50,13 @@ print(f"copied {len(files) if files is not None else 'all'} files")
 EOF
 
 step "build wheel"
-"$VPY" -m pip wheel --quiet --no-deps "$TMP/src" -w "$TMP/whl"
+"$VPY" -m pip wheel --no-deps -v "$TMP/src" -w "$TMP/whl" > "$TMP/build.log" 2>&1 \
+    || { tail -40 "$TMP/build.log" >&2; exit 1; }
+# setuptools' own warnings (a package missing from the configuration, a deprecated option);
+# "byte-compiling is disabled" only says that pip builds with PYTHONDONTWRITEBYTECODE
+if grep -E "Warning|warning:" "$TMP/build.log" | grep -v "byte-compiling is disabled"; then
+    echo "the wheel build printed the warnings above" >&2; exit 1
+fi
 WHEELS=("$TMP"/whl/dogbo-*.whl)
 [[ ${#WHEELS[@]} -eq 1 && -f "${WHEELS[0]}" ]] || { echo "expected exactly one dogbo wheel, got: ${WHEELS[*]}" >&2; exit 1; }
 WHEEL="${WHEELS[0]}"
@@ -82,12 +89,40 @@ if missing:
 print(f"{len(names)} files, dogbo/assets/atrias.xml present")
 EOF
 
-step "install $TORCH_SPEC, then the wheel"
+step "install $TORCH_SPEC, then the wheel with its core dependencies only"
 "$VPY" -m pip install --quiet "$TORCH_SPEC"
 "$VPY" -m pip install --quiet "$WHEEL"
 
-step "import and simulate from outside the source tree"
+step "the kernels without the simulator"
 mkdir -p "$TMP/run"
+cd "$TMP/run"
+env -u PYTHONPATH "$VPY" - <<'EOF'
+import importlib.util
+
+import torch
+from botorch.fit import fit_gpytorch_mll
+from botorch.models import SingleTaskGP
+from gpytorch.mlls import ExactMarginalLogLikelihood
+
+from dogbo import DoGKernel, FeatureTable
+
+for absent in ("mujoco", "hydra", "pandas"):
+    assert importlib.util.find_spec(absent) is None, f"the core install pulled in {absent}"
+grid = torch.rand(200, 3, dtype=torch.float64)
+table = FeatureTable(grid, torch.sin(3 * grid).sum(-1, keepdim=True))
+X = grid[:12]
+y = (table(X) - 1.0).square()
+gp = SingleTaskGP(X, y, covar_module=DoGKernel(table))
+fit_gpytorch_mll(ExactMarginalLogLikelihood(gp.likelihood, gp))
+mean = gp.posterior(grid[12:20]).mean
+assert mean.shape == (8, 1) and torch.isfinite(mean).all()
+print("core install: DoGKernel fits a SingleTaskGP without mujoco, hydra or pandas")
+EOF
+
+step "install the wheel with the all extra"
+"$VPY" -m pip install --quiet "$WHEEL[all]"
+
+step "import and simulate from outside the source tree"
 cd "$TMP/run"
 env -u PYTHONPATH "$VPY" - "$TMP/venv" <<'EOF'
 import pathlib, sys
@@ -126,8 +161,8 @@ assert out.sim_steps > 0, "the rollout took no MuJoCo steps"
 
 # controllers are found in the installed package (the VNMC is a subpackage)
 assert set(registry.CONTROLLERS) >= {"5d", "9d", "50d"}, f"controllers found: {sorted(registry.CONTROLLERS)}"
-from dogbo import maps
-shipped = maps.shipped_map("5d", "hardware")  # its key must hold with the installed sources
+from dogbo.maps import features as feature_maps
+shipped = feature_maps.shipped_map("5d", "hardware")  # its key must hold with the installed sources
 print(f"controllers {', '.join(registry.CONTROLLERS)}; shipped 5d hardware map valid (key {shipped.meta['key']})")
 EOF
 

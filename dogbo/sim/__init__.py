@@ -11,3 +11,10 @@ episodes), ``controllers`` (5-D/9-D reactive, 50-D VNMC), ``gait`` (DoG, cost, o
 #: by it (:mod:`dogbo.maps.store`), so a bump makes every stored map stale instead of silently
 #: reused. A controller's own module declares its own ``VERSION``.
 SIMULATOR_VERSION = 1
+
+try:  # the simulator is an extra of the package: say which one when it is missing
+    import mujoco  # noqa: F401
+except ModuleNotFoundError as err:  # pragma: no cover - exercised by the wheel check's core install
+    raise ModuleNotFoundError(
+        f"dogbo.sim needs {err.name!r}, which the core install leaves out: pip install 'dogbo[sim]'",
+        name=err.name) from err
