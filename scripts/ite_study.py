@@ -26,16 +26,21 @@ from dogbo.results import report
 from dogbo.sim import rollout
 
 
-def transfer(level: str, nthread: int) -> dict:
+def transfer(level: str, nthread: int, max_elites: int | None = None) -> dict:
+    """Re-simulate the level's elites (all, or a seeded sample of ``max_elites``) on hardware."""
     emap = elites.shipped_elites("5d", level)
-    x = emap.spec.space.from_unit(emap.grid)
+    rows = np.arange(len(emap))
+    if max_elites is not None and max_elites < len(rows):
+        rows = np.sort(np.random.default_rng(0).choice(rows, max_elites, replace=False))
+    x = emap.spec.space.from_unit(emap.grid[rows])
     r = rollout.simulate("hardware", "5d", x, duration_s=rollout.HARDWARE_EPISODE_S, nthread=nthread)
     hw_cost = np.asarray(r.outcome.cost)
-    sim_walk = emap.cost < 50
+    sim_cost = emap.cost[rows]
+    sim_walk = sim_cost < 50
     hw_walk = hw_cost < 50
-    rho = spearmanr(emap.cost, hw_cost).statistic
-    best = int(np.argmin(emap.cost))
-    return {"level": level, "elites": len(emap), "coverage": round(emap.coverage, 3),
+    rho = spearmanr(sim_cost, hw_cost).statistic
+    best = int(np.argmin(sim_cost))
+    return {"level": level, "elites": len(emap), "resimulated": len(rows), "coverage": round(emap.coverage, 3),
             "walk_in_sim": int(sim_walk.sum()), "walk_on_hardware": int(hw_walk.sum()),
             "sim_walkers_that_walk_on_hardware": round(float(hw_walk[sim_walk].mean()), 3),
             "spearman_sim_vs_hardware_cost": round(float(rho), 3),
@@ -70,11 +75,15 @@ def main() -> None:
     ap.add_argument("--levels", nargs="+", default=["simple_gears", "no_boom"])
     ap.add_argument("--no-transfer", action="store_true", help="skip re-simulating the elites on hardware")
     ap.add_argument("--nthread", type=int, default=2)
+    ap.add_argument("--elites", type=int, default=None, metavar="N",
+                    help="re-simulate a seeded sample of N elites per level (default: all)")
     ap.add_argument("--json", type=Path, help="also write the numbers here")
     args = ap.parse_args()
+    if args.elites is not None and args.elites < 2:
+        ap.error(f"--elites must be at least 2 (a Spearman needs two points); got {args.elites}")
     out: dict = {}
     if not args.no_transfer:
-        t = pd.DataFrame([transfer(level, args.nthread) for level in args.levels])
+        t = pd.DataFrame([transfer(level, args.nthread, args.elites) for level in args.levels])
         print("elites re-simulated for 30 s on unperturbed hardware:\n" + t.to_string(index=False) + "\n")
         out["transfer"] = t.to_dict(orient="records")
     if args.results is not None:

@@ -46,7 +46,7 @@ CONFIRM_TOP = 3
 # rollout each, multistep.Windows.screen: a linearised estimate, the best verified by a run there)
 # whose verified drop exceeds WINDOW_SCREEN_MIN, half the bar (the refit starts at that estimate
 # and only improves on it). A small effect that accumulates over a window can rank low on one-step
-# evidence (measured: an ankle armature +18 % at T = 8, 6th, whose window gain is 3,606)
+# evidence (docs/diagnosis.md, "How it works")
 WINDOW_SCREEN_TOP = 3
 WINDOW_SCREEN_MIN = 200.0
 WINDOW_ACCEPT = 400.0
@@ -57,8 +57,7 @@ RESCREEN = 6  # front runners re-linearised in each later screen
 # - a contact offset: a contact millimetres away in the model is untouched by a small step;
 # - ground friction: where the model's contacts stick, a small change of the friction coefficient
 #   changes nothing, while a much more slippery ground (the robot slides) changes a lot; the tangent
-#   at the nominal value misses it (measured: a ground at 0.15 x nominal friction was screened
-#   behind ground damping and stiffness and ended unexplained)
+#   at the nominal value misses it (docs/diagnosis.md)
 SECANTS = {"contact_offset": (1.0, -1.0, 2.5, -2.5),
            "ground_friction": (1.0, -1.0, 5.0, -5.0, -10.0, -15.0)}
 REFLOOR = ("contact_offset",)  # accepting these changes which contacts exist: the floor is recalibrated

@@ -41,9 +41,8 @@ from dogbo.diagnose.residual import OneStep, contact_phases, dof_names, rollout_
 LOC_Z = 8.0  # a cell is significant above this z-score of its excess power ...
 LOC_EXCESS_ALL = 4.0  # ... and this relative excess over the floor, pooled over phases; a
 LOC_EXCESS_PHASE = 8.0  # phase cell needs this, and its DoF's pooled row significant. The floor is
-# exact on smooth dynamics but not where constraints switch with the noise (contacts, joint limits):
-# clean twins showed pooled excess up to 0.45 (walker ankle) and 2.9 (biped knee), and single-phase
-# cells up to 6.5 where the pooled row was below that; the bars sit above those (docs/diagnosis.md)
+# exact on smooth dynamics but not where constraints switch with the noise (contacts, joint limits);
+# the bars sit above what clean twins show there (docs/diagnosis.md, "The blind benchmark")
 MIN_SHARE = 0.5  # a term with a lower confidence is not named
 COMPLETE_NRMSE = 1.3  # a fit leaving the one-step NRMSE above this is incomplete (confidences shrink)
 ROLLOUT_HORIZON_S = 0.1
