@@ -4,6 +4,7 @@
 #   dogbo-elites evaluations=2000 init=500 descriptor.bins.speed=5        (a quick, coarse map)
 # A killed build resumes: run the same command again; it continues at the generation it was in.
 defaults:
+  - elites_schema         # the types (dogbo/apps/_schema.py): a bad value fails at once
   - controller: 5d        # conf/controller/*.yaml
   - simulator: hardware   # conf/simulator/*.yaml: the level MAP-Elites simulates
   - _self_
@@ -30,6 +31,24 @@ export: null              # directory to export the finished map into, e.g. asse
 progress: true
 
 hydra:
+  help:
+    app_name: dogbo-elites
+    header: |
+      dogbo-elites: build a MAP-Elites behaviour map for the IT&E baseline (method=ite).
+
+      MAP-Elites (pyribs) over a gait descriptor (step period, speed, torso pitch) of the
+      controller on simulator=: evaluations 5 s episodes in batched generations of
+      batch_size, the first init of them uniform. A killed build resumes at its generation;
+      a finished map is found in cache_dir by its content key; export= also writes it as
+      a shipped map. Writes elites.json and elites.png into the run directory.
+
+      Examples:
+        dogbo-elites controller=5d simulator=no_boom
+        dogbo-elites evaluations=2000 init=500 descriptor.bins.speed=5
+        dogbo-elites -m simulator=simple_gears,no_boom export=assets/maps
+
+    footer: |
+      Use --hydra-help for Hydra's own options (launchers, sweepers, output directories).
   run:
     dir: outputs/elites/${controller.name}_${simulator.level}/${now:%Y-%m-%d}/${now:%H-%M-%S}
   sweep:

@@ -2,6 +2,7 @@
 #   dogbo-run method=se perturbation=0.6 runs=10 trials=15
 #   dogbo-run -m controller=5d method=se,dog,adjusted_dog perturbation=0,0.2,0.4,0.6
 defaults:
+  - run_schema                 # the types (dogbo/apps/_schema.py): runs=abc fails at once
   - controller: 5d
   - method: adjusted_dog
   - simulator: hardware        # the level the feature (or, for ite, behaviour) map comes from
@@ -30,9 +31,32 @@ elites:                        # the behaviour map of method=ite (dogbo-elites)
   batch_size: 500
   episode_s: 5.0
   cache_dir: ${oc.env:DOGBO_CACHE,${oc.env:HOME}/.cache/dogbo}/elites
-results_dir: results           # one Parquet per setting, named by its content hash
+results_dir: null              # one Parquet per setting, named by its content hash; null: <sweep dir>/results
+                               # with -m (the settings of a sweep share it), <run dir>/results without
 
 hydra:
+  help:
+    app_name: dogbo-run
+    header: |
+      dogbo-run: Bayesian optimisation of a robot controller on simulated hardware.
+
+      One BO setting: `runs` runs of `trials` trials each, advancing in lockstep. The
+      method (method=) models the walking cost with a GP whose kernel is shaped by the
+      simulated feature map of controller= on simulator=; each run tries its picks on its
+      own `hardware` robot, perturbed by ±perturbation. With -m, a Hydra sweep of settings.
+
+      Each setting writes one Parquet table into results_dir (default: results/ inside the
+      run directory, or inside the sweep directory for -m, shared by the sweep's settings).
+      Asked again in the same place, a finished setting is reused and a killed one resumes
+      from its journal. dogbo-report DIR draws the tables under DIR.
+
+      Examples:
+        dogbo-run method=se perturbation=0.6 runs=10 trials=15
+        dogbo-run -m method=se,dog,adjusted_dog perturbation=0.6 runs=10 trials=15 hydra.sweep.dir=sweeps/p06
+        dogbo-report sweeps/p06
+
+    footer: |
+      Use --hydra-help for Hydra's own options (launchers, sweepers, output directories).
   run:
     dir: outputs/run/${now:%Y-%m-%d}/${now:%H-%M-%S}
   sweep:

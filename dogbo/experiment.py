@@ -160,6 +160,29 @@ def hardware(setting: Setting, nthread: int = 2) -> engine.Evaluate:
     return evaluate
 
 
+def table_path(setting: Setting, results_dir: Path) -> Path:
+    """Where a setting's table lives in ``results_dir`` (its journal beside it, ``.journal.pt``)."""
+    name = f"{setting.method}-{setting.controller}-{setting.simulator}-p{setting.perturbation:g}-{setting.key()}"
+    return Path(results_dir) / f"{name}.parquet"
+
+
+def finished_table(setting: Setting, feature_map: SimulationMap, results_dir: Path) -> pd.DataFrame | None:
+    """The setting's table if it was finished before on this map (to be reused), else None.
+
+    A table made on another map (its ``map_key`` differs: the simulator, its model or the grid
+    changed since) is not reused: :func:`run` runs the setting again and replaces it.
+    """
+    path = table_path(setting, results_dir)
+    if not path.exists():
+        return None
+    done = pd.read_parquet(path)
+    return done if _map_key_of(done) == feature_map.meta.get("key", "") else None
+
+
+def _map_key_of(table: pd.DataFrame) -> str:
+    return str(table["map_key"].iloc[0]) if "map_key" in table.columns and len(table) else ""
+
+
 def run(
     setting: Setting,
     feature_map: SimulationMap,
@@ -167,19 +190,19 @@ def run(
     nthread: int = 2,
     progress: Callable[[int, dict], None] | None = None,
 ) -> tuple[Path, pd.DataFrame]:
-    """Run a setting (or load it if its results exist); return the Parquet path and the table."""
+    """Run a setting (or reuse its table if it was finished before); return the Parquet path and
+    the table. A reused table is logged as such; a setting killed midway resumes from its journal."""
     setting.check()
     results_dir = Path(results_dir)
-    path = results_dir / f"{setting.method}-{setting.controller}-{setting.simulator}-p{setting.perturbation:g}-{setting.key()}.parquet"
+    path = table_path(setting, results_dir)
     map_key = feature_map.meta.get("key", "")
-    if path.exists():
-        done = pd.read_parquet(path)
-        stored = str(done["map_key"].iloc[0]) if "map_key" in done.columns and len(done) else ""
-        if stored == map_key:
-            return path, done
-        # made on another map (the simulator, its model or the grid changed since): not reused
+    done = finished_table(setting, feature_map, results_dir)
+    if done is not None:
+        log.info("%s: reused (finished earlier; delete the table to run the setting again)", path)
+        return path, done
+    if path.exists():  # made on another map (the simulator, its model or the grid changed since)
         log.warning("%s was computed on feature map %s, not on the current map %s: running the setting again",
-                    path.name, stored or "(unknown)", map_key)
+                    path.name, _map_key_of(pd.read_parquet(path)) or "(unknown)", map_key)
     data = setting_data(setting, feature_map)
     cfg = engine.EngineConfig(method=setting.method, nruns=setting.runs, ntrials=setting.trials,
                               ninit=setting.ninit, seed=setting.seed, refit_gate=setting.refit_gate,

@@ -14,7 +14,8 @@ from omegaconf import DictConfig
 
 from dogbo.sim import behaviour
 from dogbo.maps import elites
-from dogbo.apps._conf import config_dir
+from dogbo.apps import _schema
+from dogbo.apps._conf import config_dir, run_app
 
 log = logging.getLogger("dogbo.maps.elites")
 
@@ -86,8 +87,13 @@ def _plot(data: elites.EliteMap, path: Path) -> None:
 
 
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="elites")
-def main(cfg: DictConfig) -> None:
+def hydra_main(cfg: DictConfig) -> None:
     run(cfg, Path(HydraConfig.get().runtime.output_dir))
+
+
+def main() -> None:
+    """``dogbo-elites``; a bad override or config value is one line on stderr (exit status 2)."""
+    run_app("dogbo-elites", hydra_main, _schema.ElitesConf)
 
 
 if __name__ == "__main__":

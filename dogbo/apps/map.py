@@ -13,7 +13,8 @@ from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
 from dogbo.maps import features as maps
-from dogbo.apps._conf import config_dir
+from dogbo.apps import _schema
+from dogbo.apps._conf import config_dir, run_app
 
 log = logging.getLogger("dogbo.map")
 
@@ -50,8 +51,13 @@ def run(cfg: DictConfig, out: Path | None = None) -> maps.FeatureMapData:
 
 
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="map")
-def main(cfg: DictConfig) -> None:
+def hydra_main(cfg: DictConfig) -> None:
     run(cfg, Path(HydraConfig.get().runtime.output_dir))
+
+
+def main() -> None:
+    """``dogbo-map``; a bad override or config value is one line on stderr (exit status 2)."""
+    run_app("dogbo-map", hydra_main, _schema.MapConf)
 
 
 if __name__ == "__main__":

@@ -8,15 +8,17 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 import torch
 from tqdm import tqdm
 
 from dogbo import experiment
+from dogbo.apps import _schema
+from dogbo.apps._conf import config_dir, run_app
+from dogbo.bo import methods
 from dogbo.maps import elites
 from dogbo.maps import features as maps
-from dogbo.apps._conf import config_dir
-from dogbo.bo import methods
 
 log = logging.getLogger("dogbo.run")
 
@@ -62,33 +64,55 @@ def setting_of(cfg: DictConfig) -> experiment.Setting:
     ).check()
 
 
+def results_dir(cfg: DictConfig) -> Path:
+    """``results_dir``, or by default ``results/`` inside the sweep directory (``-m``: all
+    settings of a sweep share it, so ``dogbo-report SWEEP_DIR`` finds them) or the run directory.
+
+    Run the same sweep again with the same ``hydra.sweep.dir`` (or ``results_dir``) to reuse
+    its finished settings and resume a killed one from its journal.
+    """
+    if cfg.results_dir is not None:
+        return Path(cfg.results_dir)
+    hc = HydraConfig.get()
+    return Path(hc.sweep.dir if hc.mode == RunMode.MULTIRUN else hc.runtime.output_dir) / "results"
+
+
 def run(cfg: DictConfig) -> Path:
     # small GP linear algebra is far slower with several OpenMP threads on a busy machine
     torch.set_num_threads(int(cfg.torch_threads))
     setting = setting_of(cfg)
     methods.get(setting.method)  # unknown / not yet implemented methods fail before any work
     feature_map = load_feature_map(cfg)
-    bar = tqdm(total=setting.trials, desc=f"{setting.method} p={setting.perturbation:g}", unit="trial")
+    where = results_dir(cfg)
+    reused = experiment.finished_table(setting, feature_map, where) is not None
+    bar = None if reused else tqdm(total=setting.trials, desc=f"{setting.method} p={setting.perturbation:g}",
+                                   unit="trial")
 
     def progress(trial: int, info: dict) -> None:
         bar.update(1)
         bar.set_postfix(walked=f"{info['walked']:.0%}", fit=f"{info['fit_s']:.1f}s", sim=f"{info['eval_s']:.1f}s")
 
-    path, df = experiment.run(setting, feature_map, Path(cfg.results_dir), nthread=cfg.nthread, progress=progress)
-    bar.close()
+    path, df = experiment.run(setting, feature_map, where, nthread=cfg.nthread, progress=progress)
+    if bar is not None:
+        bar.close()
     final = df[df.trial == df.trial.max()]
-    summary = {"results": str(path.resolve()), "setting": setting.key(),
+    summary = {"results": str(path.resolve()), "setting": setting.key(), "reused": reused,
                "walked_fraction_final": float(final.walked_so_far.mean()),
                "mean_best_cost_final": float(final.best_cost.mean())}
     out = Path(HydraConfig.get().runtime.output_dir)
     (out / "result.json").write_text(json.dumps(summary, indent=2))
-    log.info("%s: %s", setting, summary)
+    log.info("%s%s: %s", setting, " (reused)" if reused else "", summary)
     return path
 
 
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="run")
-def main(cfg: DictConfig) -> None:
+def hydra_main(cfg: DictConfig) -> None:
     run(cfg)
+
+
+def main() -> None:
+    """``dogbo-run``; a bad override or config value is one line on stderr (exit status 2)."""
+    run_app("dogbo-run", hydra_main, _schema.RunConf)
 
 
 if __name__ == "__main__":

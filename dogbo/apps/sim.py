@@ -15,7 +15,8 @@ import numpy as np
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from dogbo.apps._conf import config_dir
+from dogbo.apps import _schema
+from dogbo.apps._conf import config_dir, run_app
 from dogbo.sim import rollout, viz
 from dogbo.sim.controllers import registry
 
@@ -23,16 +24,17 @@ log = logging.getLogger("dogbo.sim")
 
 
 def run(cfg: DictConfig, out: Path) -> dict:
-    space = registry.space(cfg.controller)
+    controller = str(cfg.controller.name)
+    space = registry.space(controller)
     x = space.nominal_free() if cfg.params is None else np.asarray(list(cfg.params), dtype=float)
     robot = rollout.get_robot(cfg.level)
-    log.info("simulating %s controller on %s for %.1f s", cfg.controller, cfg.level, cfg.duration_s)
-    r = rollout.simulate(robot, cfg.controller, x[None], duration_s=cfg.duration_s,
+    log.info("simulating %s controller on %s for %.1f s", controller, cfg.level, cfg.duration_s)
+    r = rollout.simulate(robot, controller, x[None], duration_s=cfg.duration_s,
                          perturbation=cfg.perturbation, seeds=[cfg.seed], nthread=cfg.nthread,
                          keep_qpos_every=50)
     record = r.outcome.to_records()[0]
     record.update(
-        level=cfg.level, controller=cfg.controller, perturbation=cfg.perturbation, seed=cfg.seed,
+        level=cfg.level, controller=controller, perturbation=cfg.perturbation, seed=cfg.seed,
         fall_reason=str(r.fall_reason[0]),
         params=dict(zip(space.free, map(float, x))), wall_s=r.wall_s,
     )
@@ -41,7 +43,7 @@ def run(cfg: DictConfig, out: Path) -> dict:
     tmp = out / "outcome.json.tmp"
     tmp.write_text(json.dumps(record, indent=2))
     tmp.replace(out / "outcome.json")
-    title = (f"{cfg.controller} on {cfg.level}: {record['status']}, {record['distance_m']:.1f} m in "
+    title = (f"{controller} on {cfg.level}: {record['status']}, {record['distance_m']:.1f} m in "
              f"{record['duration_s']:.1f} s, DoG {record['dog']:.1f}, cost {record['cost']:.2f}")
     viz.plot_gait(r.signals, 0, out / "gait.png", title=title)
     if cfg.render:
@@ -52,8 +54,13 @@ def run(cfg: DictConfig, out: Path) -> dict:
 
 
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="sim")
-def main(cfg: DictConfig) -> None:
+def hydra_main(cfg: DictConfig) -> None:
     run(cfg, Path(HydraConfig.get().runtime.output_dir))
+
+
+def main() -> None:
+    """``dogbo-sim``; a bad override or config value is one line on stderr (exit status 2)."""
+    run_app("dogbo-sim", hydra_main, _schema.SimConf)
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """dogbo-run end to end on a tiny map: a setting, a sweep through a real launcher, restarts."""
 
+import json
 import subprocess
 import sys
 
@@ -14,18 +15,19 @@ TINY = ["controller=5d", "map.source=cache", "map.grid_size=24", "map.episode_s=
         "runs=2", "trials=3", "hardware_episode_s=0.5", "nthread=1"]
 
 
-def dogbo_run(tmp_path, *args):
+def dogbo_run(tmp_path, *args, results=True):
+    """``dogbo-run`` on the tiny map; ``results``: into ``tmp_path/results`` (else the default)."""
     flags = [a for a in args if a.startswith("-")]  # Hydra's flags (-m) go before the overrides
     overrides = [a for a in args if not a.startswith("-")]
     cmd = [sys.executable, "-m", "dogbo.apps.run", *flags, *TINY, f"map.cache_dir={tmp_path}/maps",
-           f"results_dir={tmp_path}/results", *overrides]
+           *([f"results_dir={tmp_path}/results"] if results else []), *overrides]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
 
 
 def test_one_setting_writes_tidy_parquet(tmp_path):
-    res = dogbo_run(tmp_path, "method=dog", "perturbation=0.2", f"hydra.run.dir={tmp_path}/out")
+    res = dogbo_run(tmp_path, "method=dog", "perturbation=0.2", f"hydra.run.dir={tmp_path}/out", results=False)
     assert res.returncode == 0, res.stderr[-3000:]
-    files = list((tmp_path / "results").glob("*.parquet"))
+    files = list((tmp_path / "out" / "results").glob("*.parquet"))  # by default inside the run directory
     assert len(files) == 1
     df = pd.read_parquet(files[0])
     assert len(df) == 2 * 3
@@ -38,6 +40,31 @@ def test_one_setting_writes_tidy_parquet(tmp_path):
     assert sorted(df.seed.unique()) == [1, 2] and (df.setting_seed == 0).all()
     assert df.platform.str.contains("numpy").all() and df.platform.str.contains("mujoco").all()
     assert (tmp_path / "out" / "result.json").exists()
+
+
+def test_a_sweep_keeps_its_tables_in_the_sweep_dir_and_reuses_them(tmp_path):
+    """``dogbo-run -m controller=5d method=se,dog runs=2 trials=3 hydra.sweep.dir=S``, then
+    ``dogbo-report S``; the same sweep again reuses both tables and says so."""
+    sweep = tmp_path / "S"
+    args = ("-m", "controller=5d", "method=se,dog", "runs=2", "trials=3", f"hydra.sweep.dir={sweep}")
+    res = dogbo_run(tmp_path, *args, results=False)
+    assert res.returncode == 0, res.stderr[-3000:]
+    tables = sorted((sweep / "results").glob("*.parquet"))
+    assert [t.name.split("-")[0] for t in tables] == ["dog", "se"] and not (tmp_path / "results").exists()
+    assert ": reused" not in res.stdout and "trial/s" in res.stderr  # Hydra logs to stdout, tqdm to stderr
+    out = tmp_path / "report"
+    res = subprocess.run([sys.executable, "-m", "dogbo.apps.report", str(sweep), "--out", str(out)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    table = (out / "report.md").read_text()
+    assert "| 5d | hardware | 0 | dog |" in table and "| 5d | hardware | 0 | se |" in table
+    stamps = [t.stat().st_mtime_ns for t in tables]
+
+    res = dogbo_run(tmp_path, *args, results=False)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.stdout.count(": reused (finished earlier") == 2 and "trial/s" not in res.stderr  # no progress bar
+    assert [t.stat().st_mtime_ns for t in tables] == stamps
+    assert all(json.loads((sweep / job / "result.json").read_text())["reused"] for job in ("0", "1"))
 
 
 def test_unknown_choices_fail_clearly(tmp_path):

@@ -4,6 +4,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from dogbo.sim import rollout, viz
 from dogbo.sim.controllers import registry
@@ -27,6 +28,17 @@ def test_dogbo_sim_writes_outcome_and_pictures(tmp_path):
     assert set(out["params"]) == set(registry.space("5d").free)
     for name in ("gait.png", "robot.png"):
         assert (tmp_path / name).stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("controller,level,nparams", [("9d", "no_boom", 9), ("50d", "hardware", 50)])
+def test_dogbo_sim_takes_the_controller_group(tmp_path, controller, level, nparams):
+    """docs/simulation.md's ``dogbo-sim level=no_boom controller=9d``, and the 50-D VNMC."""
+    res = run_sim(tmp_path, f"level={level}", f"controller={controller}", "duration_s=0.5", "render=false")
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = json.loads((tmp_path / "outcome.json").read_text())
+    assert (out["controller"], out["level"], out["duration_s"]) == (controller, level, 0.5)
+    assert list(out["params"]) == list(registry.space(controller).free) and len(out["params"]) == nparams
+    assert out["status"] == "walked" and (tmp_path / "gait.png").stat().st_size > 10_000
 
 
 def test_dogbo_sim_bad_level_names_choices(tmp_path):
