@@ -47,13 +47,38 @@ def _engine_label(df: pd.DataFrame) -> pd.Series:
     return label
 
 
+#: the band around each mean best-cost curve
+BAND = "95 % bootstrap interval of the mean over runs"
+BOOTSTRAP_SAMPLES = 2000
+
+
+def mean_interval(values: np.ndarray, level: float = 0.95, samples: int = BOOTSTRAP_SAMPLES,
+                  seed: int = 0) -> tuple[float, float]:
+    """Percentile-bootstrap interval of the mean of ``values``, clipped to their range.
+
+    A normal interval (mean ± 1.96 sd/√n) of costs piled up at 0 with a few falls near 100
+    reaches below 0; the bootstrap's resampled means stay inside the sample's range. Seeded, so
+    a report is the same each time it is drawn.
+    """
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if len(v) == 0:
+        return np.nan, np.nan
+    if len(v) == 1 or v.min() == v.max():
+        return float(v.mean()), float(v.mean())
+    rng = np.random.default_rng(seed)
+    means = v[rng.integers(0, len(v), (samples, len(v)))].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return float(np.clip(lo, v.min(), v.max())), float(np.clip(hi, v.min(), v.max()))
+
+
 def curves(df: pd.DataFrame) -> pd.DataFrame:
-    """Per (setting, method, trial): mean best cost with a 95 % band, fraction of runs walked."""
+    """Per (setting, method, trial): mean best cost with its band (:data:`BAND`), fraction of runs walked."""
     g = df.groupby(GROUP + ["method", "trial"])
     out = g.agg(mean_best_cost=("best_cost", "mean"), sd=("best_cost", "std"), n=("best_cost", "size"),
                 walked_fraction=("walked_so_far", "mean")).reset_index()
-    half = 1.96 * out["sd"].fillna(0.0) / np.sqrt(out["n"])
-    out["lo"], out["hi"] = out["mean_best_cost"] - half, out["mean_best_cost"] + half
+    bands = [mean_interval(part.to_numpy()) for _, part in g["best_cost"]]
+    out["lo"], out["hi"] = np.array(bands).reshape(-1, 2).T if bands else ([], [])
     return out
 
 
@@ -96,30 +121,71 @@ def to_markdown(table: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot(df: pd.DataFrame, path: str | Path) -> Path:
-    """Best cost vs trial (mean, 95 % band) and fraction of runs walked vs trial, per method."""
+#: line styles per method, in the order of the sorted method names: colour, dash and a hollow
+#: marker each, so lines that lie on top of each other stay visible
+COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
+          "tab:gray", "tab:olive", "tab:cyan")
+DASHES = ("-", "--", "-.", ":")
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "<", ">", "*")
+
+
+def styles(methods) -> dict[str, dict]:
+    """Matplotlib line properties per method, the same in every panel and column. The solid line
+    is the widest and drawn first, each later one narrower and above it, so where lines coincide
+    every one of them still shows (a dotted line on a dashed on a solid one)."""
+    return {m: dict(color=COLORS[i % len(COLORS)], ls=DASHES[i % len(DASHES)], marker=MARKERS[i % len(MARKERS)],
+                    mfc="white", ms=5, lw=2.6 - 0.4 * (i % len(DASHES)), zorder=2 + i)
+            for i, m in enumerate(sorted(set(methods)))}
+
+
+def figure(df: pd.DataFrame):
+    """Best cost vs trial (mean over runs and its band, :data:`BAND`) and the fraction of runs
+    walked vs trial, one column per (controller, map level, perturbation), one line per method."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     c = curves(df)
     settings = list(c.groupby(GROUP).groups)
-    fig, axes = plt.subplots(2, len(settings), figsize=(4.6 * len(settings), 7), squeeze=False,
+    style = styles(c["method"])
+    fig, axes = plt.subplots(2, len(settings), figsize=(5.2 * len(settings), 7.5), squeeze=False,
                              constrained_layout=True)
     for col, key in enumerate(settings):
         part = c[(c[GROUP] == pd.Series(dict(zip(GROUP, key)))).all(axis=1)]
-        for method, m in part.groupby("method"):
-            line, = axes[0, col].plot(m.trial, m.mean_best_cost, label=method)
-            axes[0, col].fill_between(m.trial, m.lo, m.hi, color=line.get_color(), alpha=0.2, lw=0)
-            axes[1, col].plot(m.trial, m.walked_fraction, color=line.get_color(), label=method)
-        axes[0, col].axhline(50, color="0.5", lw=0.8, ls="--")
-        axes[0, col].set_title("controller {}, map {}, ±{:.0%}".format(*key))
-        axes[0, col].set_ylabel("best cost so far")
-        axes[1, col].set_ylabel("fraction of runs walked")
-        axes[1, col].set_xlabel("trial")
-        axes[1, col].set_ylim(-0.02, 1.02)
-        axes[0, col].legend(fontsize=8)
+        top, bottom = axes[0, col], axes[1, col]
+        ntrials = int(part.trial.max())
+        every = max(1, ntrials // 10)
+        for k, (method, m) in enumerate(part.groupby("method")):
+            st = style[method]
+            # bands below every line; markers offset per method, so coinciding lines show each one's
+            top.fill_between(m.trial, m.lo, m.hi, color=st["color"], alpha=0.12, lw=0, zorder=1)
+            marks = dict(markevery=(k % every, every)) if every > 1 else {}
+            for ax, y in ((top, m.mean_best_cost), (bottom, m.walked_fraction)):
+                ax.plot(m.trial, y, label=method, **st, **marks)
+        top.axhline(50, color="0.5", lw=0.8, ls=(0, (4, 3)), zorder=0, label="walks below 50")
+        top.set_title("controller {}, map {}, ±{:.0%}".format(*key))
+        top.set_ylabel("best cost so far (mean over runs)")
+        runs = int(part["n"].max())
+        top.legend(fontsize=8, title=f"band: 95 % bootstrap interval\nof the mean over {runs} runs",
+                   title_fontsize=8)
+        bottom.set_ylabel("fraction of runs walked")
+        bottom.set_ylim(-0.02, 1.02)
+        bottom.legend(fontsize=8, loc="lower right")
+        for ax in (top, bottom):
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+            ax.set_xlim(0.5, ntrials + 0.5)
+            ax.set_xlabel("trial")
+            ax.grid(alpha=0.25, lw=0.5)
+    return fig
+
+
+def plot(df: pd.DataFrame, path: str | Path) -> Path:
+    """:func:`figure`, saved to ``path``."""
+    import matplotlib.pyplot as plt
+
+    fig = figure(df)
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -133,6 +199,7 @@ def report(root: str | Path, out: str | Path | None = None) -> tuple[Path, Path]
     out.mkdir(parents=True, exist_ok=True)
     fig = plot(df, out / "report.png")
     md = out / "report.md"
-    text = "# BO results\n\n![best cost and walking fraction](report.png)\n\n" + to_markdown(summary_table(df))
+    text = ("# BO results\n\n![best cost and walking fraction](report.png)\n\n"
+            f"Best cost: mean over runs; band: {BAND}.\n\n" + to_markdown(summary_table(df)))
     md.write_text(text)
     return fig, md

@@ -85,3 +85,54 @@ def test_a_setting_off_the_engine_defaults_is_its_own_line(tmp_path):
     assert table.loc["dog[refit_gate=False]", "walked@10"] == 0.0
     assert table.loc["dog[mismatch_space=phi,refit_gate=False]", "runs"] == 4
     assert table.loc["se", "walked@10"] == pytest.approx(0.75)  # a table without the column
+
+
+def skewed_results(ntrials):
+    """19 runs of each method walk at once (cost 0), one never does (99): a mean with a long tail."""
+    rows = [dict(method=method, run=run, trial=trial, cost=99.0 if run == 0 else 0.0, controller="5d",
+                 simulator="hardware", perturbation=0.6)
+            for method in ("se", "dog", "adjusted_dog") for run in range(20) for trial in range(1, ntrials + 1)]
+    df = pd.DataFrame(rows)
+    df["best_cost"] = df.cost
+    df["walked_so_far"] = df.best_cost < 50
+    return df
+
+
+def test_the_band_stays_inside_the_range_of_the_costs():
+    df = skewed_results(5)  # mean 4.95, sd 22.1: mean - 1.96 sd / sqrt(20) = -4.7
+    c = report.curves(df)
+    assert (c.lo >= df.best_cost.min()).all() and (c.hi <= df.best_cost.max()).all()
+    assert (c.lo <= c.mean_best_cost).all() and (c.mean_best_cost <= c.hi).all() and (c.hi > c.lo).all()
+    fig = report.figure(df)
+    bands = [p.vertices[:, 1] for coll in fig.axes[0].collections for p in coll.get_paths()]
+    assert bands and all(((b >= 0.0) & (b <= 99.0)).all() for b in bands)
+    assert report.curves(df).equals(c)  # seeded: the same band each time
+
+
+def test_mean_interval():
+    assert report.mean_interval(np.array([3.0, 3.0, 3.0])) == (3.0, 3.0)
+    assert report.mean_interval(np.array([7.0])) == (7.0, 7.0)
+    lo, hi = report.mean_interval(np.r_[np.zeros(40), 100.0 * np.ones(10)])
+    assert 0.0 < lo < 20.0 < hi < 100.0 and hi - lo == pytest.approx(2 * 1.96 * 40 / np.sqrt(50), rel=0.25)
+
+
+@pytest.mark.parametrize("ntrials", [3, 5, 20])
+def test_trial_ticks_are_integers_and_every_panel_has_a_legend(tmp_path, ntrials):
+    fig = report.figure(skewed_results(ntrials))
+    assert len(fig.axes) == 2
+    for ax in fig.axes:
+        lo, hi = ax.get_xlim()
+        ticks = [t for t in ax.get_xticks() if lo <= t <= hi]
+        assert len(ticks) >= 2 and all(float(t).is_integer() for t in ticks), ticks
+        legend = ax.get_legend()
+        assert legend is not None and {t.get_text() for t in legend.get_texts()} >= {"se", "dog", "adjusted_dog"}
+    assert "95 % bootstrap interval" in fig.axes[0].get_legend().get_title().get_text()
+
+
+def test_methods_keep_distinct_styles_in_both_panels():
+    fig = report.figure(skewed_results(5))
+    for ax in fig.axes:
+        lines = {ln.get_label(): ln for ln in ax.get_lines() if not ln.get_label().startswith("walks")}
+        assert len({(ln.get_linestyle(), ln.get_marker()) for ln in lines.values()}) == len(lines) == 3
+    top, bottom = ({ln.get_label(): (ln.get_color(), ln.get_linestyle()) for ln in ax.get_lines()} for ax in fig.axes)
+    assert all(bottom[m] == top[m] for m in bottom)
