@@ -47,6 +47,7 @@ import math
 import mujoco
 import numpy as np
 
+from dogbo.diagnose.names import label
 from dogbo.diagnose.residual import Timing, dof_names
 
 ADDITIVE = ("frictionloss", "damping", "damping_quadratic", "armature")
@@ -69,7 +70,8 @@ MAX_DELAY_STEPS = 60
 
 @dataclasses.dataclass(frozen=True)
 class Candidate:
-    """One physics term: ``kind`` on ``target`` (MuJoCo name or ``all``).
+    """One physics term: ``kind`` on ``target`` (the element's :func:`~dogbo.diagnose.names.label`:
+    its MuJoCo name, or e.g. ``actuator #2 (joint knee)`` if it has none; or ``all``).
 
     ``index``: model element ids it edits (dof ids, actuator ids, body ids, or the ground geoms
     followed by the geoms touching them); ``dofs``: the velocity DoFs it acts on directly
@@ -119,6 +121,23 @@ def _actuated_dofs(model: mujoco.MjModel) -> set[int]:
     """DoFs driven by a joint-transmission actuator."""
     return {int(model.jnt_dofadr[model.actuator_trnid[a, 0]]) for a in range(model.nu)
             if model.actuator_trntype[a] in (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))}
+
+
+def actuator_dofs(model: mujoco.MjModel, a: int) -> tuple[int, ...]:
+    """The DoFs actuator ``a`` drives directly: its joint's, a fixed tendon's joints'; none (all) for
+    spatial tendons, sites and bodies."""
+    trn = int(model.actuator_trntype[a])
+    tid = int(model.actuator_trnid[a, 0])
+    if trn in (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT)):
+        if model.jnt_type[tid] in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+            return (int(model.jnt_dofadr[tid]),)
+        return ()
+    if trn == int(mujoco.mjtTrn.mjTRN_TENDON):
+        adr, num = int(model.tendon_adr[tid]), int(model.tendon_num[tid])
+        types = model.wrap_type[adr:adr + num]
+        if num and all(t == int(mujoco.mjtWrap.mjWRAP_JOINT) for t in types):
+            return tuple(sorted({int(model.jnt_dofadr[model.wrap_objid[w]]) for w in range(adr, adr + num)}))
+    return ()
 
 
 def root_joint(model: mujoco.MjModel, j: int) -> bool:
@@ -282,11 +301,8 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
             cands.append(Candidate(kind, "all", idx, idx, nominal, step))
     acts = []
     for a in range(model.nu):
-        aname = model.actuator(a).name or f"actuator{a}"
-        dofs: tuple[int, ...] = ()
-        if model.actuator_trntype[a] == int(mujoco.mjtTrn.mjTRN_JOINT):
-            j = int(model.actuator_trnid[a, 0])
-            dofs = (int(model.jnt_dofadr[j]),)
+        aname = label(model, "actuator", a)
+        dofs = actuator_dofs(model, a)
         acts.append((a, aname, dofs))
         cands.append(Candidate("actuator_gain", aname, (a,), dofs, 1.0, 0.02))
         cands.append(Candidate("actuator_delay", aname, (a,), dofs, 0.0, 1.0))
@@ -298,7 +314,7 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
         cands.append(Candidate("actuator_delay", "all", idx, dofs, 0.0, 1.0))
         cands.append(Candidate("actuator_lag", "all", idx, dofs, 0.0, float(model.opt.timestep)))
     def bname(b: int) -> str:
-        return model.body(b).name or f"body{b}"
+        return label(model, "body", b)
 
     moving = [b for b in range(1, model.nbody) if model.body_mass[b] > 0 and model.body_weldid[b] != 0]
     for cl in mass_aliases(model, moving, qpos, qvel):
@@ -306,7 +322,7 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
         cands.append(Candidate("mass", bname(b), (b,), (), float(model.body_mass[b]), 0.02,
                                aliases=tuple(bname(o) for o in cl[1:])))
     for g in ground_geoms(model):
-        gname = model.geom(g).name or f"geom:{g}"
+        gname = label(model, "geom", g)
         idx = (g, *touching(model, g))
         pairs = tuple(ground_pairs(model, g))
         tc, dr, mu = ground_values(model, g)
@@ -327,7 +343,7 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
                 pairs = tuple(contact_pairs(model, o))
                 nominal = float(model.pair_margin[pairs[0]] if pairs else model.geom_margin[o])
                 floor = -math.inf if pairs else float(model.geom_margin[g]) - nominal
-                cands.append(Candidate("contact_offset", model.geom(o).name or f"geom:{o}", (o,), (), nominal,
+                cands.append(Candidate("contact_offset", label(model, "geom", o), (o,), (), nominal,
                                        OFFSET_STEP_M, floor=floor, pairs=pairs))
     return cands
 

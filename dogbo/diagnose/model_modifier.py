@@ -13,33 +13,35 @@ import numpy as np
 
 from dogbo.diagnose.candidates import (KINDS, root_joint, touching, contact_pairs, ground_geoms, ground_pairs,
                                        ground_values)
+from dogbo.diagnose.names import index
 
 
-def _joint_targets(model: mujoco.MjModel, target: str) -> list[str]:
+def _joint_targets(model: mujoco.MjModel, target: str) -> list[int]:
+    """Joint ids of a joint term's target (a joint's name or label, or ``all`` non-root joints)."""
     if target != "all":
-        if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, target) < 0:
-            raise ValueError(f"no joint named {target!r} in the model")
-        return [target]
-    return [model.joint(j).name for j in range(model.njnt)
+        j = index(model, "joint", target)
+        if model.jnt_type[j] not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+            raise ValueError(f"joint {target!r} is not a hinge or slide joint; joint terms act on one DoF")
+        return [j]
+    return [j for j in range(model.njnt)
             if not root_joint(model, j) and model.jnt_type[j] in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))]
 
 
 def _actuator_targets(model: mujoco.MjModel, target: str) -> list[int]:
     if target == "all":
         return list(range(model.nu))
-    a = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, target)
-    if a < 0:
-        raise ValueError(f"no actuator named {target!r} in the model")
-    return [a]
+    return [index(model, "actuator", target)]
 
 
-def _geom_id(model: mujoco.MjModel, target: str) -> int:
-    if target.startswith("geom:"):
-        return int(target.split(":", 1)[1])
-    g = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, target)
-    if g < 0:
-        raise ValueError(f"no geom named {target!r} in the model")
-    return g
+def element(spec: mujoco.MjSpec, kind: str, i: int):
+    """The spec element compiled as ``kind`` #``i`` (by its compiled id, not its name: it may have none)."""
+    seq = {"joint": spec.joints, "body": spec.bodies, "geom": spec.geoms, "actuator": spec.actuators}[kind]
+    if any(e.id < 0 for e in seq):
+        spec.compile()  # assigns the ids
+    for e in seq:
+        if e.id == i:
+            return e
+    raise ValueError(f"the spec has no {kind} #{i}")
 
 
 def apply_effect(spec: mujoco.MjSpec, model: mujoco.MjModel, kind: str, target: str, value: float) -> None:
@@ -55,13 +57,13 @@ def apply_effect(spec: mujoco.MjSpec, model: mujoco.MjModel, kind: str, target: 
         raise ValueError(f"unknown effect kind {kind!r}; allowed: {', '.join(KINDS)}")
     h = float(model.opt.timestep)
     if kind in ("frictionloss", "damping", "damping_quadratic", "armature"):
-        names = _joint_targets(model, target)
-        dofs = [int(model.jnt_dofadr[model.joint(n).id]) for n in names]
+        joints = _joint_targets(model, target)
+        dofs = [int(model.jnt_dofadr[j]) for j in joints]
         field = {"frictionloss": model.dof_frictionloss, "damping": model.dof_damping,
                  "damping_quadratic": model.dof_dampingpoly[:, 0], "armature": model.dof_armature}[kind]
         added = value - float(np.mean(field[dofs]))
-        for n, d in zip(names, dofs):
-            j = spec.joint(n)
+        for jid, d in zip(joints, dofs):
+            j = element(spec, "joint", jid)
             new = float(field[d] + added)
             if kind == "frictionloss":
                 j.frictionloss = new
@@ -74,7 +76,7 @@ def apply_effect(spec: mujoco.MjSpec, model: mujoco.MjModel, kind: str, target: 
         return
     if kind.startswith("actuator_"):
         for a in _actuator_targets(model, target):
-            act = spec.actuators[a]
+            act = element(spec, "actuator", a)
             if kind == "actuator_gain":
                 act.gear[0] = float(model.actuator_gear[a, 0] * value)
             elif kind == "actuator_delay":
@@ -89,11 +91,9 @@ def apply_effect(spec: mujoco.MjSpec, model: mujoco.MjModel, kind: str, target: 
                 act.actearly = 0
         return
     if kind == "mass":
-        b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, target)
-        if b < 0:
-            raise ValueError(f"no body named {target!r} in the model")
+        b = index(model, "body", target)
         ratio = value / float(model.body_mass[b])
-        body = spec.body(target)
+        body = element(spec, "body", b)
         body.explicitinertial = True
         body.mass = float(value)
         body.ipos = model.body_ipos[b].copy()
@@ -102,15 +102,15 @@ def apply_effect(spec: mujoco.MjSpec, model: mujoco.MjModel, kind: str, target: 
         body.fullinertia = np.full(6, np.nan)
         return
     if kind == "contact_offset":
-        o = _geom_id(model, target)
+        o = index(model, "geom", target)
         pairs = contact_pairs(model, o)
         for p in pairs:
             spec.pairs[p].margin = float(value)
         if not pairs:
-            spec.geoms[o].margin = float(value)
+            element(spec, "geom", o).margin = float(value)
         return
     # ground terms: the ground geom and every geom that can touch it, scaled alike
-    g = _geom_id(model, target)
+    g = index(model, "geom", target)
     if g not in ground_geoms(model):
         raise ValueError(f"geom {target!r} is not a ground geom (a world-body geom that collides)")
     tc, dr, mu = ground_values(model, g)
@@ -126,7 +126,7 @@ def apply_effect(spec: mujoco.MjSpec, model: mujoco.MjModel, kind: str, target: 
             pair.friction[0] = float(model.pair_friction[p, 0] * ratio)
             pair.friction[1] = float(model.pair_friction[p, 1] * ratio)
     for o in (g, *touching(model, g)):
-        geom = spec.geoms[o]
+        geom = element(spec, "geom", o)
         if kind == "ground_stiffness":
             geom.solref[0] = float(model.geom_solref[o, 0] * ratio)
             geom.solref[1] = float(model.geom_solref[o, 1])

@@ -20,6 +20,7 @@ from dogbo.diagnose.residual import OneStep
 MAD_TO_SIGMA = 1.4826
 SMOOTH = 5  # samples of the moving average giving the floor's true states
 VAR_SMOOTH = 9  # samples over which per-sample floor variances are averaged
+B_ERROR = 0.3  # relative error of the position-noise part of the differenced residual (estimate_qvel_noise)
 
 
 def _robust_var(x: np.ndarray) -> np.ndarray:
@@ -58,33 +59,74 @@ def estimate_noise(recordings: list[Recording], model: mujoco.MjModel, substeps:
     return float(np.median(np.concatenate(sq))), float(np.median(np.concatenate(sv)))
 
 
-def _diff_var(r: np.ndarray, rec_id: np.ndarray) -> np.ndarray:
-    """Variance per DoF of the first differences of ``r`` within each recording.
-
-    Plain moments, not robust ones: the three measured parts must add up exactly, which
-    variances of independent sums do and MAD-based scales of heavy-tailed sums do not.
-    """
-    same = rec_id[1:] == rec_id[:-1]
-    return np.var((r[1:] - r[:-1])[same], axis=0)
-
-
-def estimate_qvel_noise(engine: OneStep, sigma_qpos: float, seed: int = 7) -> float:
+def estimate_qvel_noise(engine: OneStep, sigma_qpos: float, seed: int = 7, replicates: int = 2) -> float:
     """σ_qvel by matching the differenced one-step residual to the model's own noise response.
 
     Differencing the residual removes any slowly varying model mismatch; what is left is the
-    sensor noise as the dynamics pass it on: ``var(Δr) = σ_v² A + B(σ_q)``, with ``A`` and ``B``
-    measured by re-simulating with velocity noise alone and position noise alone. Solved per DoF,
-    pooled by the median.
+    sensor noise as the dynamics pass it on. Per sample and DoF, ``E[Δr²] = σ_v² a_t + b_t(σ_q)``,
+    with ``a_t`` and ``b_t`` measured by re-simulating with velocity noise alone and position noise
+    alone (``replicates`` each, smoothed over neighbouring samples). Position noise passes through
+    stiff constraints (contacts, joint limits, springs) with a large gain, so where ``b_t`` dominates
+    the difference ``Δr² − b_t`` is mostly the error of ``b_t``: each DoF's σ_v² is a weighted
+    least-squares fit over its samples with weights ``1/(σ_v² a_t + b_t)²`` (the inverse variance of
+    ``Δr²`` under Gaussian noise), iterated on σ_v², and the DoFs are pooled by the median weighted by
+    their information (a single mismatched DoF cannot carry it). Smooth DoFs — a floating base's
+    slides, free-swinging links — then set the estimate, and contact-dominated ones do not (a plain
+    per-DoF moment match, pooled by the median, estimated 0 on a walker-like model with σ_v = 5e-3).
     """
     rng = np.random.default_rng(seed)
-    obs = _diff_var(engine.residual(), engine.rec_id)
+    same = engine.rec_id[1:] == engine.rec_id[:-1]
+    rid = engine.rec_id[1:][same]
+
+    def diff2(r: np.ndarray) -> np.ndarray:
+        return ((r[1:] - r[:-1])[same]) ** 2
+
+    obs = diff2(engine.residual())
     q0, v0 = smoothed_states(engine, SMOOTH)
     base = engine.predict(qpos=q0, qvel=v0)[1]
-    b = _diff_var(noise_residual(engine, q0, v0, base, sigma_qpos, 0.0, rng), engine.rec_id)
     test = 0.01
-    a = _diff_var(noise_residual(engine, q0, v0, base, 0.0, test, rng), engine.rec_id) / test ** 2
-    est = (obs - b) / np.maximum(a, 1e-300)
-    return float(np.sqrt(max(np.median(est), 0.0)))
+
+    def response(sq: float, sv: float) -> np.ndarray:
+        if sq == 0.0 and sv == 0.0:
+            return np.zeros_like(obs)
+        reps = [diff2(noise_residual(engine, q0, v0, base, sq, sv, rng)) for _ in range(replicates)]
+        return np.mean(reps, 0) / (test ** 2 if sv else 1.0)
+
+    # two independent sets: one weighs the samples, the other is summed with those weights (a
+    # weight computed from the same noisy a_t it multiplies biases the ratio by a few per cent)
+    a_w, b_w = response(0.0, test), response(sigma_qpos, 0.0)
+    a_w, b_w = _smooth_rows(a_w, rid, VAR_SMOOTH), _smooth_rows(b_w, rid, VAR_SMOOTH)
+    a, b = response(0.0, test), response(sigma_qpos, 0.0)
+    ok = np.isfinite(obs).all(1) & np.isfinite(a + b + a_w + b_w).all(1)
+    obs, a, b, a_w, b_w = obs[ok], a[ok], b[ok], a_w[ok], b_w[ok]
+    if not len(obs):
+        return 0.0
+    s = float(np.median(obs.mean(0) / np.maximum(a.mean(0), 1e-300)))  # an upper bound (b ignored)
+    for _ in range(6):
+        w = a_w / np.maximum(s * a_w + b_w, 1e-300) ** 2
+        den = (w * a).sum(0)
+        per = (w * (obs - b)).sum(0) / np.maximum(den, 1e-300)
+        # each DoF's estimate is as good as its variance: sampling, Σ w² var(Δr²) / (Σ w a)² with
+        # var(Δr²) = 2 (s a + b)², and the error of the subtracted position-noise part, taken as
+        # B_ERROR of it (the floor's states are smoothed, not the true ones: through contacts and
+        # limits b is known only roughly)
+        sampling = (w * w * 2.0 * (s * a_w + b_w) ** 2).sum(0) / np.maximum(den, 1e-300) ** 2
+        subtracted = (w * b).sum(0) / np.maximum(den, 1e-300)
+        info = 1.0 / np.maximum(sampling + (B_ERROR * subtracted) ** 2, 1e-300)
+        new = _weighted_median(per, info)
+        if new <= 0:  # the median DoF asks for no velocity noise: keep the last positive level
+            break
+        done = abs(new - s) <= 1e-3 * s
+        s = new
+        if done:
+            break
+    return float(np.sqrt(max(s, 0.0)))
+
+
+def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    order = np.argsort(x)
+    cum = np.cumsum(w[order])
+    return float(x[order][np.searchsorted(cum, 0.5 * cum[-1])])
 
 
 def noise_residual(engine: OneStep, q0: np.ndarray, v0: np.ndarray, base: np.ndarray, sigma_qpos: float,

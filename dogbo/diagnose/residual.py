@@ -25,16 +25,18 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 from scipy.signal import lfilter
 
+from dogbo.diagnose.names import label
 from dogbo.diagnose.recordings import Recording
 
 MIN_PHASE_SHARE = 0.02  # contact phases rarer than this are pooled as "other"
 
 
 def dof_names(model: mujoco.MjModel) -> list[str]:
-    """One name per velocity DoF: the joint's name, or ``joint:i`` for multi-DoF joints."""
+    """One name per velocity DoF: the joint's label (:func:`~dogbo.diagnose.names.label`), with ``:i``
+    appended for the DoFs of multi-DoF joints."""
     names = []
     for j in range(model.njnt):
-        jname = model.joint(j).name or f"joint{j}"
+        jname = label(model, "joint", j)
         ndof = {int(mujoco.mjtJoint.mjJNT_FREE): 6, int(mujoco.mjtJoint.mjJNT_BALL): 3}.get(int(model.jnt_type[j]), 1)
         names += [jname] if ndof == 1 else [f"{jname}:{i}" for i in range(ndof)]
     return names
@@ -233,7 +235,7 @@ def contact_phases(model: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray,
                 bodies.add(int(m.geom_bodyid[g2]))
             elif g2 in world and g1 not in world:
                 bodies.add(int(m.geom_bodyid[g1]))
-        labels.append("+".join(m.body(b).name or f"body{b}" for b in sorted(bodies)) or "flight")
+        labels.append("+".join(label(m, "body", b) for b in sorted(bodies)) or "flight")
     labels = np.asarray(labels)
     names, counts = np.unique(labels, return_counts=True)
     rare = set(names[counts < MIN_PHASE_SHARE * len(labels)].tolist())

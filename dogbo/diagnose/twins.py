@@ -20,7 +20,8 @@ import mujoco
 import numpy as np
 
 from dogbo.diagnose.candidates import root_joint, dof_inertia, ground_geoms, ground_values
-from dogbo.diagnose.model_modifier import apply_effect
+from dogbo.diagnose.model_modifier import apply_effect, element
+from dogbo.diagnose.names import index, label
 from dogbo.diagnose.recordings import Recording
 
 CLASSES = ("clean", "frictionloss", "damping", "armature", "mass", "actuator_gain", "actuator_delay",
@@ -82,7 +83,7 @@ def draw_hidden(model: mujoco.MjModel, seed: int, vrms: np.ndarray, inertia: np.
         return Hidden("clean")
     if kind in ("frictionloss", "damping", "armature", "backlash"):
         j = int(rng.choice(hinge_joints(model)))
-        name, dof = model.joint(j).name, int(model.jnt_dofadr[j])
+        name, dof = label(model, "joint", j), int(model.jnt_dofadr[j])
         if kind == "backlash":
             gap = _loguniform(rng, 0.01, 0.05)
             return Hidden("backlash", name, 0.0, gap, gap / 0.05)
@@ -100,17 +101,17 @@ def draw_hidden(model: mujoco.MjModel, seed: int, vrms: np.ndarray, inertia: np.
         if kind == "mass":
             bodies = [b for b in range(1, model.nbody) if model.body_mass[b] > 0.05 * model.body_mass.max()]
             b = int(rng.choice(bodies))
-            return Hidden(kind, model.body(b).name, float(model.body_mass[b]), float(model.body_mass[b] * ratio), size)
+            return Hidden(kind, label(model, "body", b), float(model.body_mass[b]), float(model.body_mass[b] * ratio), size)
         a = int(rng.integers(model.nu))
-        return Hidden(kind, model.actuator(a).name, 1.0, ratio, size)
+        return Hidden(kind, label(model, "actuator", a), 1.0, ratio, size)
     if kind in ("actuator_delay", "actuator_lag"):
         a = int(rng.integers(model.nu))
         t = _loguniform(rng, 0.004, 0.03)
         if kind == "actuator_delay":
             t = max(1, round(t / h)) * h
-        return Hidden(kind, model.actuator(a).name, 0.0, t, t / 0.03)
+        return Hidden(kind, label(model, "actuator", a), 0.0, t, t / 0.03)
     g = ground_geoms(model)[0]
-    gname = model.geom(g).name or f"geom:{g}"
+    gname = label(model, "geom", g)
     tc, dr, mu = ground_values(model, g)
     if kind == "ground_stiffness":
         nominal = tc
@@ -128,10 +129,10 @@ def draw_hidden(model: mujoco.MjModel, seed: int, vrms: np.ndarray, inertia: np.
 
 def add_backlash(spec: mujoco.MjSpec, model: mujoco.MjModel, joint: str, gap: float) -> None:
     """A second hinge, coaxial with ``joint``, free within ±gap/2 (a limited, lightly damped play)."""
-    j = model.joint(joint).id
-    body = spec.body(model.body(model.jnt_bodyid[j]).name)
-    src = spec.joint(joint)
-    body.add_joint(name=f"{joint}_backlash", type=mujoco.mjtJoint.mjJNT_HINGE, axis=list(src.axis),
+    j = index(model, "joint", joint)
+    body = element(spec, "body", int(model.jnt_bodyid[j]))
+    src = element(spec, "joint", j)
+    body.add_joint(name=f"{src.name or f'joint{j}'}_backlash", type=mujoco.mjtJoint.mjJNT_HINGE, axis=list(src.axis),
                    pos=list(src.pos), range=[-gap / 2, gap / 2], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
                    damping=0.01 * max(float(model.dof_damping[model.jnt_dofadr[j]]), 1e-3),
                    armature=float(model.dof_armature[model.jnt_dofadr[j]]))
@@ -151,15 +152,15 @@ def build_twin(xml_path: str, nominal: mujoco.MjModel, hidden: Hidden, timestep:
     spec.option.timestep = timestep
     nominal = copy.copy(nominal)
     nominal.opt.timestep = timestep
+    joints = [element(spec, "joint", j) for j in range(nominal.njnt)]  # the nominal joints, unnamed or not
     if hidden.kind == "backlash":
         add_backlash(spec, nominal, hidden.target, hidden.value)
     elif hidden.kind != "clean":
         apply_effect(spec, nominal, hidden.kind, hidden.target, hidden.value)
     m = spec.compile()
-    names = [nominal.joint(j).name for j in range(nominal.njnt)]
     keep_q, keep_v = [], []
-    for n in names:
-        j = m.joint(n).id
+    for jt in joints:
+        j = int(jt.id)  # its id in the twin (a backlash hinge shifts those after it)
         nq = {0: 7, 1: 4}.get(int(m.jnt_type[j]), 1)
         nv = {0: 6, 1: 3}.get(int(m.jnt_type[j]), 1)
         keep_q += list(range(m.jnt_qposadr[j], m.jnt_qposadr[j] + nq))

@@ -1,0 +1,217 @@
+"""`dogbo diagnose` on MJCF nobody tuned it on: unnamed elements, default classes, springs, odd timesteps.
+
+The model below is written the way public MJCF often is: its floating base's joints, its bodies,
+its geoms, one ankle and all its actuators have no names; a default class sets damping and
+armature; one ankle has a spring (``stiffness``/``springref``); its 3 ms timestep does not divide
+the 2 ms recording step.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from dogbo.diagnose import candidates as C
+from dogbo.diagnose import diagnose, twins, write_recording
+from dogbo.diagnose.model_modifier import apply_effect
+from dogbo.diagnose.names import index, label
+from dogbo.diagnose.noise import estimate_noise, estimate_qvel_noise
+from dogbo.diagnose.pipeline import theta_of
+from dogbo.diagnose.residual import OneStep, matched_model
+
+REC_DT = 0.002
+SIGMA_QVEL = 5e-3  # below the benchmark's 1e-2: position noise then dominates most joints' residuals
+ANON_XML = """<mujoco model="anon_walker">
+  <option timestep="0.003"/>
+  <default>
+    <joint damping="0.1" armature="0.01" limited="true" type="hinge" axis="0 -1 0"/>
+    <geom friction="0.9" contype="1" conaffinity="1"/>
+    <motor ctrlrange="-1 1" ctrllimited="true" gear="30"/>
+    <default class="root">
+      <joint limited="false" damping="0" armature="0"/>
+    </default>
+  </default>
+  <worldbody>
+    <geom type="plane" size="50 1 .1"/>
+    <body pos="0 0 1.25">
+      <joint class="root" type="slide" axis="0 0 1"/>
+      <joint class="root" type="slide" axis="1 0 0"/>
+      <joint class="root" type="hinge" axis="0 -1 0"/>
+      <geom type="capsule" fromto="0 0 0.3 0 0 -0.1" size="0.07"/>
+      <body pos="0 -0.05 -0.1">
+        <joint name="right_hip" range="-20 100"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.45" size="0.05"/>
+        <body pos="0 0 -0.45">
+          <joint name="right_knee" range="-150 0"/>
+          <geom type="capsule" fromto="0 0 0 0 0 -0.5" size="0.04"/>
+          <body pos="0 0 -0.5">
+            <joint name="right_ankle" range="-45 45" stiffness="2" springref="5"/>
+            <geom type="capsule" fromto="-0.05 0 0 0.15 0 0" size="0.04"/>
+          </body>
+        </body>
+      </body>
+      <body pos="0 0.05 -0.1">
+        <joint name="left_hip" range="-20 100"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.45" size="0.05"/>
+        <body pos="0 0 -0.45">
+          <joint name="left_knee" range="-150 0"/>
+          <geom type="capsule" fromto="0 0 0 0 0 -0.5" size="0.04"/>
+          <body pos="0 0 -0.5">
+            <joint range="-45 45"/>
+            <geom type="capsule" fromto="-0.05 0 0 0.15 0 0" size="0.04"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="right_hip"/>
+    <motor joint="right_knee"/>
+    <motor joint="right_ankle" gear="10"/>
+    <motor joint="left_hip"/>
+    <motor joint="left_knee"/>
+  </actuator>
+</mujoco>
+"""
+KNEE_ACT = "actuator #1 (joint right_knee)"
+
+
+@pytest.fixture(scope="module")
+def anon(tmp_path_factory) -> tuple[Path, mujoco.MjModel]:
+    path = tmp_path_factory.mktemp("anon") / "anon.xml"
+    path.write_text(ANON_XML)
+    return path, mujoco.MjModel.from_xml_path(str(path))
+
+
+def _recs(xml, nominal, hidden, n, duration, seed=0, sv=SIGMA_QVEL):
+    m, _, _ = matched_model(nominal, REC_DT)
+    tw = twins.build_twin(str(xml), nominal, hidden, float(m.opt.timestep))
+    rng = np.random.default_rng(seed)
+    return [twins.record(tw, twins.pd_gait(nominal, 10 * seed + i), nominal.qpos0, np.zeros(nominal.nv), duration,
+                         REC_DT, rng, sigma_qpos=1e-4, sigma_qvel=sv, name=f"r{i}") for i in range(n)]
+
+
+def test_unnamed_elements_are_labelled_and_resolved(anon):
+    _, model = anon
+    assert label(model, "actuator", 1) == KNEE_ACT
+    assert label(model, "joint", 0) == "joint #0 (slide of body #1 (child of world))"
+    assert label(model, "body", 4) == "body #4 (joint right_ankle)"
+    assert label(model, "geom", 0) == "geom #0 (on world)"
+    for kind, n in (("joint", model.njnt), ("body", model.nbody), ("geom", model.ngeom), ("actuator", model.nu)):
+        assert [index(model, kind, label(model, kind, i)) for i in range(n)] == list(range(n))
+    assert index(model, "actuator", "actuator #3") == 3 and index(model, "geom", "geom:0") == 0
+    with pytest.raises(ValueError, match="no actuator named 'actuator0'.*'actuator #<index>'"):
+        index(model, "actuator", "actuator0")
+    with pytest.raises(ValueError, match="no body named 'body #99"):
+        index(model, "body", "body #99")
+    lib = C.library(model, np.tile(model.qpos0, (3, 1)), np.ones((3, model.nv)), REC_DT)
+    targets = {(c.kind, c.target) for c in lib}
+    assert ("actuator_gain", KNEE_ACT) in targets and ("damping", label(model, "joint", 8)) in targets
+    assert not any(c.target.startswith(("joint #0", "joint #1", "joint #2")) for c in lib)  # the base
+
+
+@pytest.mark.parametrize("kind, target, value", [
+    ("actuator_gain", KNEE_ACT, 0.8), ("actuator_lag", "actuator #4 (joint left_knee)", 0.01),
+    ("mass", "body #4 (joint right_ankle)", 0.9), ("frictionloss", "joint #8", 0.4),
+    ("damping", "all", 0.5), ("armature", "right_knee", 0.05), ("ground_friction", "geom #0 (on world)", 0.5),
+])
+def test_spec_edits_match_model_edits_by_index(anon, kind, target, value):
+    path, nominal = anon
+    spec = mujoco.MjSpec.from_file(str(path))
+    apply_effect(spec, nominal, kind, target, value)
+    compiled = spec.compile()
+    lib = C.library(nominal, np.tile(nominal.qpos0, (3, 1)), np.ones((3, nominal.nv)), REC_DT)
+    full = label(nominal, "joint", 8) if target == "joint #8" else target
+    edited, timing = C.apply(nominal, [theta_of(lib, {"kind": kind, "target": full, "value": value}, REC_DT)])
+    for field in ("dof_frictionloss", "dof_damping", "dof_armature", "body_mass", "body_inertia",
+                  "actuator_gear", "geom_friction", "jnt_stiffness"):
+        np.testing.assert_allclose(getattr(compiled, field), getattr(edited, field), rtol=1e-9, atol=1e-12,
+                                   err_msg=field)
+    if kind == "actuator_lag":
+        assert compiled.actuator_dynprm[4, 0] == pytest.approx(timing.lag_s[4]) == pytest.approx(0.01)
+
+
+def test_backlash_twin_of_an_unnamed_joint_keeps_the_nominal_dofs(anon):
+    path, nominal = anon
+    tw = twins.build_twin(str(path), nominal, twins.Hidden("backlash", label(nominal, "joint", 8), 0.0, 0.02), REC_DT)
+    assert tw.model.njnt == nominal.njnt + 1 and len(tw.keep_v) == nominal.nv
+    assert [tw.model.jnt_type[tw.model.dof_jntid[v]] for v in tw.keep_v] == list(nominal.jnt_type)
+
+
+def test_tendon_and_site_actuators():
+    model = mujoco.MjModel.from_xml_string("""
+    <mujoco><worldbody><body><joint name="a" axis="0 1 0"/><geom type="capsule" size=".1" fromto="0 0 0 0 0 -.5"/>
+      <body pos="0 0 -.5"><joint name="b" axis="0 1 0"/><geom type="capsule" size=".1" fromto="0 0 0 0 0 -.5"/>
+      <site name="tip" pos="0 0 -.5"/></body></body></worldbody>
+      <tendon><fixed name="sum"><joint joint="a" coef="1"/><joint joint="b" coef="1"/></fixed></tendon>
+      <actuator><motor tendon="sum"/><motor site="tip" gear="1 0 0 0 0 0"/></actuator></mujoco>""")
+    assert label(model, "actuator", 0) == "actuator #0 (tendon sum)"
+    assert label(model, "actuator", 1) == "actuator #1 (site tip)"
+    lib = C.library(model, np.tile(model.qpos0, (3, 1)), np.ones((3, model.nv)), REC_DT)
+    gains = {c.target: c.dofs for c in lib if c.kind == "actuator_gain"}
+    assert gains["actuator #0 (tendon sum)"] == (0, 1) and gains["actuator #1 (site tip)"] == ()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_qvel_noise_estimate_holds_with_root_dofs(anon, seed):
+    """Undeclared noise, σ_v = 5e-3: the estimate is right, not 0 (the old per-DoF moment match,
+    pooled by the median, gave 0.0089, 0.0017 and 0.0131 on these three)."""
+    path, nominal = anon
+    recs = _recs(path, nominal, twins.Hidden("clean"), n=2, duration=1.5, seed=seed)
+    engine = OneStep(nominal, recs, nthread=1)
+    sq, _ = estimate_noise(recs, engine.model, engine.substeps)
+    assert estimate_qvel_noise(engine, sq) == pytest.approx(SIGMA_QVEL, rel=0.15)
+    engine.close()
+
+
+def test_qvel_noise_estimate_is_not_zero_on_the_walker():
+    """dm_control's walker at σ_v = 5e-3: the old estimate was exactly 0 on this recording pair."""
+    from dogbo.diagnose.benchmark import walker_subject
+
+    pytest.importorskip("dm_control")
+    xml = walker_subject().xml
+    nominal = mujoco.MjModel.from_xml_path(str(xml))
+    recs = _recs(xml, nominal, twins.Hidden("clean"), n=2, duration=1.5, seed=1)
+    engine = OneStep(nominal, recs, nthread=1)
+    assert estimate_qvel_noise(engine, 1e-4) == pytest.approx(SIGMA_QVEL, rel=0.15)
+    engine.close()
+
+
+def _diagnose(path, nominal, hidden, out, duration=2.0):
+    recs = _recs(path, nominal, hidden, n=4, duration=duration)
+    files = [write_recording(out / "rec" / f"{r.name}.csv", r) for r in recs]
+    return diagnose(path, files[:3], out / "diag", heldout=files[3:], nthread=1, report=False)
+
+
+def test_unnamed_actuator_gain_diagnosed_end_to_end(anon, tmp_path):
+    """The crash of issue 23 (``no actuator named 'actuator0'``): named, reported by label, written by index."""
+    path, nominal = anon
+    dg = _diagnose(path, nominal, twins.Hidden("actuator_gain", KNEE_ACT, 1.0, 0.8), tmp_path)
+    assert dg["verdict"] == "named", dg["selection"]["trace"]
+    top = dg["effects"][0]
+    assert (top["kind"], top["target"]) == ("actuator_gain", KNEE_ACT)
+    assert top["value"] == pytest.approx(0.8, rel=0.03)
+    assert dg["noise"]["estimated"] and dg["noise"]["qvel"] == pytest.approx(SIGMA_QVEL, rel=0.25)
+    assert "not a multiple of the model timestep" in dg["model"]["note"]
+    corrected = mujoco.MjModel.from_xml_path(str(tmp_path / "diag" / "corrected_model.xml"))
+    assert corrected.opt.timestep == pytest.approx(REC_DT)
+    np.testing.assert_allclose(corrected.actuator_gear[:, 0],
+                               nominal.actuator_gear[:, 0] * [1, top["value"], 1, 1, 1], rtol=1e-5)
+    np.testing.assert_allclose(corrected.dof_damping, nominal.dof_damping)
+    np.testing.assert_allclose(corrected.jnt_stiffness, nominal.jnt_stiffness)
+
+
+def test_damping_many_times_the_default_is_named(anon, tmp_path):
+    """Knee damping 3 N m s/rad where the default class sets 0.1 (and armature 0.01): named, not
+    left unexplained (with the noise estimated near 0 the floor was too low, every fit looked
+    incomplete and nothing was named)."""
+    path, nominal = anon
+    # 3 s: on 2 s recordings the root pitch's floor in flight is off (see docs/diagnosis.md)
+    dg = _diagnose(path, nominal, twins.Hidden("damping", "right_knee", 0.1, 3.0), tmp_path, duration=3.0)
+    assert dg["verdict"] == "named", dg["selection"]["trace"]
+    top = dg["effects"][0]
+    assert (top["kind"], top["target"]) == ("damping", "right_knee")
+    assert top["nominal"] == pytest.approx(0.1) and top["value"] == pytest.approx(3.0, rel=0.1)
