@@ -11,16 +11,15 @@ from __future__ import annotations
 import logging
 
 import torch
-from botorch.acquisition.analytic import _log_ei_helper
 from botorch.models import SingleTaskGP
-from gpytorch.kernels import ScaleKernel
 
+from dogbo.gp import numerics
+from dogbo.gp.compat import log_ei_helper
 from dogbo.gp.crosscov import SharedRBF
-from dogbo.gp.kernels import DoGKernel
 
 log = logging.getLogger("dogbo.acquisition")
 
-DEFAULT_CHUNK = 2_000  # small blocks stay in the allocator cache: 1.7x faster than 20k rows here
+DEFAULT_CHUNK = 2_000  # rows per block: small blocks stay in the allocator's cache (docs/kernels.md, "Measured")
 MIN_STD = 1e-9
 _PHI0 = 0.3989422804014327  # standard normal density at 0
 _BOUND_SLACK = 1e-9  # rounding room in the EI bound, so a pivot never prunes itself
@@ -85,56 +84,36 @@ def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAUL
 
 
 def stable_cholesky(K: torch.Tensor) -> torch.Tensor:
-    """Cholesky factors of ``R x n x n`` covariances; a run whose matrix is not numerically
-    positive definite (a defence: the one case seen, a DoG lengthscale fitted to 2e-6, is
-    prevented by the kernels' lengthscale floor) gets jitter on its diagonal, 1e-10 to 1e-2 of its mean
-    diagonal in steps of 10, until it factorises; the others are untouched. Raises, naming the
-    runs, for a non-finite matrix or one that no jitter makes definite."""
-    L, info = torch.linalg.cholesky_ex(K)
-    if not bool(info.any()):
-        return L
-    bad = torch.nonzero(info.reshape(-1)).reshape(-1)
-    finite = torch.isfinite(K.reshape(-1, *K.shape[-2:])[bad]).flatten(1).all(-1)
-    if not bool(finite.all()):
-        raise ValueError(f"posterior covariance of runs {bad[~finite].tolist()} is not finite")
-    flat = K.reshape(-1, *K.shape[-2:]).clone()
-    Lf = L.reshape(-1, *K.shape[-2:]).clone()
-    scale = flat[bad].diagonal(dim1=-2, dim2=-1).abs().mean(-1)
-    todo = bad
-    for power in range(-10, -1):
-        if todo.numel() == 0:
-            break
-        Kj = flat[todo] + torch.diag_embed((scale[torch.searchsorted(bad, todo)] * 10.0 ** power)
-                                           .unsqueeze(-1).expand(-1, K.shape[-1]))
-        Lj, info_j = torch.linalg.cholesky_ex(Kj)
-        ok = info_j == 0
-        Lf[todo[ok]] = Lj[ok]
-        if bool(ok.any()):
-            log.warning("acquisition: runs %s needed diagonal jitter %.0e (relative) to factorise their "
-                        "posterior covariance", todo[ok].tolist(), 10.0 ** power)
-        todo = todo[~ok]
-    if todo.numel():
-        raise ValueError(f"posterior covariance of runs {todo.tolist()} is not positive definite even "
-                         "with jitter of 1e-2 of its diagonal")
-    return Lf.reshape(K.shape)
+    """Cholesky factors of ``R x n x n`` posterior covariances, through
+    :func:`~dogbo.gp.numerics.psd_cholesky` (GPyTorch's jitter policy, only on the runs that
+    need it; a defence: the one case seen, a DoG lengthscale fitted to 2e-6, is prevented by the
+    kernels' lengthscale floor). Logs the runs that needed jitter; raises ``ValueError``, naming
+    the runs, for a non-finite matrix or one that no jitter makes definite."""
+    try:
+        L, _, jittered = numerics.psd_cholesky(K)
+    except numerics.FactorizationError as err:
+        raise ValueError(f"posterior covariance of runs {err.members} is {err.reason}{err.detail}") from None
+    if jittered is not None:
+        log.warning("acquisition: runs %s needed diagonal jitter to factorise their posterior covariance",
+                    torch.nonzero(jittered.reshape(-1)).reshape(-1).tolist())
+    return L
 
 
 def _fast_cross_covariance(kernel, train_x: torch.Tensor):
     """``(SharedRBF, features)`` for the kernels with a fast cross-covariance, else ``(None, None)``.
 
     An RBF(-ARD) kernel on x (optionally scaled) needs no features (``features`` is None); a
-    :class:`~dogbo.gp.kernels.DoGKernel` (or the adjusted one) with an RBF base kernel works on its
-    features: ``features(xc)`` maps a ``1 x c x d`` block to ``1 x c x m`` or ``R x c x m``.
+    feature kernel such as :class:`~dogbo.gp.kernels.DoGKernel` (or the adjusted one) with an RBF
+    base kernel works on its features: ``features(xc)`` maps a ``1 x c x d`` block to ``1 x c x m``
+    or ``R x c x m``.
     """
-    fast = SharedRBF.of(kernel, train_x)
-    if fast is not None:
-        return fast, None
-    inner = kernel.base_kernel if type(kernel) is ScaleKernel else kernel
-    if not isinstance(inner, DoGKernel):
+    found = numerics.scaled_rbf(kernel, features=True)
+    if found is None or train_x.ndim != 3:
         return None, None
-    fast = SharedRBF.of_features(kernel, inner.features(train_x))
-    if fast is None:
-        return None, None
+    inner = found.features
+    if inner is None:
+        return SharedRBF(found.rbf.lengthscale, found.outputscale, train_x), None
+    fast = SharedRBF(found.rbf.lengthscale, found.outputscale, inner.features(train_x))
     return fast, lambda xc: inner.features(xc, cache=False)
 
 
@@ -194,4 +173,4 @@ def maximize_discrete_log_ei(
 
 
 def _log_ei(mean: torch.Tensor, sigma: torch.Tensor, best_f: torch.Tensor) -> torch.Tensor:
-    return _log_ei_helper((mean - best_f) / sigma) + sigma.log()
+    return log_ei_helper((mean - best_f) / sigma) + sigma.log()

@@ -3,13 +3,14 @@
 Every run of a BO setting (and every run's mismatch GP) evaluates its kernel on the same candidate
 grid. For an ARD RBF kernel that structure turns R kernel evaluations, each on its own rescaled
 copy of the candidates, into one matrix product. Used by the acquisition
-(:mod:`dogbo.bo.acquisition`) and by the mismatch mean on a feature table (:mod:`dogbo.gp.kernels`).
+(:mod:`dogbo.bo.acquisition`) and by the mismatch mean on a feature table (:mod:`dogbo.gp.mismatch`).
 """
 
 from __future__ import annotations
 
 import torch
-from gpytorch.kernels import RBFKernel, ScaleKernel
+
+from dogbo.gp.numerics import scaled_rbf
 
 __all__ = ["SharedRBF"]
 
@@ -42,27 +43,12 @@ class SharedRBF:
 
     @classmethod
     def of(cls, kernel, train: torch.Tensor) -> "SharedRBF | None":
-        """The fast form of ``kernel`` if it is RBF or Scale(RBF) on every input column, else None."""
-        outputscale = None
-        if type(kernel) is ScaleKernel and kernel.active_dims is None:
-            outputscale, kernel = kernel.outputscale, kernel.base_kernel
-        if type(kernel) is not RBFKernel or kernel.active_dims is not None or train.ndim != 3:
+        """The fast form of ``kernel`` if it is RBF or Scale(RBF) on every input column (see
+        :func:`~dogbo.gp.numerics.scaled_rbf`) and ``train`` is ``R x n x d``, else None."""
+        found = scaled_rbf(kernel)
+        if found is None or train.ndim != 3:
             return None
-        return cls(kernel.lengthscale, outputscale, train)
-
-    @classmethod
-    def of_features(cls, kernel, train_features: torch.Tensor) -> "SharedRBF | None":
-        """The fast form of ``Scale(FeatureKernel(RBF))`` (or without the scale) on the features the
-        inner kernel's RBF sees, for a kernel with a ``base_kernel`` RBF on all its feature columns
-        (``dogbo.gp.kernels.DoGKernel``); None otherwise. ``train_features``: ``R x n x m``."""
-        outputscale = None
-        if type(kernel) is ScaleKernel and kernel.active_dims is None:
-            outputscale, kernel = kernel.outputscale, kernel.base_kernel
-        base = getattr(kernel, "base_kernel", None)
-        if (base is None or type(base) is not RBFKernel or base.active_dims is not None
-                or kernel.active_dims is not None or train_features.ndim != 3):
-            return None
-        return cls(base.lengthscale, outputscale, train_features)
+        return cls(found.rbf.lengthscale, found.outputscale, train)
 
     def __call__(self, xc: torch.Tensor) -> torch.Tensor:
         """``k(train_r, x)`` for the rows ``x`` of ``xc`` (``c x d``): ``R x n x c``."""

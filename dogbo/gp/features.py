@@ -3,14 +3,17 @@
 A *feature map* turns BO inputs ``x`` (points of the unit cube, ``batch_shape x n x d``) into
 features ``phi(x)`` (``batch_shape x n x m``), e.g. the Determinants of Gait of a simulated
 controller.  It must act row by row: ``phi(X)[..., i, :]`` depends only on ``X[..., i, :]``
-(the kernels' caches rely on this).
+(the kernels' caches rely on this), be deterministic and return finite values.
 
 * :class:`FeatureTable` -- ``phi`` precomputed on a grid ("big simulation"); a query is an exact
   lookup of grid rows, and a row that is not on the grid is an error (BO here only ever asks for
   grid rows).
-* :func:`as_feature_map` -- wraps a plain user function ``fn(X) -> phi``.
+* :func:`as_feature_map` -- wraps a plain user function ``fn(X) -> phi``; its number of features
+  is given or found from one call on a ``1 x d`` input.
+* :func:`to_feature_map` / :func:`apply_feature_map` -- what the kernels use to accept either and
+  to evaluate one with clear errors.
 
-This module imports only torch and numpy.
+This module imports only torch and numpy (and :mod:`dogbo.gp.compat`).
 """
 
 from __future__ import annotations
@@ -21,15 +24,17 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["FeatureMap", "FeatureTable", "as_feature_map"]
+from dogbo.gp.compat import tensor_version
+
+__all__ = ["FeatureMap", "FeatureTable", "apply_feature_map", "as_feature_map", "to_feature_map"]
 
 
 @runtime_checkable
 class FeatureMap(Protocol):
     """Anything callable as ``phi(X)``: ``... x n x d -> ... x n x m``, with ``num_features = m``.
 
-    ``phi`` must be row-wise (row ``i`` of the output depends only on row ``i`` of the input) and
-    deterministic; its output should have the dtype and device of ``X``.
+    ``phi`` must be row-wise (row ``i`` of the output depends only on row ``i`` of the input),
+    deterministic and finite; its output should have the dtype and device of ``X``.
     """
 
     num_features: int
@@ -60,19 +65,122 @@ class _FunctionFeatureMap:
                 f"feature function {self.name!r} returned shape {tuple(out.shape)} for X of shape "
                 f"{tuple(X.shape)}; expected {tuple(expected)} (num_features={self.num_features})"
             )
+        _check_finite_features(out, X, f"feature function {self.name!r}")
         return out.to(dtype=X.dtype, device=X.device)
 
     def __repr__(self) -> str:
         return f"FeatureMap({self.name}, num_features={self.num_features})"
 
 
-def as_feature_map(fn: Callable[[Tensor], Tensor], num_features: int) -> FeatureMap:
-    """Wrap ``fn: ... x n x d -> ... x n x num_features`` as a :class:`FeatureMap`.
+def as_feature_map(
+    fn: Callable[[Tensor], Tensor], num_features: Optional[int] = None, *, input_dim: Optional[int] = None
+) -> FeatureMap:
+    """Wrap ``fn: ... x n x d -> ... x n x m`` as a :class:`FeatureMap`.
 
-    The wrapper checks the output shape on every call and casts the output to ``X``'s dtype and
-    device.  ``fn`` must be row-wise and deterministic.
+    Args:
+        fn: a row-wise, deterministic function of ``batch_shape x n x d`` tensors.
+        num_features: ``m``; if None it is found from one call of ``fn`` on a ``1 x input_dim``
+            input (the centre of the unit cube, float64).
+        input_dim: ``d``, needed only to find ``num_features``.
+
+    The wrapper checks every output: its shape (``X.shape[:-1] + (m,)``) and that it is finite
+    (a NaN or inf is a ``ValueError`` naming the first offending input row); it casts the output
+    to ``X``'s dtype and device.
+
+    Example:
+        >>> phi = as_feature_map(lambda X: X.sum(-1, keepdim=True), input_dim=3)
+        >>> phi.num_features
+        1
+        >>> phi(torch.rand(2, 5, 3)).shape
+        torch.Size([2, 5, 1])
     """
+    if not callable(fn):
+        raise TypeError(f"fn must be callable, got {type(fn).__name__}")
+    if num_features is None:
+        num_features = _probe_num_features(fn, input_dim)
     return _FunctionFeatureMap(fn, num_features)
+
+
+def to_feature_map(
+    feature_map: Any, num_features: Optional[int] = None, input_dim: Optional[int] = None
+) -> FeatureMap:
+    """``feature_map`` as a :class:`FeatureMap`: returned as it is if it has an integer attribute
+    ``num_features`` (e.g. a :class:`FeatureTable`), else wrapped by :func:`as_feature_map`.
+
+    Raises ``TypeError`` for a non-callable, and ``ValueError`` if ``num_features`` is given and
+    differs from the map's own, or if a plain function's count cannot be found (no ``input_dim``).
+    """
+    if not callable(feature_map):
+        raise TypeError(
+            f"feature_map must be callable (a FeatureTable, a FeatureMap or a function X -> phi(X)), "
+            f"got {type(feature_map).__name__}"
+        )
+    own = getattr(feature_map, "num_features", None)
+    if own is None:
+        return as_feature_map(feature_map, num_features, input_dim=input_dim)
+    own = _positive_int(own, "feature_map.num_features")
+    if num_features is not None and _positive_int(num_features, "num_features") != own:
+        raise ValueError(f"num_features={num_features} but the feature map has num_features={own}")
+    return feature_map
+
+
+def apply_feature_map(feature_map: FeatureMap, x: Tensor) -> Tensor:
+    """``feature_map(x)``, checked: ``batch_shape x n x d -> batch_shape x n x m`` in ``x``'s
+    dtype and device; a ``ValueError`` says what was expected if the shape is wrong or a feature
+    is not finite (a :class:`FeatureTable`'s values were checked when it was built)."""
+    phi = feature_map(x)
+    m = feature_map.num_features
+    expected = x.shape[:-1] + torch.Size([m])
+    if not torch.is_tensor(phi) or phi.shape != expected:
+        raise ValueError(
+            f"feature map {feature_map!r} returned "
+            f"{tuple(phi.shape) if torch.is_tensor(phi) else type(phi).__name__} for inputs of shape "
+            f"{tuple(x.shape)}; expected {tuple(expected)} (batch_shape x n x num_features)"
+        )
+    if not isinstance(feature_map, (FeatureTable, _FunctionFeatureMap)):  # those check their own
+        _check_finite_features(phi, x, f"feature map {feature_map!r}")
+    return phi.to(dtype=x.dtype, device=x.device)
+
+
+def _probe_num_features(fn: Callable[[Tensor], Tensor], input_dim: Optional[int]) -> int:
+    name = getattr(fn, "__name__", type(fn).__name__)
+    if input_dim is None:
+        raise ValueError(
+            f"cannot tell how many features {name!r} returns: give num_features=m, or input_dim=d "
+            "(the width of the inputs it receives) so that it can be called once on a 1 x d input, "
+            "or pass an object with an attribute num_features (e.g. a FeatureTable)"
+        )
+    d = _positive_int(input_dim, "input_dim")
+    probe = torch.full((1, d), 0.5, dtype=torch.float64)
+    try:
+        with torch.no_grad():
+            out = fn(probe)
+    except Exception as err:
+        raise ValueError(
+            f"calling feature function {name!r} on a 1 x {d} probe input (to count its features) raised "
+            f"{type(err).__name__}: {err}; give num_features=m instead"
+        ) from err
+    if not torch.is_tensor(out) or out.dim() != 2 or out.shape[0] != 1 or out.shape[1] < 1:
+        raise ValueError(
+            f"feature function {name!r} returned {_shape_of(out)} for a 1 x {d} input; expected a "
+            "tensor of shape (1, m) with m >= 1 (inputs batch_shape x n x d, outputs batch_shape x n x m)"
+        )
+    return int(out.shape[1])
+
+
+def _check_finite_features(phi: Tensor, x: Tensor, what: str) -> None:
+    if not phi.is_floating_point():
+        return
+    bad = ~torch.isfinite(phi)
+    if not bool(bad.any()):
+        return
+    rows = bad.reshape(-1, phi.shape[-1]).any(-1)
+    first = int(torch.nonzero(rows)[0])
+    row = x.detach().reshape(-1, x.shape[-1])[first] if x.numel() else x
+    raise ValueError(
+        f"{what} returned non-finite features (NaN or inf) for {int(rows.sum())} of {rows.numel()} "
+        f"input rows; features must be finite. First such input row: {row.tolist()}"
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -117,8 +225,8 @@ def _row_keys(rows: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
 class _KeyIndex:
     """Sorted row keys of one (possibly rounded) copy of the grid, as numpy arrays.
 
-    The lookup runs in numpy: it is single-threaded and has no thread-pool start-up cost, which
-    on 2 shared cores made it 10-50x faster than the same torch ops for 2k-100k queries.
+    The lookup runs in numpy: it is single-threaded and has no thread-pool start-up cost
+    (measured against torch in docs/kernels.md, "Exact lookup").
     """
 
     _BLOCK_ELEMENTS = 1 << 22  # query rows x d per block of the exact-equality check
@@ -221,8 +329,8 @@ class FeatureTable:
 
         self._grid = grid.cpu()
         self._values = values.cpu()
-        self._grid_version = self._grid._version
-        self._values_version = self._values._version
+        self._grid_version = tensor_version(self._grid)
+        self._values_version = tensor_version(self._values)
         self._values_np = self._values.numpy()
         # one key index per query precision; float64 built now (also detects duplicate rows)
         self._indices: Dict[torch.dtype, _KeyIndex] = {torch.float64: _KeyIndex(self._grid.numpy())}
@@ -256,9 +364,9 @@ class FeatureTable:
 
     # -- lookup -------------------------------------------------------------------------------
     def _check_unmodified(self) -> None:
-        if self._grid._version != self._grid_version:
+        if tensor_version(self._grid) != self._grid_version:
             raise RuntimeError("FeatureTable.grid was modified in place; build a new FeatureTable")
-        if self._values._version != self._values_version:
+        if tensor_version(self._values) != self._values_version:
             raise RuntimeError("FeatureTable.values was modified in place; build a new FeatureTable")
 
     def _index_for(self, dtype: torch.dtype) -> Tuple[_KeyIndex, torch.dtype]:

@@ -47,7 +47,6 @@ from botorch.optim.batched_lbfgs_b import fmin_l_bfgs_b_batched
 from botorch.optim.core import OptimizationResult, OptimizationStatus
 from botorch.optim.fit import fit_gpytorch_mll_scipy
 from botorch.optim.utils import get_parameters_and_bounds
-from botorch.optim.utils.common import _handle_numerical_errors
 from botorch.optim.utils.numpy_utils import get_per_element_bounds
 from gpytorch.kernels import RBFKernel, ScaleKernel
 from gpytorch.constraints import GreaterThan, Positive
@@ -55,8 +54,9 @@ from gpytorch.likelihoods import FixedNoiseGaussianLikelihood, GaussianLikelihoo
 from gpytorch.means import ConstantMean
 from gpytorch.mlls import ExactMarginalLogLikelihood
 from gpytorch.priors import LogNormalPrior
-from linear_operator import settings as lo_settings
-from linear_operator.utils.warnings import NumericalWarning
+
+from dogbo.gp import numerics
+from dogbo.gp.compat import handle_numerical_errors, model_batch_shape
 
 __all__ = ["ExactRBFLoss", "fit", "fit_lbfgsb_per_member"]
 
@@ -93,14 +93,10 @@ class ExactRBFLoss:
             return None
         if list(model.added_loss_terms()):
             return None
-        scale = None
-        if type(kernel) is ScaleKernel and kernel.active_dims is None:
-            scale, kernel = kernel, kernel.base_kernel
-        features = None
-        if _is_fixed_feature_kernel(kernel):
-            features, kernel = kernel, kernel.base_kernel
-        if type(kernel) is not RBFKernel or kernel.active_dims is not None:
+        found = numerics.scaled_rbf(kernel, features=True)
+        if found is None or (found.features is not None and not _only_base_kernel_trained(found.features)):
             return None
+        kernel, scale, features = found
         if type(lik) is GaussianLikelihood:
             pass
         elif type(lik) is FixedNoiseGaussianLikelihood:
@@ -159,13 +155,10 @@ class ExactRBFLoss:
         return -ll / n
 
 
-def _is_fixed_feature_kernel(kernel) -> bool:
-    """A feature kernel (a :class:`~dogbo.gp.kernels.DoGKernel`: ``features(x)`` and a
-    ``base_kernel`` on them) on all columns whose only trainable parameters are its base kernel's:
-    an RBF on its features, which stay fixed while the hyperparameters are fitted."""
-    if (not callable(getattr(kernel, "features", None)) or not hasattr(kernel, "base_kernel")
-            or kernel.active_dims is not None):
-        return False
+def _only_base_kernel_trained(kernel) -> bool:
+    """Whether a feature kernel's (:func:`~dogbo.gp.numerics.is_feature_kernel`) only trainable
+    parameters are its base kernel's: its features then stay fixed while the hyperparameters are
+    fitted."""
     own = {id(p) for p in kernel.base_kernel.parameters()}
     return all(id(p) in own for p in kernel.parameters())
 
@@ -177,37 +170,6 @@ def _log_prior(prior, value: torch.Tensor) -> torch.Tensor:
         log_x = value.log()
         return -log_x - prior.scale.log() - 0.5 * _LOG_2PI - (log_x - prior.loc).square() / (2.0 * prior.scale.square())
     return prior.log_prob(value)
-
-
-def _member_cholesky(K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Cholesky factors of ``B x n x n`` matrices, with jitter added only where needed, as
-    ``psd_safe_cholesky`` does; a member that is NaN or stays indefinite does not raise but is
-    returned as failed (its factor the identity): ``(L, failed mask or None)``.
-
-    BoTorch's loss closure turns one member's failed factorisation into NaN for every member,
-    which sends the healthy members' line searches astray; here only that member fails.
-    """
-    L, info = torch.linalg.cholesky_ex(K)
-    if not bool(info.any()):
-        return L, None
-    bad_value = torch.isnan(K).flatten(-2).any(-1) | torch.isinf(K).flatten(-2).any(-1)
-    Kp = K.masked_fill(bad_value[..., None, None], 0.0)
-    Kp.diagonal(dim1=-2, dim2=-1).add_(bad_value[..., None].to(K.dtype))  # identity for those
-    info = torch.where(bad_value, torch.zeros_like(info), info)
-    jitter, previous = lo_settings.cholesky_jitter.value(K.dtype), 0.0
-    for i in range(lo_settings.cholesky_max_tries.value()):
-        if not bool(info.any()):
-            break
-        new = jitter * 10**i
-        Kp.diagonal(dim1=-2, dim2=-1).add_(((info > 0) * (new - previous)).unsqueeze(-1).to(K.dtype))
-        previous = new
-        warnings.warn(f"A not p.d., added jitter of {new:.1e} to the diagonal", NumericalWarning)
-        L, info = torch.linalg.cholesky_ex(Kp)
-    failed = bad_value | (info > 0)
-    if bool(failed.any()):
-        eye = torch.eye(K.shape[-1], dtype=K.dtype, device=K.device)
-        L = torch.where(failed[..., None, None], eye, L)
-    return L, failed if bool(failed.any()) else None
 
 
 class _RBFLogLikelihood(torch.autograd.Function):
@@ -243,7 +205,7 @@ def _rbf_log_likelihood(x, ls, scale, noise, mean, y):
     k = dist.mul_(-0.5).exp_()  # B x n x n, unscaled
     K = k * scale[..., None, None]
     K.diagonal(dim1=-2, dim2=-1).add_(noise)
-    L, failed = _member_cholesky(K)
+    L, failed, _ = numerics.psd_cholesky(K, isolate=True)  # a failing member alone gets NaN
     eye = torch.eye(n, dtype=K.dtype, device=K.device).expand_as(K)
     K_inv = torch.cholesky_solve(eye, L)  # the backward needs K⁻¹ itself; α comes from it
     r = (y - mean).unsqueeze(-1)
@@ -483,8 +445,8 @@ class _MemberClosure:
             values = self.loss(index=index)
             values.sum().backward()
         except RuntimeError as err:  # as BoTorch's closure (a failed factorisation of one member
-            # does not get here: the loss gives that member NaN, see _member_cholesky)
-            value, _ = _handle_numerical_errors(err, x=state.ravel(), dtype=np.float64)
+            # does not get here: the loss gives that member NaN, see numerics.psd_cholesky)
+            value, _ = handle_numerical_errors(err, x=state.ravel())
             return np.full(len(index), float(value)), np.zeros_like(state)
         grads = [
             (p.grad.reshape(self.nbatch, -1)[index] if p.grad is not None
@@ -502,7 +464,7 @@ _LBFGSB_OPTIONS = {"maxiter", "maxcor", "ftol", "pgtol", "maxls", "factr"}
 
 def _per_member_parameters(mll) -> tuple[dict, dict, torch.Size] | None:
     """The trainable parameters and bounds if every one has the model's batch as leading shape."""
-    batch = getattr(mll.model, "_aug_batch_shape", torch.Size())
+    batch = model_batch_shape(mll.model)
     if batch.numel() <= 1:
         return None
     params, bounds = get_parameters_and_bounds(mll)

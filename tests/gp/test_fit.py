@@ -19,6 +19,7 @@ from gpytorch.mlls import ExactMarginalLogLikelihood
 
 from dogbo import AdjustedDoGKernel, DoGKernel
 from dogbo.gp import fit as gpfit
+from dogbo.gp import numerics
 from dogbo.gp.features import as_feature_map
 
 
@@ -131,15 +132,15 @@ def test_per_member_optimizer_gives_botorchs_iterates(name, monkeypatch):
     this one only the failing member, so the paths part)."""
     X, Y, _ = _data(batch=(7,), n=14, d=5, seed=12)
     isolated = []  # members whose factorisation failed, at any evaluation
-    member_cholesky = gpfit._member_cholesky
+    psd_cholesky = numerics.psd_cholesky
 
-    def recording(K):
-        L, failed = member_cholesky(K)
-        if failed is not None:
-            isolated.append(failed)
-        return L, failed
+    def recording(K, **kwargs):
+        factor = psd_cholesky(K, **kwargs)
+        if factor.failed is not None:
+            isolated.append(factor.failed)
+        return factor
 
-    monkeypatch.setattr(gpfit, "_member_cholesky", recording)
+    monkeypatch.setattr(numerics, "psd_cholesky", recording)
     fitted = {}
     for optimizer in ("botorch", "per_member"):
         with warnings.catch_warnings():

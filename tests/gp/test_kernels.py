@@ -15,6 +15,7 @@ from gpytorch.kernels import RBFKernel, ScaleKernel
 from gpytorch.mlls import ExactMarginalLogLikelihood
 
 import dogbo.gp.kernels as dk
+import dogbo.gp.mismatch as mismatch
 from dogbo.gp.features import FeatureTable, as_feature_map
 from dogbo.gp.kernels import AdjustedDoGKernel, DoGKernel
 
@@ -337,7 +338,7 @@ def test_zero_mean_mismatch_gp_interpolates_and_tends_to_zero_far_away(table, ba
         d = k.mismatch_targets
         gbar = k.mismatch_mean(X)
         assert (gbar - d).abs().max() < 1e-3 * d.abs().max()
-        limits[mean] = k._state.mean_rows(far, None)
+        limits[mean] = k.mismatch.mean(far, None)
         if mean == "zero":  # ḡ is the GP's posterior mean in units of d (here scaled by its RMS)
             rms = d.square().mean(-2, keepdim=True).sqrt()
             x = rows(table, B, 5).reshape(*batch, 5, D)
@@ -436,14 +437,14 @@ def test_difference_variant(table):
 
 
 def test_chunked_means_equal_botorch_posterior_mean(table, fmap, monkeypatch):
-    monkeypatch.setattr(dk, "MEAN_CHUNK_ROWS", 37)  # force many chunks
+    monkeypatch.setattr(mismatch, "MEAN_CHUNK_ROWS", 37)  # force many chunks
     X = distinct_rows(table, 2, 7)
     phw = hw_fn(X) + torch.randn(X.shape[:-1] + (M,), generator=torch.Generator().manual_seed(4), dtype=DT)
     kt = AdjustedDoGKernel(table, batch_shape=torch.Size([2]))
     kt.update_mismatch(X, phw)
     q = table.grid[:150]
     post = kt.mismatch_model.posterior(q.unsqueeze(0)).mean  # 2 x 150 x M
-    torch.testing.assert_close(kt._state.gbar_grid[:, :150], post)
+    torch.testing.assert_close(kt.mismatch.gbar_grid[:, :150], post)
     torch.testing.assert_close(kt.mismatch_mean(q), post)
     # the generic (non-table) path on the same map and data gives the same numbers
     kf = AdjustedDoGKernel(as_feature_map(lambda Z: table(Z), M), batch_shape=torch.Size([2]))
@@ -659,10 +660,10 @@ def test_mismatch_mean_on_the_grid_fast_path_equals_the_kernel_call(table, m, ba
     B = batch[0] if batch else 1
     X = distinct_rows(tab, B, 6).reshape(*batch, 6, D)
     k.update_mismatch(X, hw_fn(X)[..., :m])
-    st = k._state
+    st = k.mismatch
     assert st.gbar_grid is not None and st.gbar_grid.shape == (B, len(tab), m)
-    assert st.grid_mean(st.gp_inputs(tab.grid)) is not None  # the fast path applies to the default RBF mismatch GP
-    slow = st.mean_rows(tab.grid.expand(B, *tab.grid.shape), None)
+    assert st.shared_mean(st.inputs(tab.grid)) is not None  # the fast path applies to the default RBF mismatch GP
+    slow = st.mean(tab.grid.expand(B, *tab.grid.shape), None)
     torch.testing.assert_close(st.gbar_grid, slow, rtol=1e-9, atol=1e-10)
 
 
