@@ -14,24 +14,23 @@ import inspect
 import json
 import logging
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pandas as pd
 import torch
 
-from dogbo.maps import elites
-from dogbo.maps import features as maps
 from dogbo.bo import engine
 from dogbo.bo import methods as registry_methods
 from dogbo.bo.methods.base import SettingData, TrialResult
-from dogbo.sim.gait import WALK_COST_THRESHOLD
+from dogbo.maps import elites
+from dogbo.maps import features as maps
 from dogbo.results.journal import TrialJournal
 from dogbo.sim import perturb, rollout
 from dogbo.sim.controllers import registry
+from dogbo.sim.gait import WALK_COST_THRESHOLD
 from dogbo.sim.robot import check_level
-
 
 log = logging.getLogger("dogbo.experiment")
 
@@ -79,7 +78,7 @@ class Setting:
         text = json.dumps(fields, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
-    def check(self) -> "Setting":
+    def check(self) -> Setting:
         registry.space(self.controller)
         check_level(self.simulator)
         if self.features not in ("dog", "dog4"):

@@ -9,10 +9,12 @@ import os
 import re
 import sys
 import traceback
+import types
 import typing
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from hydra.errors import CompactHydraException
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException, ValidationError
@@ -35,12 +37,15 @@ def config_dir() -> str:
     return str(Path(__file__).resolve().parents[2] / "conf")
 
 
+_UNIONS = (typing.Union, types.UnionType)
+
+
 def describe_type(hint: Any) -> str:
-    """``int`` -> 'an integer', ``Optional[List[float]]`` -> 'a list of numbers, or null', ..."""
+    """``int`` -> 'an integer', ``list[float] | None`` -> 'a list of numbers, or null', ..."""
     origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin is typing.Union and type(None) in args:
-        rest = [a for a in args if a is not type(None)]
-        return describe_type(rest[0] if len(rest) == 1 else typing.Union[tuple(rest)]) + ", or null"
+    if origin in _UNIONS:
+        rest = [describe_type(a) for a in args if a is not type(None)]
+        return " or ".join(rest) + (", or null" if type(None) in args else "")
     plural = {"an integer": "integers", "a number": "numbers", "a string": "strings", "true or false": "booleans"}
     if origin in (list, tuple):
         return "a list of " + (plural.get(describe_type(args[0]), "values") if args else "values")
@@ -55,7 +60,7 @@ def _schema_type(schema: type, full_key: str) -> tuple[bool, Any]:
     """``(found, type hint)`` of ``full_key`` (``map.grid_size``, ``params[1]``) in a schema dataclass."""
     hint: Any = schema
     for part in re.findall(r"[^.\[\]]+|\[\d+\]", full_key):
-        while typing.get_origin(hint) is typing.Union:  # Optional[X] -> X
+        while typing.get_origin(hint) in _UNIONS:  # X | None -> X
             hint = next(a for a in typing.get_args(hint) if a is not type(None))
         origin, args = typing.get_origin(hint), typing.get_args(hint)
         if dataclasses.is_dataclass(hint):

@@ -11,7 +11,7 @@ The YAML files hold the values and their comments; these dataclasses hold only t
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional
+from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
@@ -37,7 +37,7 @@ class MethodConf:
     """``conf/method/*.yaml``: the method's name and its constructor options."""
 
     name: str = MISSING
-    options: Dict[str, Any] = field(default_factory=dict)
+    options: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -78,7 +78,7 @@ class RunConf:
     torch_threads: int = MISSING
     map: MapSourceConf = field(default_factory=MapSourceConf)
     elites: ElitesSourceConf = field(default_factory=ElitesSourceConf)
-    results_dir: Optional[str] = MISSING
+    results_dir: str | None = MISSING
 
 
 @dataclass
@@ -94,14 +94,14 @@ class MapConf:
     nthread: int = MISSING
     workers: int = MISSING
     cache_dir: str = MISSING
-    export: Optional[str] = MISSING
+    export: str | None = MISSING
     progress: bool = MISSING
 
 
 @dataclass
 class DescriptorConf:
-    ranges: Dict[str, List[float]] = field(default_factory=dict)
-    bins: Dict[str, int] = field(default_factory=dict)
+    ranges: dict[str, list[float]] = field(default_factory=dict)
+    bins: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -120,7 +120,7 @@ class ElitesConf:
     descriptor: DescriptorConf = field(default_factory=DescriptorConf)
     nthread: int = MISSING
     cache_dir: str = MISSING
-    export: Optional[str] = MISSING
+    export: str | None = MISSING
     progress: bool = MISSING
 
 
@@ -130,7 +130,7 @@ class SimConf:
 
     controller: ControllerConf = field(default_factory=ControllerConf)
     level: str = MISSING
-    params: Optional[List[float]] = MISSING
+    params: list[float] | None = MISSING
     duration_s: float = MISSING
     perturbation: float = MISSING
     seed: int = MISSING

@@ -12,10 +12,10 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
-from dogbo.sim import behaviour
-from dogbo.maps import elites
 from dogbo.apps import _schema
 from dogbo.apps._conf import config_dir, run_app
+from dogbo.maps import elites
+from dogbo.sim import behaviour
 
 log = logging.getLogger("dogbo.maps.elites")
 

@@ -12,9 +12,9 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
-from dogbo.maps import features as maps
 from dogbo.apps import _schema
 from dogbo.apps._conf import config_dir, run_app
+from dogbo.maps import features as maps
 
 log = logging.getLogger("dogbo.map")
 

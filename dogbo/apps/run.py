@@ -7,10 +7,10 @@ import logging
 from pathlib import Path
 
 import hydra
+import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
-import torch
 from tqdm import tqdm
 
 from dogbo import experiment

@@ -84,8 +84,9 @@ def test_dogbo_sim_selects_the_controller_group():
 
 
 def test_describe_type():
-    from typing import Dict, List, Optional
+    from typing import Optional
 
     assert describe_type(int) == "an integer" and describe_type(bool) == "true or false"
-    assert describe_type(Optional[List[float]]) == "a list of numbers, or null"
-    assert describe_type(Dict[str, int]) == "a mapping to integers"
+    assert describe_type(list[float] | None) == "a list of numbers, or null"
+    assert describe_type(Optional[str]) == "a string, or null"  # noqa: UP045 (the typing spelling too)
+    assert describe_type(dict[str, int]) == "a mapping to integers"

@@ -2,8 +2,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from dogbo.results import report
 from dogbo.apps import report as report_app
+from dogbo.results import report
 
 
 def fake_results(tmp_path):
