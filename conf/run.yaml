@@ -1,6 +1,8 @@
 # dogbo-run: one BO setting (or a sweep with -m) on simulated hardware.
 #   dogbo-run method=se perturbation=0.6 runs=10 trials=15
-#   dogbo-run -m controller=5d method=se,dog,adjusted_dog perturbation=0,0.2,0.4,0.6
+#   dogbo-run -m controller=5d method=se,dog,adjusted_dog perturbation=0,0.2,0.4,0.6 hydra.sweep.dir=sweeps/5d
+#   dogbo-report sweeps/5d                 (the sweep's tables are in sweeps/5d/results)
+# Run the same sweep again (same hydra.sweep.dir): finished settings are reused, a killed one resumes.
 defaults:
   - run_schema                 # the types (dogbo/apps/_schema.py): runs=abc fails at once
   - controller: 5d
