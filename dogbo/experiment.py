@@ -45,8 +45,11 @@ def method_label(method: str, options: dict) -> str:
     """``method``, or ``method[k=v,...]`` with the options that differ from the method's own
     defaults: what tells two variants of one method apart in a report."""
     params = inspect.signature(registry_methods.get(method).__init__).parameters
-    diff = {k: v for k, v in sorted(options.items())
-            if k not in params or params[k].default is inspect.Parameter.empty or params[k].default != v}
+    diff = {
+        k: v
+        for k, v in sorted(options.items())
+        if k not in params or params[k].default is inspect.Parameter.empty or params[k].default != v
+    }
     return method + ("[" + ",".join(f"{k}={v}" for k, v in diff.items()) + "]" if diff else "")
 
 
@@ -73,8 +76,9 @@ class Setting:
         for name, default in _ADDED_FIELDS.items():  # added later: absent from older keys when at default
             if fields[name] == default:
                 del fields[name]
-        fields["method_options"] = [(name, value) for name, value in self.method_options
-                                    if _ADDED_METHOD_OPTIONS.get(name, object()) != value]
+        fields["method_options"] = [
+            (name, value) for name, value in self.method_options if _ADDED_METHOD_OPTIONS.get(name, object()) != value
+        ]
         text = json.dumps(fields, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -107,11 +111,17 @@ def setting_data(setting: Setting, feature_map: SimulationMap) -> SettingData:
         raise ValueError(f"the map was simulated on {feature_map.level!r}, the setting asks for {setting.simulator!r}")
     if isinstance(feature_map, elites.EliteMap):
         feature_map.check_for(setting.controller)
-        return SettingData(grid=torch.tensor(feature_map.grid, dtype=torch.float64), phi_sim=None,
-                           cost_sim=torch.tensor(feature_map.cost, dtype=torch.float64), nruns=setting.runs,
-                           descriptor=torch.tensor(feature_map.normalised_descriptor(), dtype=torch.float64))
+        return SettingData(
+            grid=torch.tensor(feature_map.grid, dtype=torch.float64),
+            phi_sim=None,
+            cost_sim=torch.tensor(feature_map.cost, dtype=torch.float64),
+            nruns=setting.runs,
+            descriptor=torch.tensor(feature_map.normalised_descriptor(), dtype=torch.float64),
+        )
     if setting.method == "ite":
-        raise ValueError("method 'ite' needs a behaviour (MAP-Elites) map, not a feature map: build one with dogbo-elites")
+        raise ValueError(
+            "method 'ite' needs a behaviour (MAP-Elites) map, not a feature map: build one with dogbo-elites"
+        )
     feature_map.check_for(setting.controller)
     grid = torch.tensor(feature_map.grid, dtype=torch.float64)  # a copy: map arrays may be read-only
     phi = feature_map.dog[:, None] if setting.features == "dog" else feature_map.dog4
@@ -146,8 +156,15 @@ def hardware(setting: Setting, nthread: int = 2) -> engine.Evaluate:
 
     def evaluate(X: torch.Tensor, seeds: np.ndarray) -> TrialResult:
         x = space.from_unit(X.detach().numpy().clip(0.0, 1.0))
-        r = rollout.simulate("hardware", setting.controller, x, duration_s=setting.hardware_episode_s,
-                             perturbation=setting.perturbation, seeds=seeds, nthread=nthread)
+        r = rollout.simulate(
+            "hardware",
+            setting.controller,
+            x,
+            duration_s=setting.hardware_episode_s,
+            perturbation=setting.perturbation,
+            seeds=seeds,
+            nthread=nthread,
+        )
         o = r.outcome
         phi = o.dog[:, None] if setting.features == "dog" else o.dog4
         return TrialResult(
@@ -200,13 +217,24 @@ def run(
         log.info("%s: reused (finished earlier; delete the table to run the setting again)", path)
         return path, done
     if path.exists():  # made on another map (the simulator, its model or the grid changed since)
-        log.warning("%s was computed on feature map %s, not on the current map %s: running the setting again",
-                    path.name, _map_key_of(pd.read_parquet(path)) or "(unknown)", map_key)
+        log.warning(
+            "%s was computed on feature map %s, not on the current map %s: running the setting again",
+            path.name,
+            _map_key_of(pd.read_parquet(path)) or "(unknown)",
+            map_key,
+        )
     data = setting_data(setting, feature_map)
-    cfg = engine.EngineConfig(method=setting.method, nruns=setting.runs, ntrials=setting.trials,
-                              ninit=setting.ninit, seed=setting.seed, refit_gate=setting.refit_gate,
-                              method_options=dict(setting.method_options), acq_threads=nthread,
-                              warm_start=setting.warm_start)
+    cfg = engine.EngineConfig(
+        method=setting.method,
+        nruns=setting.runs,
+        ntrials=setting.trials,
+        ninit=setting.ninit,
+        seed=setting.seed,
+        refit_gate=setting.refit_gate,
+        method_options=dict(setting.method_options),
+        acq_threads=nthread,
+        warm_start=setting.warm_start,
+    )
     t0 = time.perf_counter()
     journal = TrialJournal(path.with_name(path.stem + ".journal.pt"), key=f"{setting.key()}:{map_key}")
     if len(journal):

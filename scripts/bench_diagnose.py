@@ -35,25 +35,46 @@ def main(argv: list[str] | None = None) -> int:
             nominal = mujoco.MjModel.from_xml_path(str(subject.xml))
             m, _, _ = matched_model(nominal, B.REC_DT)
             joint = next(m.joint(j).name for j in twins.hinge_joints(m))
-            hidden = twins.Hidden("frictionloss", joint, float(m.dof_frictionloss[m.joint(joint).dofadr[0]]),
-                                  float(m.dof_frictionloss[m.joint(joint).dofadr[0]]) + 0.01 * twins.joint_torque_scale(m, m.joint(joint).id))
+            hidden = twins.Hidden(
+                "frictionloss",
+                joint,
+                float(m.dof_frictionloss[m.joint(joint).dofadr[0]]),
+                float(m.dof_frictionloss[m.joint(joint).dofadr[0]])
+                + 0.01 * twins.joint_torque_scale(m, m.joint(joint).id),
+            )
             twin = twins.build_twin(str(subject.xml), nominal, hidden, float(m.opt.timestep))
             rng = np.random.default_rng(0)
             files = []
             for i in range(4):
-                rec = twins.record(twin, subject.controller(nominal, i), *subject.start(nominal, i), args.seconds,
-                                   B.REC_DT, rng, name=f"rec{i}", stop=subject.stop)
+                rec = twins.record(
+                    twin,
+                    subject.controller(nominal, i),
+                    *subject.start(nominal, i),
+                    args.seconds,
+                    B.REC_DT,
+                    rng,
+                    name=f"rec{i}",
+                    stop=subject.stop,
+                )
                 files.append(write_recording(tmp / f"rec{i}.parquet", rec))
             for window_test in (True, False):  # side by side: with the window test, and one-step only
                 marks = []
                 t0 = time.perf_counter()
-                dg = diagnose(subject.xml, files[:3], tmp / f"out{int(window_test)}", heldout=files[3:], nthread=2,
-                              progress=lambda msg: marks.append((time.perf_counter() - t0, msg)),
-                              window_test=window_test)
+                dg = diagnose(
+                    subject.xml,
+                    files[:3],
+                    tmp / f"out{int(window_test)}",
+                    heldout=files[3:],
+                    nthread=2,
+                    progress=lambda msg, t0=t0, marks=marks: marks.append((time.perf_counter() - t0, msg)),
+                    window_test=window_test,
+                )
                 total = time.perf_counter() - t0
-                print(f"{name}: {len(files) - 1} x {args.seconds:g} s at 500 Hz (+1 held out), hidden {hidden.kind} "
-                      f"{hidden.target}, window test {'on' if window_test else 'off'}: verdict {dg['verdict']}, "
-                      f"named {[(e['kind'], e['target']) for e in dg['effects']]}")
+                print(
+                    f"{name}: {len(files) - 1} x {args.seconds:g} s at 500 Hz (+1 held out), hidden {hidden.kind} "
+                    f"{hidden.target}, window test {'on' if window_test else 'off'}: verdict {dg['verdict']}, "
+                    f"named {[(e['kind'], e['target']) for e in dg['effects']]}"
+                )
                 prev = 0.0
                 for t, msg in marks:
                     if not msg.startswith("screen"):

@@ -46,8 +46,9 @@ def compare_workers(ctrl: str, level: str, args, map_size: int, goal_min: float)
         for workers, nthread in configs if rep % 2 == 0 else configs[::-1]:
             with tempfile.TemporaryDirectory() as cache:
                 t0 = time.perf_counter()
-                data = maps.build_map(spec, cache, shard_size=args.chunk, nthread=nthread, workers=workers,
-                                      progress=False)
+                data = maps.build_map(
+                    spec, cache, shard_size=args.chunk, nthread=nthread, workers=workers, progress=False
+                )
                 walls[(workers, nthread)].append(time.perf_counter() - t0)
             if ref is None:
                 ref = data
@@ -55,12 +56,16 @@ def compare_workers(ctrl: str, level: str, args, map_size: int, goal_min: float)
                 raise SystemExit("map values differ between worker configurations")
     for (workers, nthread), w in walls.items():
         med = float(np.median(w))
-        print(f"map build, {workers} process(es) x {nthread} MuJoCo thread(s): {args.map_sample} points in "
-              f"{', '.join(f'{x:.1f}' for x in w)} s (median {med:.1f}) -> projected {map_size}-point map "
-              f"{med * map_size / args.map_sample / 60:.1f} min (goal <= {goal_min:g} min)")
+        print(
+            f"map build, {workers} process(es) x {nthread} MuJoCo thread(s): {args.map_sample} points in "
+            f"{', '.join(f'{x:.1f}' for x in w)} s (median {med:.1f}) -> projected {map_size}-point map "
+            f"{med * map_size / args.map_sample / 60:.1f} min (goal <= {goal_min:g} min)"
+        )
     a, b = (float(np.median(walls[c])) for c in configs)
-    print(f"speed-up of {args.workers} processes x 1 thread over 1 process x {args.nthread} threads: "
-          f"{a / b:.2f} (median of {args.repeat}, alternated; values identical)")
+    print(
+        f"speed-up of {args.workers} processes x 1 thread over 1 process x {args.nthread} threads: "
+        f"{a / b:.2f} (median of {args.repeat}, alternated; values identical)"
+    )
 
 
 def main() -> None:
@@ -70,8 +75,12 @@ def main() -> None:
     ap.add_argument("--nthread", type=int, default=2)
     ap.add_argument("--seconds", type=float, default=1.0, help="simulated time per episode of the throughput test")
     ap.add_argument("--map-sample", type=int, default=2000, help="Sobol points simulated for the map projection")
-    ap.add_argument("--map-size", type=int, default=0, help="grid of the map to project (default: 5d 20,000, "
-                    "9d 100,000, 50d 200,000)")
+    ap.add_argument(
+        "--map-size",
+        type=int,
+        default=0,
+        help="grid of the map to project (default: 5d 20,000, 9d 100,000, 50d 200,000)",
+    )
     ap.add_argument("--chunk", type=int, default=1000)
     ap.add_argument("--repeat", type=int, default=3, help="interleaved closed/open throughput runs")
     ap.add_argument("--workers", type=int, default=0, help="also compare map builds in this many processes")
@@ -95,22 +104,29 @@ def main() -> None:
     steps = 0
     walked = 0
     for i in range(0, args.map_sample, args.chunk):
-        r = rollout.simulate(robot, ctrl, xs[i:i + args.chunk], duration_s=rollout.MAP_EPISODE_S,
-                             nthread=args.nthread)
+        r = rollout.simulate(
+            robot, ctrl, xs[i : i + args.chunk], duration_s=rollout.MAP_EPISODE_S, nthread=args.nthread
+        )
         steps += r.sim_steps
         walked += int(r.outcome.walked.sum())
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     projected = wall * map_size / args.map_sample
-    print(f"map sample: {args.map_sample} points in {wall:.1f} s ({steps / wall:,.0f} steps/s, "
-          f"{walked / args.map_sample:.1%} walked)")
-    print(f"projected {map_size}-point {ctrl} map of 5 s episodes on {args.nthread} threads: "
-          f"{projected / 60:.1f} min (goal <= {goals[1]:g} min)")
+    print(
+        f"map sample: {args.map_sample} points in {wall:.1f} s ({steps / wall:,.0f} steps/s, "
+        f"{walked / args.map_sample:.1%} walked)"
+    )
+    print(
+        f"projected {map_size}-point {ctrl} map of 5 s episodes on {args.nthread} threads: "
+        f"{projected / 60:.1f} min (goal <= {goals[1]:g} min)"
+    )
     # on a shared machine the wall time also counts other processes; the CPU time (all threads)
     # does not: a free 2-core machine needs between cpu/2 (all parallel) and cpu (all serial)
-    print(f"map sample CPU time (all threads): {cpu:.1f} s -> projected {map_size}-point map: "
-          f"{cpu * map_size / args.map_sample / 60:.1f} CPU-min, i.e. {cpu * map_size / args.map_sample / 120:.1f}-"
-          f"{cpu * map_size / args.map_sample / 60:.1f} min on {args.nthread} free threads")
+    print(
+        f"map sample CPU time (all threads): {cpu:.1f} s -> projected {map_size}-point map: "
+        f"{cpu * map_size / args.map_sample / 60:.1f} CPU-min, i.e. {cpu * map_size / args.map_sample / 120:.1f}-"
+        f"{cpu * map_size / args.map_sample / 60:.1f} min on {args.nthread} free threads"
+    )
     print(f"peak memory (process RSS): {peak_gb:.2f} GB (goal <= 2 GB)")
 
     if args.workers:
@@ -159,8 +175,10 @@ def main() -> None:
     for rep in range(args.repeat):  # interleaved, so both see the same machine load
         c, o = closed_loop(), open_loop()
         ratios.append(c / o)
-        print(f"  run {rep + 1}: closed-loop batched (dogbo) {c:10,.0f} steps/s | open-loop mujoco.rollout "
-              f"{o:10,.0f} steps/s | ratio {c / o:.3f}")
+        print(
+            f"  run {rep + 1}: closed-loop batched (dogbo) {c:10,.0f} steps/s | open-loop mujoco.rollout "
+            f"{o:10,.0f} steps/s | ratio {c / o:.3f}"
+        )
     print(f"ratio closed / open (median of {args.repeat}): {np.median(ratios):.3f}   (goal >= {goals[0]:g})")
 
 

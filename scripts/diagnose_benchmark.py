@@ -22,6 +22,7 @@ from pathlib import Path
 from dogbo.diagnose import benchmark as B
 from dogbo.diagnose import scoring
 
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subject", choices=("walker", "biped"), action="append")
@@ -29,15 +30,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--out", default="docs/results/diagnosis")
     ap.add_argument("--score", metavar="DIR", help="only score existing results in DIR")
-    ap.add_argument("--clean-only", action="store_true",
-                    help="draw clean twins only (false-alarm rate), into OUT/<subject>_clean.jsonl")
+    ap.add_argument(
+        "--clean-only",
+        action="store_true",
+        help="draw clean twins only (false-alarm rate), into OUT/<subject>_clean.jsonl",
+    )
     ap.add_argument("--nthread", type=int, default=2, help="threads of the batched one-step replays")
-    ap.add_argument("--refit", choices=("one_step", "multistep"), default="one_step",
-                    help="the diagnosis' final fit of the named terms (default one_step)")
-    ap.add_argument("--no-window-test", dest="window_test", action="store_false",
-                    help="skip the diagnosis' window test of front runners below the one-step bar")
-    ap.add_argument("--classes", help="comma-separated hidden-effect classes, cycled by seed (a per-class "
-                    "supplement), into OUT/<subject>_classes.jsonl")
+    ap.add_argument(
+        "--refit",
+        choices=("one_step", "multistep"),
+        default="one_step",
+        help="the diagnosis' final fit of the named terms (default one_step)",
+    )
+    ap.add_argument(
+        "--no-window-test",
+        dest="window_test",
+        action="store_false",
+        help="skip the diagnosis' window test of front runners below the one-step bar",
+    )
+    ap.add_argument(
+        "--classes",
+        help="comma-separated hidden-effect classes, cycled by seed (a per-class "
+        "supplement), into OUT/<subject>_classes.jsonl",
+    )
     args = ap.parse_args(argv)
     classes = tuple(args.classes.split(",")) if args.classes else None
     if classes:
@@ -52,11 +67,18 @@ def main(argv: list[str] | None = None) -> int:
             subject = B.walker_subject() if name == "walker" else B.biped_subject(out / "models")
             t0 = time.perf_counter()
             suffix = "_clean" if args.clean_only else "_classes" if classes else ""
-            B.run(subject, args.twins, out / f"{name}{suffix}.jsonl",
-                  first_seed=args.first_seed, progress=lambda msg: print(msg, flush=True),
-                  classes=("clean",) if args.clean_only else classes or B.twins.CLASSES,
-                  stratified=bool(classes), nthread=args.nthread, refit=args.refit,
-                  window_test=args.window_test)
+            B.run(
+                subject,
+                args.twins,
+                out / f"{name}{suffix}.jsonl",
+                first_seed=args.first_seed,
+                progress=lambda msg: print(msg, flush=True),
+                classes=("clean",) if args.clean_only else classes or B.twins.CLASSES,
+                stratified=bool(classes),
+                nthread=args.nthread,
+                refit=args.refit,
+                window_test=args.window_test,
+            )
             print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
     scores = {}
     for path in sorted(out.glob("*.jsonl")):

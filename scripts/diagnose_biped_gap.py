@@ -51,8 +51,8 @@ def record_hardware(out: Path, simulator: str, n: int = 4, duration_s: float = 6
         # row j: the state after j + 1 steps and the command computed from it (tick j + 1)
         rows = min(len(q) - 1, ro.ctrl.shape[1] - 1)
         v = (np.diff(q, axis=0) / dt)[:rows]
-        u = ro.ctrl[i, 1: rows + 1]
-        qn = q[1: rows + 1] + 1e-4 * rng.standard_normal((rows, q.shape[1]))
+        u = ro.ctrl[i, 1 : rows + 1]
+        qn = q[1 : rows + 1] + 1e-4 * rng.standard_normal((rows, q.shape[1]))
         vn = v + 1e-2 * rng.standard_normal(v.shape)
         rec = Recording(f"hardware_walk{i}", np.arange(len(v)) * dt, qn, vn, u)
         files.append(write_recording(out / "recordings" / f"hardware_walk{i}.parquet", rec))
@@ -86,17 +86,30 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--simulator", default="simple_gears", choices=("simple_gears", "no_boom"))
     ap.add_argument("--out", help="default docs/results/diagnosis/biped_gap (simple_gears) or biped_gap_no_boom")
-    ap.add_argument("--extra-terms", nargs="+", default=[], choices=["contact_offset"],
-                    help="opt-in candidates (as `dogbo diagnose --extra-terms`); the output gets a suffix")
+    ap.add_argument(
+        "--extra-terms",
+        nargs="+",
+        default=[],
+        choices=["contact_offset"],
+        help="opt-in candidates (as `dogbo diagnose --extra-terms`); the output gets a suffix",
+    )
     args = ap.parse_args(argv)
-    out = Path(args.out or "docs/results/diagnosis/biped_gap" + ("" if args.simulator == "simple_gears" else "_no_boom"))
+    out = Path(
+        args.out or "docs/results/diagnosis/biped_gap" + ("" if args.simulator == "simple_gears" else "_no_boom")
+    )
     (out / "recordings").mkdir(parents=True, exist_ok=True)
     files = record_hardware(out, args.simulator)
     model = out / f"{args.simulator}.xml"
     model.write_text(build_spec(args.simulator).to_xml())
     name = "diagnosis" + "".join(f"_{k}" for k in args.extra_terms)
-    dg = diagnose(model, files[:3], out / name, heldout=files[3:], progress=lambda m: print(m, flush=True),
-                  extra_terms=args.extra_terms)
+    dg = diagnose(
+        model,
+        files[:3],
+        out / name,
+        heldout=files[3:],
+        progress=lambda m: print(m, flush=True),
+        extra_terms=args.extra_terms,
+    )
     print(json.dumps({k: dg[k] for k in ("verdict", "effects", "unexplained", "fit")}, indent=1))
     return 0
 

@@ -28,10 +28,10 @@ from tqdm import tqdm
 from dogbo.bo import engine
 from dogbo.bo.methods.base import SettingData
 from dogbo.experiment import Setting, hardware
-from dogbo.sim.gait import WALK_COST_THRESHOLD
 from dogbo.maps.features import shipped_map
 from dogbo.sim import rollout
 from dogbo.sim.controllers import registry
+from dogbo.sim.gait import WALK_COST_THRESHOLD
 
 MAP_EPISODE_S = 5.0
 
@@ -46,8 +46,13 @@ def corrected_map(model_path: Path, grid: np.ndarray, cache: Path, shard: int = 
     for start in tqdm(range(0, len(grid), shard), desc="corrected map", unit="shard"):
         path = cache / f"shard_{start:06d}.npz"
         if not path.exists():
-            r = rollout.simulate(robot, "5d", space.from_unit(grid[start:start + shard]), duration_s=MAP_EPISODE_S,
-                                 seeds=range(start, min(start + shard, len(grid))))
+            r = rollout.simulate(
+                robot,
+                "5d",
+                space.from_unit(grid[start : start + shard]),
+                duration_s=MAP_EPISODE_S,
+                seeds=range(start, min(start + shard, len(grid))),
+            )
             tmp = path.with_suffix(".tmp.npz")
             np.savez(tmp, dog=np.asarray(r.outcome.dog, float), cost=np.asarray(r.outcome.cost, float))
             tmp.replace(path)
@@ -56,11 +61,20 @@ def corrected_map(model_path: Path, grid: np.ndarray, cache: Path, shard: int = 
 
 
 def bo(grid: np.ndarray, dog: np.ndarray, cost: np.ndarray, setting: Setting) -> pd.DataFrame:
-    data = SettingData(grid=torch.tensor(grid, dtype=torch.float64),
-                       phi_sim=torch.tensor(np.maximum(dog, -10.0)[:, None], dtype=torch.float64),
-                       cost_sim=torch.tensor(cost, dtype=torch.float64), nruns=setting.runs)
-    cfg = engine.EngineConfig(method=setting.method, nruns=setting.runs, ntrials=setting.trials, ninit=setting.ninit,
-                              seed=setting.seed, acq_threads=2)
+    data = SettingData(
+        grid=torch.tensor(grid, dtype=torch.float64),
+        phi_sim=torch.tensor(np.maximum(dog, -10.0)[:, None], dtype=torch.float64),
+        cost_sim=torch.tensor(cost, dtype=torch.float64),
+        nruns=setting.runs,
+    )
+    cfg = engine.EngineConfig(
+        method=setting.method,
+        nruns=setting.runs,
+        ntrials=setting.trials,
+        ninit=setting.ninit,
+        seed=setting.seed,
+        acq_threads=2,
+    )
     return engine.run_setting(cfg, data, hardware(setting, 2))
 
 
@@ -77,24 +91,44 @@ def main(argv: list[str] | None = None) -> int:
     # re-diagnosed model never reuses another model's map) and the BO run's size
     model_key = hashlib.sha256(Path(args.corrected).read_bytes()).hexdigest()[:16]
     fmap = corrected_map(Path(args.corrected), shipped.grid, out / "map_shards" / model_key)
-    sim_walk = {"simple_gears": float(np.mean(shipped.cost < WALK_COST_THRESHOLD)), "corrected": float(np.mean(fmap["cost"] < WALK_COST_THRESHOLD))}
+    sim_walk = {
+        "simple_gears": float(np.mean(shipped.cost < WALK_COST_THRESHOLD)),
+        "corrected": float(np.mean(fmap["cost"] < WALK_COST_THRESHOLD)),
+    }
     hw = shipped_map("5d", "hardware")
-    corr = {"simple_gears": float(np.corrcoef(shipped.dog, hw.dog)[0, 1]),
-            "corrected": float(np.corrcoef(fmap["dog"], hw.dog)[0, 1])}
+    corr = {
+        "simple_gears": float(np.corrcoef(shipped.dog, hw.dog)[0, 1]),
+        "corrected": float(np.corrcoef(fmap["dog"], hw.dog)[0, 1]),
+    }
     hw_walk = hw.cost < WALK_COST_THRESHOLD  # the share of grid points whose walk verdict agrees
-    agree = {"simple_gears": float(np.mean((shipped.cost < WALK_COST_THRESHOLD) == hw_walk)),
-             "corrected": float(np.mean((fmap["cost"] < WALK_COST_THRESHOLD) == hw_walk))}
-    summary = {"corrected_model_sha256_16": model_key, "runs": args.runs, "trials": args.trials,
-               "map_walk_fraction": sim_walk, "dog_correlation_with_hardware_map": corr,
-               "walk_agreement_with_hardware_map": agree, "mean_best_cost_at_last_trial": {}, "walked_by_trial": {}}
+    agree = {
+        "simple_gears": float(np.mean((shipped.cost < WALK_COST_THRESHOLD) == hw_walk)),
+        "corrected": float(np.mean((fmap["cost"] < WALK_COST_THRESHOLD) == hw_walk)),
+    }
+    summary = {
+        "corrected_model_sha256_16": model_key,
+        "runs": args.runs,
+        "trials": args.trials,
+        "map_walk_fraction": sim_walk,
+        "dog_correlation_with_hardware_map": corr,
+        "walk_agreement_with_hardware_map": agree,
+        "mean_best_cost_at_last_trial": {},
+        "walked_by_trial": {},
+    }
     for name, dog, cost in (("simple_gears", shipped.dog, shipped.cost), ("corrected", fmap["dog"], fmap["cost"])):
         key = f"{model_key}_" if name == "corrected" else ""
         path = out / f"dog_{name}_{key}r{args.runs}_t{args.trials}.parquet"
         if path.exists():
             df = pd.read_parquet(path)
         else:
-            setting = Setting(controller="5d", method="dog", simulator="simple_gears", perturbation=0.2,
-                              runs=args.runs, trials=args.trials)
+            setting = Setting(
+                controller="5d",
+                method="dog",
+                simulator="simple_gears",
+                perturbation=0.2,
+                runs=args.runs,
+                trials=args.trials,
+            )
             df = bo(shipped.grid, dog, cost, setting)
             tmp = path.with_suffix(".tmp")
             df.to_parquet(tmp, index=False)

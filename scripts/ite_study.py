@@ -40,11 +40,17 @@ def transfer(level: str, nthread: int, max_elites: int | None = None) -> dict:
     hw_walk = hw_cost < 50
     rho = spearmanr(sim_cost, hw_cost).statistic
     best = int(np.argmin(sim_cost))
-    return {"level": level, "elites": len(emap), "resimulated": len(rows), "coverage": round(emap.coverage, 3),
-            "walk_in_sim": int(sim_walk.sum()), "walk_on_hardware": int(hw_walk.sum()),
-            "sim_walkers_that_walk_on_hardware": round(float(hw_walk[sim_walk].mean()), 3),
-            "spearman_sim_vs_hardware_cost": round(float(rho), 3),
-            "best_cell_walks_on_hardware": bool(hw_walk[best])}
+    return {
+        "level": level,
+        "elites": len(emap),
+        "resimulated": len(rows),
+        "coverage": round(emap.coverage, 3),
+        "walk_in_sim": int(sim_walk.sum()),
+        "walk_on_hardware": int(hw_walk.sum()),
+        "sim_walkers_that_walk_on_hardware": round(float(hw_walk[sim_walk].mean()), 3),
+        "spearman_sim_vs_hardware_cost": round(float(rho), 3),
+        "best_cell_walks_on_hardware": bool(hw_walk[best]),
+    }
 
 
 def traces(root: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -61,11 +67,16 @@ def traces(root: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     for level, part in ite.groupby("simulator"):
         rho = spearmanr(part.prior_cost_0, part.cost).statistic
         first = part[part.trial == 1]
-        gap.append({"map": level, "tried_cells": len(part),
-                    "prior_walkers_that_walked": round(float((part.cost[part.prior_cost_0 < 50] < 50).mean()), 3),
-                    "spearman_prior_vs_hardware_cost": round(float(rho), 3),
-                    "trial1_walked": round(float((first.cost < 50).mean()), 3),
-                    "distinct_trial1_cells": int(first.grid_index.nunique())})
+        gap.append(
+            {
+                "map": level,
+                "tried_cells": len(part),
+                "prior_walkers_that_walked": round(float((part.cost[part.prior_cost_0 < 50] < 50).mean()), 3),
+                "spearman_prior_vs_hardware_cost": round(float(rho), 3),
+                "trial1_walked": round(float((first.cost < 50).mean()), 3),
+                "distinct_trial1_cells": int(first.grid_index.nunique()),
+            }
+        )
     return pd.DataFrame(rows), pd.DataFrame(gap)
 
 
@@ -75,8 +86,13 @@ def main() -> None:
     ap.add_argument("--levels", nargs="+", default=["simple_gears", "no_boom"])
     ap.add_argument("--no-transfer", action="store_true", help="skip re-simulating the elites on hardware")
     ap.add_argument("--nthread", type=int, default=2)
-    ap.add_argument("--elites", type=int, default=None, metavar="N",
-                    help="re-simulate a seeded sample of N elites per level (default: all)")
+    ap.add_argument(
+        "--elites",
+        type=int,
+        default=None,
+        metavar="N",
+        help="re-simulate a seeded sample of N elites per level (default: all)",
+    )
     ap.add_argument("--json", type=Path, help="also write the numbers here")
     args = ap.parse_args()
     if args.elites is not None and args.elites < 2:

@@ -15,8 +15,8 @@ every feature map, behaviour map and BO result stale):
 
 The delays are applied by wrapping the controller the simulator builds, so the simulator's code
 (and the shipped maps' keys) stay as they are; ``--gains`` sets the torque loop's gains (on every
-level) for the run, to see whether a slower loop tolerates more delay. For each setting it simulates the same Sobol points
-of the 5-D box for 5 s on ``hardware`` and prints the walking fraction, the DoG distribution and
+level) for the run, to see whether a slower loop tolerates more delay. For each setting it simulates
+the same Sobol points of the 5-D box for 5 s on ``hardware`` and prints the walking fraction, the DoG distribution and
 the correlation with ``simple_gears`` on the same points.
 
     python scripts/probe_sensing_delay.py --n 1024 --out docs/results/sensing_delay_probe.json
@@ -36,10 +36,10 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import pearsonr, spearmanr
 
-from dogbo.sim.gait import WALK_COST_THRESHOLD
 from dogbo.maps.features import sobol_grid
 from dogbo.sim import rollout
 from dogbo.sim.controllers import legs, registry
+from dogbo.sim.gait import WALK_COST_THRESHOLD
 
 #: (gait delay, loop delay) in ticks of 1 ms
 SETTINGS = ((0, 0), (2, 0), (5, 0), (10, 0), (20, 0), (0, 1), (0, 2), (0, 3), (5, 1))
@@ -58,8 +58,9 @@ class DelayedSensing:
 
     def select(self, keep: np.ndarray) -> None:
         self.inner.select(keep)
-        self.history = collections.deque((rollout._select_state(s, keep) for s in self.history),
-                                         maxlen=self.history.maxlen)
+        self.history = collections.deque(
+            (rollout._select_state(s, keep) for s in self.history), maxlen=self.history.maxlen
+        )
 
     def _back(self, k: int):
         return self.history[max(0, len(self.history) - 1 - k)]
@@ -81,8 +82,15 @@ class DelayedSensing:
         return self.inner.control(seen)
 
 
-def simulate(level: str, X: np.ndarray, gait: int = 0, loop: int = 0, episode_s: float = 5.0,
-             nthread: int = 2, gains: tuple[float, float] | None = None):
+def simulate(
+    level: str,
+    X: np.ndarray,
+    gait: int = 0,
+    loop: int = 0,
+    episode_s: float = 5.0,
+    nthread: int = 2,
+    gains: tuple[float, float] | None = None,
+):
     """Episodes of the 5-D controller on ``level`` (``X``: ``n x 5``) with sensing delays in ticks;
     ``gains``: the spring-torque loop's (K_P, K_D) instead of the controller's."""
     make = registry.make
@@ -144,11 +152,20 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=1024, help="Sobol points of the 5-D box (>= 16)")
     ap.add_argument("--episode", type=float, default=5.0, help="episode length, s (maps: 5)")
-    ap.add_argument("--settings", nargs="+", default=None, metavar="GAIT:LOOP",
-                    help="delay pairs in ms (ticks), e.g. 0:1 5:0 (default: the study's nine)")
-    ap.add_argument("--gains", default=None, metavar="KP:KD",
-                    help="spring-torque loop gains for every level (default: the controller's "
-                         f"{legs.TORQUE_LOOP_KP:g}:{legs.TORQUE_LOOP_KD:g})")
+    ap.add_argument(
+        "--settings",
+        nargs="+",
+        default=None,
+        metavar="GAIT:LOOP",
+        help="delay pairs in ms (ticks), e.g. 0:1 5:0 (default: the study's nine)",
+    )
+    ap.add_argument(
+        "--gains",
+        default=None,
+        metavar="KP:KD",
+        help="spring-torque loop gains for every level (default: the controller's "
+        f"{legs.TORQUE_LOOP_KP:g}:{legs.TORQUE_LOOP_KD:g})",
+    )
     ap.add_argument("--nthread", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     args = ap.parse_args(argv)
@@ -163,25 +180,38 @@ def main(argv: list[str] | None = None) -> int:
     gains = None if args.gains is None else _gains(ap, args.gains)
     X = registry.space("5d").from_unit(sobol_grid(5, args.n, seed=0))
     ref = simulate("simple_gears", X, episode_s=args.episode, nthread=args.nthread, gains=gains)
-    rows = [{"level": "simple_gears", "gait_delay_ms": 0, "loop_delay_ms": 0,
-             **summary(ref.dog, ref.cost, ref.dog)}]
+    rows = [{"level": "simple_gears", "gait_delay_ms": 0, "loop_delay_ms": 0, **summary(ref.dog, ref.cost, ref.dog)}]
     for gait, loop in settings:
         t0 = time.perf_counter()
         out = simulate("hardware", X, gait, loop, args.episode, args.nthread, gains)
-        rows.append({"level": "hardware", "gait_delay_ms": gait, "loop_delay_ms": loop,
-                     **summary(out.dog, out.cost, ref.dog), "wall_s": time.perf_counter() - t0})
+        rows.append(
+            {
+                "level": "hardware",
+                "gait_delay_ms": gait,
+                "loop_delay_ms": loop,
+                **summary(out.dog, out.cost, ref.dog),
+                "wall_s": time.perf_counter() - t0,
+            }
+        )
     kp, kd = gains or (legs.TORQUE_LOOP_KP, legs.TORQUE_LOOP_KD)
     print(f"{args.n} Sobol points of the 5-D box, {args.episode:g} s episodes, torque loop K_P {kp:g}, K_D {kd:g}")
     print("level          gait ms  loop ms  walks  DoG>10  median  Pearson/Spearman vs simple_gears")
     for r in rows:
-        print(f"{r['level']:<14} {r['gait_delay_ms']:>7}  {r['loop_delay_ms']:>7}  {r['walk_fraction']:5.1%}"
-              f"  {r['dog_above_10']:6.1%}  {r['dog_median']:6.1f}  "
-              f"{r['pearson_vs_simple_gears']:.3f} / {r['spearman_vs_simple_gears']:.3f}")
+        print(
+            f"{r['level']:<14} {r['gait_delay_ms']:>7}  {r['loop_delay_ms']:>7}  {r['walk_fraction']:5.1%}"
+            f"  {r['dog_above_10']:6.1%}  {r['dog_median']:6.1f}  "
+            f"{r['pearson_vs_simple_gears']:.3f} / {r['spearman_vs_simple_gears']:.3f}"
+        )
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"n": args.n, "episode_s": args.episode,
-                                   "torque_loop_kp": kp, "torque_loop_kd": kd, "rows": rows}, indent=1) + "\n")
+        tmp.write_text(
+            json.dumps(
+                {"n": args.n, "episode_s": args.episode, "torque_loop_kp": kp, "torque_loop_kd": kd, "rows": rows},
+                indent=1,
+            )
+            + "\n"
+        )
         tmp.replace(args.out)
     return 0
 

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from dogbo.maps import features as maps
 from dogbo.bo import engine
-from dogbo.sim.gait import WALK_COST_THRESHOLD
+from dogbo.maps import features as maps
 from dogbo.sim import rollout
 from dogbo.sim.controllers import registry
+from dogbo.sim.gait import WALK_COST_THRESHOLD
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -50,30 +50,54 @@ def main(argv: list[str] | None = None) -> None:
     if args.nthread < 1:
         ap.error(f"--nthread must be at least 1; got {args.nthread}")
     # each run's robot, exactly as a BO setting with this seed draws it
-    run_seeds = engine.run_seeds(engine.EngineConfig(method="random", nruns=max(args.runs) + 1,
-                                                     seed=args.setting_seed))
+    run_seeds = engine.run_seeds(engine.EngineConfig(method="random", nruns=max(args.runs) + 1, seed=args.setting_seed))
     rows = np.random.default_rng(0).choice(len(fmap.dog), args.n, replace=False)
     x, phi = space.from_unit(fmap.grid[rows]), fmap.dog[rows]
     edges = [-np.inf, *args.bins, np.inf]
     labels = [f"{a:g}..{b:g}" for a, b in zip(edges[:-1], edges[1:])]
-    print(f"{args.n} grid points of the {args.controller} {args.level} map, {args.episode:g} s on each robot "
-          f"(perturbation ±{args.perturbation:g}); share of points per φ_sim bin: "
-          + ", ".join(f"{lab} {np.mean((phi > a) & (phi <= b)):.0%}" for lab, a, b in zip(labels, edges[:-1], edges[1:])))
-    out = {"controller": args.controller, "level": args.level, "perturbation": args.perturbation,
-           "n": args.n, "episode_s": args.episode, "bins": labels, "robots": {}}
+    print(
+        f"{args.n} grid points of the {args.controller} {args.level} map, {args.episode:g} s on each robot "
+        f"(perturbation ±{args.perturbation:g}); share of points per φ_sim bin: "
+        + ", ".join(f"{lab} {np.mean((phi > a) & (phi <= b)):.0%}" for lab, a, b in zip(labels, edges[:-1], edges[1:]))
+    )
+    out = {
+        "controller": args.controller,
+        "level": args.level,
+        "perturbation": args.perturbation,
+        "n": args.n,
+        "episode_s": args.episode,
+        "bins": labels,
+        "robots": {},
+    }
     for run in args.runs:
         seed = int(run_seeds[run])
-        r = rollout.simulate("hardware", args.controller, x, duration_s=args.episode,
-                             perturbation=args.perturbation, seeds=np.full(args.n, seed), nthread=args.nthread)
+        r = rollout.simulate(
+            "hardware",
+            args.controller,
+            x,
+            duration_s=args.episode,
+            perturbation=args.perturbation,
+            seeds=np.full(args.n, seed),
+            nthread=args.nthread,
+        )
         walked = r.outcome.cost < WALK_COST_THRESHOLD
-        by_bin = [float(walked[(phi > a) & (phi <= b)].mean()) if np.any((phi > a) & (phi <= b)) else None
-                  for a, b in zip(edges[:-1], edges[1:])]
+        by_bin = [
+            float(walked[(phi > a) & (phi <= b)].mean()) if np.any((phi > a) & (phi <= b)) else None
+            for a, b in zip(edges[:-1], edges[1:])
+        ]
         med = dict(zip(space.free, np.median(x[walked], axis=0).round(3).tolist())) if walked.any() else {}
-        out["robots"][run] = {"seed": seed, "walked": float(walked.mean()), "walked_by_phi_bin": by_bin,
-                              "median_walker": med}
-        print(f"run {run:3d} (seed {seed}): walks {walked.mean():5.1%}; by φ_sim bin "
-              + " ".join("  –  " if v is None else f"{v:4.0%}" for v in by_bin)
-              + f"; median walker {med}", flush=True)
+        out["robots"][run] = {
+            "seed": seed,
+            "walked": float(walked.mean()),
+            "walked_by_phi_bin": by_bin,
+            "median_walker": med,
+        }
+        print(
+            f"run {run:3d} (seed {seed}): walks {walked.mean():5.1%}; by φ_sim bin "
+            + " ".join("  –  " if v is None else f"{v:4.0%}" for v in by_bin)
+            + f"; median walker {med}",
+            flush=True,
+        )
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.out.with_suffix(".tmp")

@@ -53,8 +53,7 @@ def main() -> None:
             t0 = time.perf_counter()
             dogs, walked, reasons, steps = [], [], [], 0
             for i in range(0, args.n, args.chunk):
-                r = rollout.simulate(level, ctrl, x[i:i + args.chunk], duration_s=args.duration,
-                                     nthread=args.nthread)
+                r = rollout.simulate(level, ctrl, x[i : i + args.chunk], duration_s=args.duration, nthread=args.nthread)
                 dogs.append(r.outcome.dog)
                 walked.append(r.outcome.walked)
                 reasons.append(r.fall_reason)
@@ -80,7 +79,9 @@ def main() -> None:
             entry = report["controllers"][ctrl][level]
             entry["pearson_vs_hardware"] = float(stats.pearsonr(d, hw)[0])
             entry["spearman_vs_hardware"] = float(stats.spearmanr(d, hw)[0])
-            entry["walk_agreement_vs_hardware"] = float((per_level[level]["walked"] == per_level["hardware"]["walked"]).mean())
+            entry["walk_agreement_vs_hardware"] = float(
+                (per_level[level]["walked"] == per_level["hardware"]["walked"]).mean()
+            )
             print(ctrl, level, "pearson", entry["pearson_vs_hardware"], "spearman", entry["spearman_vs_hardware"])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_suffix(".tmp")

@@ -44,8 +44,12 @@ def main() -> None:
     ap.add_argument("--fix", nargs="*", default=[], help="parameter names kept at their start value")
     ap.add_argument("--out", type=str, default="tune_vnmc.json")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--robust", type=int, default=0,
-                    help="also score each candidate by K fixed multipliers in [0.75, 1.25] around it (first level)")
+    ap.add_argument(
+        "--robust",
+        type=int,
+        default=0,
+        help="also score each candidate by K fixed multipliers in [0.75, 1.25] around it (first level)",
+    )
     args = ap.parse_args()
     # a wide box for the search only; the registered 50d box stays [0.75, 1.25]
     registry.CONTROLLERS["50d"] = dataclasses.replace(P.SPACE, lower=np.full(50, 0.02), upper=np.full(50, 50.0))
@@ -80,10 +84,16 @@ def main() -> None:
         i = int(np.argmin(f))
         if f[i] < best[0]:
             best = (float(f[i]), full[i].copy())
-            json.dump({"fitness": best[0], "mult": np.exp(best[1]).tolist(),
-                       "names": list(P.NAMES)}, open(args.out, "w"), indent=1)
-        print(f"iter {it}: best {f.min():.3f} mean {f.mean():.3f} overall {best[0]:.3f} | {' | '.join(info)} "
-              f"| {time.perf_counter() - t0:.0f} s", flush=True)
+            json.dump(
+                {"fitness": best[0], "mult": np.exp(best[1]).tolist(), "names": list(P.NAMES)},
+                open(args.out, "w"),
+                indent=1,
+            )
+        print(
+            f"iter {it}: best {f.min():.3f} mean {f.mean():.3f} overall {best[0]:.3f} | {' | '.join(info)} "
+            f"| {time.perf_counter() - t0:.0f} s",
+            flush=True,
+        )
     print(json.dumps(dict(zip(P.NAMES, np.round(np.exp(best[1]), 3).tolist()))))
 
 

@@ -63,18 +63,29 @@ def graph() -> dict[str, set[str]]:
 
 
 def test_no_function_level_imports_between_dogbo_modules():
-    hidden = [f"{module_name(p)}:{line} imports {t}" for p in MODULES.values()
-              for t, _, at_top, line in imports(p) if not at_top]
+    hidden = [
+        f"{module_name(p)}:{line} imports {t}"
+        for p in MODULES.values()
+        for t, _, at_top, line in imports(p)
+        if not at_top
+    ]
     assert not hidden, "imports hidden in functions (they hide import cycles):\n" + "\n".join(hidden)
 
 
 def test_no_private_names_across_modules():
-    private = [f"{module_name(p)}:{line} uses {t}.{name}" for p in MODULES.values()
-               for t, name, _, line in imports(p) if name.startswith("_") and resolve(t) != module_name(p)]
-    private += [f"{module_name(p)} imports private module {t}" for p in MODULES.values()
-                for t, _, _, _ in imports(p)
-                if any(part.startswith("_") and part != "__init__" for part in t.split("."))
-                and t.rpartition(".")[0] != module_name(p).rpartition(".")[0]]
+    private = [
+        f"{module_name(p)}:{line} uses {t}.{name}"
+        for p in MODULES.values()
+        for t, name, _, line in imports(p)
+        if name.startswith("_") and resolve(t) != module_name(p)
+    ]
+    private += [
+        f"{module_name(p)} imports private module {t}"
+        for p in MODULES.values()
+        for t, _, _, _ in imports(p)
+        if any(part.startswith("_") and part != "__init__" for part in t.split("."))
+        and t.rpartition(".")[0] != module_name(p).rpartition(".")[0]
+    ]
     assert not private, "\n".join(private)
 
 
@@ -87,7 +98,7 @@ def find_cycle(g: dict[str, set[str]]) -> list[str] | None:
         stack.append(m)
         for n in sorted(g[m]):
             if state.get(n) == 1:
-                return stack[stack.index(n):] + [n]
+                return stack[stack.index(n) :] + [n]
             if n not in state and (c := visit(n)):
                 return c
         stack.pop()
@@ -128,8 +139,7 @@ FORBIDDEN = {
 @pytest.mark.parametrize("layer", sorted(FORBIDDEN))
 def test_layer_does_not_load_what_it_must_not_know(layer):
     mods = sorted(m for m in MODULES if m == layer or m.startswith(layer + "."))
-    code = ("import sys\n" + "".join(f"import {m}\n" for m in mods)
-            + "print('\\n'.join(sorted(sys.modules)))")
+    code = "import sys\n" + "".join(f"import {m}\n" for m in mods) + "print('\\n'.join(sorted(sys.modules)))"
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     loaded = res.stdout.split()
@@ -138,7 +148,9 @@ def test_layer_does_not_load_what_it_must_not_know(layer):
 
 
 def test_the_public_api_is_the_kernels_without_the_simulator():
-    code = ("import sys; from dogbo import DoGKernel, AdjustedDoGKernel, FeatureTable, as_feature_map; "
-            "print(int('mujoco' in sys.modules))")
+    code = (
+        "import sys; from dogbo import DoGKernel, AdjustedDoGKernel, FeatureTable, as_feature_map; "
+        "print(int('mujoco' in sys.modules))"
+    )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0 and res.stdout.strip() == "0", res.stderr[-2000:]

@@ -33,30 +33,50 @@ DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 
 # name=value settings shrunk wherever they appear (keyword arguments and Hydra overrides)
 SHRINK = {
-    "duration_s": "0.3", "episode_s": "0.3", "hardware_episode_s": "0.3", "map.episode_s": "0.3",
-    "elites.episode_s": "1.5", "grid_size": "8", "map.grid_size": "8", "runs": "1", "trials": "3",
-    "evaluations": "40", "init": "20", "batch_size": "20", "elites.evaluations": "40",
-    "elites.init": "20", "elites.batch_size": "20",
+    "duration_s": "0.3",
+    "episode_s": "0.3",
+    "hardware_episode_s": "0.3",
+    "map.episode_s": "0.3",
+    "elites.episode_s": "1.5",
+    "grid_size": "8",
+    "map.grid_size": "8",
+    "runs": "1",
+    "trials": "3",
+    "evaluations": "40",
+    "init": "20",
+    "batch_size": "20",
+    "elites.evaluations": "40",
+    "elites.init": "20",
+    "elites.batch_size": "20",
 }
 # overrides added to every command of an app (a tiny cached map instead of the shipped one)
 ADDED = {
-    "dogbo-run": ["map.grid_size=8", "map.episode_s=0.3", "hardware_episode_s=0.3", "runs=1", "trials=3",
-                  "nthread=1", "elites.evaluations=40", "elites.init=20", "elites.batch_size=20",
-                  "elites.episode_s=1.5"],  # a behaviour needs two complete steps
+    "dogbo-run": [
+        "map.grid_size=8",
+        "map.episode_s=0.3",
+        "hardware_episode_s=0.3",
+        "runs=1",
+        "trials=3",
+        "nthread=1",
+        "elites.evaluations=40",
+        "elites.init=20",
+        "elites.batch_size=20",
+        "elites.episode_s=1.5",
+    ],  # a behaviour needs two complete steps
     "dogbo-map": ["grid_size=8", "episode_s=0.3", "nthread=1", "workers=1", "progress=false"],
     "dogbo-elites": ["evaluations=40", "init=20", "batch_size=20", "episode_s=1.5", "nthread=1"],
     "dogbo-sim": ["duration_s=0.3"],
 }
 # options added to a script's command (its sample sizes)
 SCRIPT_ADDED = {"scripts/ite_study.py": ["--elites", "4", "--nthread", "1"]}
-# where a command needs what no test machine has, it is composed, not launched
+# where a command needs what no test machine has, one job of it is composed, not launched
 COMPOSE_ONLY = ("hydra/launcher=submitit_slurm",)
 # (document, text the block or command starts with): why it is not run here
 NOT_RUN = {
     ("README.md", "bash scripts/main.sh"): "the main job itself (10 min); its smoke is tests/apps",
     ("README.md", "bash scripts/test.sh"): "this test suite",
     ("diagnosis.md", "dogbo diagnose --model SIM.xml"): "a synopsis with placeholders; the CLI is run "
-                                                        "end to end in tests/diagnose",
+    "end to end in tests/diagnose",
 }
 TIMEOUT_S = 600
 
@@ -103,8 +123,13 @@ def not_run(doc: Path, text: str) -> str | None:
 
 
 def environment(tmp: Path) -> dict[str, str]:
-    env = {**os.environ, "HOME": str(tmp), "DOGBO_CACHE": str(tmp / "cache"), "MPLBACKEND": "Agg",
-           "PYTHONPATH": str(REPO)}
+    env = {
+        **os.environ,
+        "HOME": str(tmp),
+        "DOGBO_CACHE": str(tmp / "cache"),
+        "MPLBACKEND": "Agg",
+        "PYTHONPATH": str(REPO),
+    }
     return env
 
 
@@ -119,20 +144,25 @@ def run_command(cmd: str, tmp: Path) -> subprocess.CompletedProcess:
             added.append("map.source=cache")  # a tiny map of its own, not the 20,000-point shipped one
         if app == "dogbo-run" and not any(w.startswith("elites.source=") for w in words):
             added.append("elites.source=cache")
-        if any(c in words for c in COMPOSE_ONLY):
-            flags.append("--cfg=hydra")
         rest = [w for w in words[1:] if not w.startswith("-")]
+        if any(c in words for c in COMPOSE_ONLY):
+            # compose one job of the sweep (its first value of each list) with the launcher's config
+            flags = [f for f in flags if f not in ("-m", "--multirun")] + ["--cfg=hydra"]
+            rest = [w.split(",")[0] if "=" in w else w for w in rest]
         words = [app, *flags, *rest, *added]
     elif app == "python" and len(words) > 1 and words[1].startswith("scripts/"):
         words = [sys.executable, str(REPO / words[1]), *words[2:], *SCRIPT_ADDED.get(words[1], [])]
-    return subprocess.run(words, cwd=tmp, env=environment(tmp), capture_output=True, text=True,
-                          timeout=TIMEOUT_S)
+    return subprocess.run(words, cwd=tmp, env=environment(tmp), capture_output=True, text=True, timeout=TIMEOUT_S)
 
 
 def snapshot() -> dict[str, int]:
     """Modification times of the checkout's data: a doc's command must never write there."""
-    return {str(p): p.stat().st_mtime_ns for top in ("assets", "docs/results", "results", "outputs")
-            for p in (REPO / top).rglob("*") if p.is_file()}
+    return {
+        str(p): p.stat().st_mtime_ns
+        for top in ("assets", "docs/results", "results", "outputs")
+        for p in (REPO / top).rglob("*")
+        if p.is_file()
+    }
 
 
 def doc_id(doc: Path) -> str:
@@ -159,8 +189,14 @@ def test_every_command_and_example_of_the_doc_runs(doc, tmp_path):
                 res = run_command(cmd, tmp_path)
                 assert res.returncode == 0, f"{where}: `{cmd}` failed:\n{res.stdout[-1500:]}\n{res.stderr[-3000:]}"
     if python:
-        res = subprocess.run([sys.executable, "-c", "\n".join(python)], cwd=tmp_path, env=environment(tmp_path),
-                             capture_output=True, text=True, timeout=TIMEOUT_S)
+        res = subprocess.run(
+            [sys.executable, "-c", "\n".join(python)],
+            cwd=tmp_path,
+            env=environment(tmp_path),
+            capture_output=True,
+            text=True,
+            timeout=TIMEOUT_S,
+        )
         assert res.returncode == 0, f"{doc_id(doc)}: its Python examples failed:\n{res.stderr[-3000:]}"
     assert snapshot() == before, f"{doc_id(doc)}: its commands wrote into the checkout"
 
@@ -174,8 +210,10 @@ def test_every_not_run_entry_still_names_something():
 def test_shrink_and_commands():
     assert shrink("simulate(x, duration_s=30.0, seeds=range(3))") == "simulate(x, duration_s=0.3, seeds=range(3))"
     assert shrink("dogbo-run runs=50 trials=20 map.grid_size=200") == "dogbo-run runs=1 trials=3 map.grid_size=8"
-    assert shrink("EliteSpec('5d', 'no_boom', evaluations=2000, init=500)") == \
-        "EliteSpec('5d', 'no_boom', evaluations=40, init=20)"
+    assert (
+        shrink("EliteSpec('5d', 'no_boom', evaluations=2000, init=500)")
+        == "EliteSpec('5d', 'no_boom', evaluations=40, init=20)"
+    )
     assert commands("dogbo-run a=1 \\\n    b=2   # note\n# only a comment\nls") == ["dogbo-run a=1 b=2", "ls"]
 
 

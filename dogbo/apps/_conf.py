@@ -120,8 +120,11 @@ def _job_traceback(ex: BaseException) -> str | None:
         tb = tb.tb_next
     if tb is None or tb.tb_next is None:
         return None
-    return ("Traceback (most recent call last):\n" + "".join(traceback.format_list(traceback.extract_tb(tb.tb_next)))
-            + "".join(traceback.format_exception_only(ex)).rstrip())
+    return (
+        "Traceback (most recent call last):\n"
+        + "".join(traceback.format_list(traceback.extract_tb(tb.tb_next)))
+        + "".join(traceback.format_exception_only(ex)).rstrip()
+    )
 
 
 def run_app(prog: str, hydra_main: Callable[[], Any], schema: type) -> None:

@@ -26,17 +26,26 @@ def _per_descriptor(cfg: DictConfig, what: str) -> tuple:
     unknown = sorted(set(given) - set(behaviour.NAMES))
     missing = [n for n in behaviour.NAMES if n not in given]
     if unknown or missing:
-        raise ValueError(f"descriptor.{what} must name exactly {', '.join(behaviour.NAMES)}; "
-                         f"unknown {unknown}, missing {missing}")
+        raise ValueError(
+            f"descriptor.{what} must name exactly {', '.join(behaviour.NAMES)}; unknown {unknown}, missing {missing}"
+        )
     return tuple(tuple(given[n]) if what == "ranges" else given[n] for n in behaviour.NAMES)
 
 
 def spec_of(cfg: DictConfig) -> elites.EliteSpec:
     return elites.EliteSpec(
-        controller=str(cfg.controller.name), level=str(cfg.simulator.level), evaluations=cfg.evaluations,
-        init=cfg.init, batch_size=cfg.batch_size, episode_s=cfg.episode_s, seed=cfg.seed,
-        ranges=_per_descriptor(cfg, "ranges"), bins=_per_descriptor(cfg, "bins"),
-        iso_sigma=cfg.iso_sigma, line_sigma=cfg.line_sigma)
+        controller=str(cfg.controller.name),
+        level=str(cfg.simulator.level),
+        evaluations=cfg.evaluations,
+        init=cfg.init,
+        batch_size=cfg.batch_size,
+        episode_s=cfg.episode_s,
+        seed=cfg.seed,
+        ranges=_per_descriptor(cfg, "ranges"),
+        bins=_per_descriptor(cfg, "bins"),
+        iso_sigma=cfg.iso_sigma,
+        line_sigma=cfg.line_sigma,
+    )
 
 
 def run(cfg: DictConfig, out: Path | None = None) -> elites.EliteMap:
@@ -47,12 +56,26 @@ def run(cfg: DictConfig, out: Path | None = None) -> elites.EliteMap:
     data = elites.build_elites(spec, cache_dir, nthread=cfg.nthread, progress=cfg.progress)
     wall = time.perf_counter() - t0
     meta = data.meta
-    log.info("%s: %d of %d cells filled (%.0f %% of the elites walk), best cost %.3f; %.1f s here, "
-             "simulation %.1f s in all", data.path, len(data), meta["cells"], 100 * meta["walking_elites"],
-             float(data.cost.min()) if len(data) else float("nan"), wall, meta["sim_wall_s"])
-    summary = {"key": data.key, "map": str(data.path), "spec": spec.to_dict(), "filled": len(data),
-               "coverage": data.coverage, "walking_elites": meta["walking_elites"], "wall_s": wall,
-               "sim_wall_s": meta["sim_wall_s"]}
+    log.info(
+        "%s: %d of %d cells filled (%.0f %% of the elites walk), best cost %.3f; %.1f s here, simulation %.1f s in all",
+        data.path,
+        len(data),
+        meta["cells"],
+        100 * meta["walking_elites"],
+        float(data.cost.min()) if len(data) else float("nan"),
+        wall,
+        meta["sim_wall_s"],
+    )
+    summary = {
+        "key": data.key,
+        "map": str(data.path),
+        "spec": spec.to_dict(),
+        "filled": len(data),
+        "coverage": data.coverage,
+        "walking_elites": meta["walking_elites"],
+        "wall_s": wall,
+        "sim_wall_s": meta["sim_wall_s"],
+    }
     if cfg.export:
         dest = elites.export_elites(data, to_absolute_path(str(cfg.export)))
         log.info("exported to %s (+ %s)", dest, dest.with_suffix(".json").name)
@@ -72,8 +95,7 @@ def _plot(data: elites.EliteMap, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
-    sc = ax[0].scatter(data.descriptor[:, 0], data.descriptor[:, 1], c=data.cost.clip(max=60), s=10,
-                       cmap="viridis_r")
+    sc = ax[0].scatter(data.descriptor[:, 0], data.descriptor[:, 1], c=data.cost.clip(max=60), s=10, cmap="viridis_r")
     fig.colorbar(sc, ax=ax[0], label="simulated cost (clipped at 60)")
     ax[0].set_xlabel(f"{behaviour.NAMES[0]} ({behaviour.UNITS[0]})")
     ax[0].set_ylabel(f"{behaviour.NAMES[1]} ({behaviour.UNITS[1]})")

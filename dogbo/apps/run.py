@@ -34,8 +34,9 @@ def load_feature_map(cfg: DictConfig) -> experiment.SimulationMap:
     if cfg.map.source == "shipped":
         return maps.shipped_map(controller, level)
     if cfg.map.source == "cache":
-        spec = maps.MapSpec(controller=controller, level=level, grid_size=int(cfg.map.grid_size),
-                            episode_s=float(cfg.map.episode_s))
+        spec = maps.MapSpec(
+            controller=controller, level=level, grid_size=int(cfg.map.grid_size), episode_s=float(cfg.map.episode_s)
+        )
         return maps.build_map(spec, Path(cfg.map.cache_dir).expanduser(), nthread=cfg.nthread)
     raise ValueError(f"unknown map.source {cfg.map.source!r}; allowed: shipped, cache")
 
@@ -46,8 +47,14 @@ def load_elites(cfg: DictConfig) -> elites.EliteMap:
         return elites.shipped_elites(controller, level)
     if cfg.elites.source == "cache":
         e = cfg.elites
-        spec = elites.EliteSpec(controller=controller, level=level, evaluations=int(e.evaluations),
-                                init=int(e.init), batch_size=int(e.batch_size), episode_s=float(e.episode_s))
+        spec = elites.EliteSpec(
+            controller=controller,
+            level=level,
+            evaluations=int(e.evaluations),
+            init=int(e.init),
+            batch_size=int(e.batch_size),
+            episode_s=float(e.episode_s),
+        )
         return elites.build_elites(spec, Path(cfg.elites.cache_dir).expanduser(), nthread=cfg.nthread)
     raise ValueError(f"unknown elites.source {cfg.elites.source!r}; allowed: shipped, cache")
 
@@ -56,11 +63,19 @@ def setting_of(cfg: DictConfig) -> experiment.Setting:
     raw = cfg.method.get("options")
     options = {} if raw is None else OmegaConf.to_container(raw, resolve=True)
     return experiment.Setting(
-        controller=cfg.controller.name, method=cfg.method.name, simulator=cfg.simulator.level,
-        perturbation=float(cfg.perturbation), runs=int(cfg.runs), trials=int(cfg.trials),
-        ninit=int(cfg.ninit), seed=int(cfg.seed), refit_gate=bool(cfg.refit_gate),
-        features=cfg.features, hardware_episode_s=float(cfg.hardware_episode_s),
-        method_options=tuple(sorted(options.items())), warm_start=bool(cfg.warm_start),
+        controller=cfg.controller.name,
+        method=cfg.method.name,
+        simulator=cfg.simulator.level,
+        perturbation=float(cfg.perturbation),
+        runs=int(cfg.runs),
+        trials=int(cfg.trials),
+        ninit=int(cfg.ninit),
+        seed=int(cfg.seed),
+        refit_gate=bool(cfg.refit_gate),
+        features=cfg.features,
+        hardware_episode_s=float(cfg.hardware_episode_s),
+        method_options=tuple(sorted(options.items())),
+        warm_start=bool(cfg.warm_start),
     ).check()
 
 
@@ -85,8 +100,11 @@ def run(cfg: DictConfig) -> Path:
     feature_map = load_feature_map(cfg)
     where = results_dir(cfg)
     reused = experiment.finished_table(setting, feature_map, where) is not None
-    bar = None if reused else tqdm(total=setting.trials, desc=f"{setting.method} p={setting.perturbation:g}",
-                                   unit="trial")
+    bar = (
+        None
+        if reused
+        else tqdm(total=setting.trials, desc=f"{setting.method} p={setting.perturbation:g}", unit="trial")
+    )
 
     def progress(trial: int, info: dict) -> None:
         bar.update(1)
@@ -96,9 +114,13 @@ def run(cfg: DictConfig) -> Path:
     if bar is not None:
         bar.close()
     final = df[df.trial == df.trial.max()]
-    summary = {"results": str(path.resolve()), "setting": setting.key(), "reused": reused,
-               "walked_fraction_final": float(final.walked_so_far.mean()),
-               "mean_best_cost_final": float(final.best_cost.mean())}
+    summary = {
+        "results": str(path.resolve()),
+        "setting": setting.key(),
+        "reused": reused,
+        "walked_fraction_final": float(final.walked_so_far.mean()),
+        "mean_best_cost_final": float(final.best_cost.mean()),
+    }
     out = Path(HydraConfig.get().runtime.output_dir)
     (out / "result.json").write_text(json.dumps(summary, indent=2))
     log.info("%s%s: %s", setting, " (reused)" if reused else "", summary)

@@ -28,22 +28,35 @@ def run(cfg: DictConfig, out: Path) -> dict:
     x = space.nominal_free() if cfg.params is None else np.asarray(list(cfg.params), dtype=float)
     robot = rollout.get_robot(cfg.level)
     log.info("simulating %s controller on %s for %.1f s", controller, cfg.level, cfg.duration_s)
-    r = rollout.simulate(robot, controller, x[None], duration_s=cfg.duration_s,
-                         perturbation=cfg.perturbation, seeds=[cfg.seed], nthread=cfg.nthread,
-                         keep_qpos_every=50)
+    r = rollout.simulate(
+        robot,
+        controller,
+        x[None],
+        duration_s=cfg.duration_s,
+        perturbation=cfg.perturbation,
+        seeds=[cfg.seed],
+        nthread=cfg.nthread,
+        keep_qpos_every=50,
+    )
     record = r.outcome.to_records()[0]
     record.update(
-        level=cfg.level, controller=controller, perturbation=cfg.perturbation, seed=cfg.seed,
+        level=cfg.level,
+        controller=controller,
+        perturbation=cfg.perturbation,
+        seed=cfg.seed,
         fall_reason=str(r.fall_reason[0]),
-        params=dict(zip(space.free, map(float, x))), wall_s=r.wall_s,
+        params=dict(zip(space.free, map(float, x))),
+        wall_s=r.wall_s,
     )
     record = json.loads(json.dumps(record, default=lambda v: v.item() if hasattr(v, "item") else str(v)))
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / "outcome.json.tmp"
     tmp.write_text(json.dumps(record, indent=2))
     tmp.replace(out / "outcome.json")
-    title = (f"{controller} on {cfg.level}: {record['status']}, {record['distance_m']:.1f} m in "
-             f"{record['duration_s']:.1f} s, DoG {record['dog']:.1f}, cost {record['cost']:.2f}")
+    title = (
+        f"{controller} on {cfg.level}: {record['status']}, {record['distance_m']:.1f} m in "
+        f"{record['duration_s']:.1f} s, DoG {record['dog']:.1f}, cost {record['cost']:.2f}"
+    )
     viz.plot_gait(r.signals, 0, out / "gait.png", title=title)
     if cfg.render:
         viz.robot_strip(robot, r.qpos[0], out / "robot.png")

@@ -15,8 +15,8 @@ import importlib.util
 import json
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import mujoco
 import numpy as np
@@ -93,8 +93,14 @@ def biped_subject(workdir: str | os.PathLike) -> Subject:
     return Subject("biped", xml, controller, start, stop)
 
 
-def make_twin(subject: Subject, nominal: mujoco.MjModel, seed: int, scales,
-              classes: tuple[str, ...] = twins.CLASSES, stratified: bool = False) -> tuple[twins.Twin, list]:
+def make_twin(
+    subject: Subject,
+    nominal: mujoco.MjModel,
+    seed: int,
+    scales,
+    classes: tuple[str, ...] = twins.CLASSES,
+    stratified: bool = False,
+) -> tuple[twins.Twin, list]:
     """The twin of ``seed`` and its four recordings (three training, one held-out)."""
     m, _, _ = matched_model(nominal, REC_DT)
     hidden = twins.draw_hidden(m, seed, *scales, classes=classes, stratified=stratified)
@@ -103,8 +109,19 @@ def make_twin(subject: Subject, nominal: mujoco.MjModel, seed: int, scales,
     recs = []
     for i in range(4):
         q0, v0 = subject.start(nominal, 100 * seed + i)
-        recs.append(twins.record(twin, subject.controller(nominal, 100 * seed + i), q0, v0, subject.duration_s,
-                                 REC_DT, rng, name=f"twin{seed}_rec{i}", stop=subject.stop))
+        recs.append(
+            twins.record(
+                twin,
+                subject.controller(nominal, 100 * seed + i),
+                q0,
+                v0,
+                subject.duration_s,
+                REC_DT,
+                rng,
+                name=f"twin{seed}_rec{i}",
+                stop=subject.stop,
+            )
+        )
     return twin, recs
 
 
@@ -113,14 +130,31 @@ def pilot(subject: Subject, nominal: mujoco.MjModel):
     m, _, _ = matched_model(nominal, REC_DT)
     clean = twins.build_twin(str(subject.xml), nominal, twins.Hidden("clean"), float(m.opt.timestep))
     q0, v0 = subject.start(nominal, 0)
-    rec = twins.record(clean, subject.controller(nominal, 0), q0, v0, subject.duration_s, REC_DT,
-                       np.random.default_rng(0), stop=subject.stop)
+    rec = twins.record(
+        clean,
+        subject.controller(nominal, 0),
+        q0,
+        v0,
+        subject.duration_s,
+        REC_DT,
+        np.random.default_rng(0),
+        stop=subject.stop,
+    )
     return twins.pilot_scales(m, rec)
 
 
-def run(subject: Subject, n: int, out: str | os.PathLike, first_seed: int = 0, nthread: int = 2,
-        progress: Callable[[str], None] | None = None, classes: tuple[str, ...] = twins.CLASSES,
-        stratified: bool = False, refit: str = "one_step", window_test: bool = True) -> list[dict]:
+def run(
+    subject: Subject,
+    n: int,
+    out: str | os.PathLike,
+    first_seed: int = 0,
+    nthread: int = 2,
+    progress: Callable[[str], None] | None = None,
+    classes: tuple[str, ...] = twins.CLASSES,
+    stratified: bool = False,
+    refit: str = "one_step",
+    window_test: bool = True,
+) -> list[dict]:
     """Diagnose ``n`` twins of ``subject`` (seeds ``first_seed…``), appending to ``out`` (JSONL).
 
     ``classes``: the hidden-effect classes drawn from (``("clean",)`` measures false alarms);
@@ -140,22 +174,36 @@ def run(subject: Subject, n: int, out: str | os.PathLike, first_seed: int = 0, n
         sim_s = time.perf_counter() - t0
         hidden = twin.hidden
         oracle = None if hidden.kind == "backlash" else ([] if hidden.kind == "clean" else [hidden.as_dict()])
-        dg, _ = diagnose_recordings(subject.xml, recs[:3], recs[3:], nthread=nthread, oracle=oracle,
-                                    refit=refit, window_test=window_test)
-        row = {"subject": subject.name, "seed": seed, "hidden": hidden.as_dict(), "verdict": dg["verdict"],
-               "effects": dg["effects"], "unexplained": dg["unexplained"],
-               "located": [c for c in dg["located"] if c["significant"]], "fit": dg["fit"], "noise": dg["noise"],
-               "trace": dg["selection"]["trace"], "weak_terms": dg["weak_terms"],
-               "samples": int(sum(len(r) for r in recs[:3])), "seconds": dg["seconds"], "simulate_s": sim_s,
-               "multistep": dg["multistep"]}
+        dg, _ = diagnose_recordings(
+            subject.xml, recs[:3], recs[3:], nthread=nthread, oracle=oracle, refit=refit, window_test=window_test
+        )
+        row = {
+            "subject": subject.name,
+            "seed": seed,
+            "hidden": hidden.as_dict(),
+            "verdict": dg["verdict"],
+            "effects": dg["effects"],
+            "unexplained": dg["unexplained"],
+            "located": [c for c in dg["located"] if c["significant"]],
+            "fit": dg["fit"],
+            "noise": dg["noise"],
+            "trace": dg["selection"]["trace"],
+            "weak_terms": dg["weak_terms"],
+            "samples": int(sum(len(r) for r in recs[:3])),
+            "seconds": dg["seconds"],
+            "simulate_s": sim_s,
+            "multistep": dg["multistep"],
+        }
         with open(out, "a") as fh:
             fh.write(json.dumps(row, default=float) + "\n")
             fh.flush()
             os.fsync(fh.fileno())
         done[seed] = row
         if progress:
-            progress(f"{subject.name} twin {seed}: {hidden.kind} -> {dg['verdict']} "
-                     f"{[(e['kind'], e['target']) for e in dg['effects']]} ({dg['seconds']:.0f} s)")
+            progress(
+                f"{subject.name} twin {seed}: {hidden.kind} -> {dg['verdict']} "
+                f"{[(e['kind'], e['target']) for e in dg['effects']]} ({dg['seconds']:.0f} s)"
+            )
     return [done[s] for s in sorted(done) if first_seed <= s < first_seed + n]
 
 

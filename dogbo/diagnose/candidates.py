@@ -59,12 +59,20 @@ MAX_OFFSET_M = 0.02  # contact offsets are searched within ±2 cm
 # a secant, not a tangent: a contact that is millimetres away in the model is untouched by a tiny
 # margin change, so the screening step is a typical offset (the refit then finds the value)
 OFFSET_STEP_M = 2e-3
-UNITS = {"frictionloss": "N m", "damping": "N m s/rad", "damping_quadratic": "N m s^2/rad^2",
-         "armature": "kg m^2", "actuator_gain": "ratio", "actuator_delay": "s", "actuator_lag": "s",
-         "mass": "kg", "ground_stiffness": "solref[0]: s (time constant), or -stiffness 1/s^2 if negative",
-         "ground_damping": "solref[1]: damping ratio, or -damping 1/s if negative",
-         "ground_friction": "sliding friction coefficient",
-         "contact_offset": "m (contact margin; + = the geom meets the ground earlier)"}
+UNITS = {
+    "frictionloss": "N m",
+    "damping": "N m s/rad",
+    "damping_quadratic": "N m s^2/rad^2",
+    "armature": "kg m^2",
+    "actuator_gain": "ratio",
+    "actuator_delay": "s",
+    "actuator_lag": "s",
+    "mass": "kg",
+    "ground_stiffness": "solref[0]: s (time constant), or -stiffness 1/s^2 if negative",
+    "ground_damping": "solref[1]: damping ratio, or -damping 1/s if negative",
+    "ground_friction": "sliding friction coefficient",
+    "contact_offset": "m (contact margin; + = the geom meets the ground earlier)",
+}
 MAX_DELAY_STEPS = 60
 
 
@@ -119,8 +127,11 @@ class Candidate:
 
 def _actuated_dofs(model: mujoco.MjModel) -> set[int]:
     """DoFs driven by a joint-transmission actuator."""
-    return {int(model.jnt_dofadr[model.actuator_trnid[a, 0]]) for a in range(model.nu)
-            if model.actuator_trntype[a] in (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))}
+    return {
+        int(model.jnt_dofadr[model.actuator_trnid[a, 0]])
+        for a in range(model.nu)
+        if model.actuator_trntype[a] in (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))
+    }
 
 
 def actuator_dofs(model: mujoco.MjModel, a: int) -> tuple[int, ...]:
@@ -134,7 +145,7 @@ def actuator_dofs(model: mujoco.MjModel, a: int) -> tuple[int, ...]:
         return ()
     if trn == int(mujoco.mjtTrn.mjTRN_TENDON):
         adr, num = int(model.tendon_adr[tid]), int(model.tendon_num[tid])
-        types = model.wrap_type[adr:adr + num]
+        types = model.wrap_type[adr : adr + num]
         if num and all(t == int(mujoco.mjtWrap.mjWRAP_JOINT) for t in types):
             return tuple(sorted({int(model.jnt_dofadr[model.wrap_objid[w]]) for w in range(adr, adr + num)}))
     return ()
@@ -152,8 +163,9 @@ def root_joint(model: mujoco.MjModel, j: int) -> bool:
     return not dofs & _actuated_dofs(model)
 
 
-def mass_aliases(model: mujoco.MjModel, bodies: list[int], qpos: np.ndarray, qvel: np.ndarray,
-                 nrows: int = 8) -> list[list[int]]:
+def mass_aliases(
+    model: mujoco.MjModel, bodies: list[int], qpos: np.ndarray, qvel: np.ndarray, nrows: int = 8
+) -> list[list[int]]:
     """``bodies`` grouped into classes whose mass (scaled with inertia) changes the dynamics identically.
 
     Compares the derivatives of the mass matrix and the bias forces (gravity, Coriolis) at ``nrows``
@@ -211,7 +223,7 @@ def dof_inertia(model: mujoco.MjModel, qpos: np.ndarray, nrows: int) -> np.ndarr
 def _dof_scales(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float):
     """Per-DoF inertia (kg m²), rms speed and rms acceleration of the recordings."""
     inertia = dof_inertia(model, qpos, 20)
-    vrms = np.sqrt(np.mean(qvel ** 2, axis=0)) + 1e-6
+    vrms = np.sqrt(np.mean(qvel**2, axis=0)) + 1e-6
     arms = np.sqrt(np.mean((np.diff(qvel, axis=0) / dt) ** 2, axis=0)) + 1e-6
     return inertia, vrms, arms
 
@@ -219,8 +231,11 @@ def _dof_scales(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: f
 def ground_geoms(model: mujoco.MjModel) -> list[int]:
     """World-body geoms that collide with something (by contype/conaffinity or an explicit pair)."""
     paired = set(ground_pairs(model, None))
-    return [int(g) for g in np.flatnonzero(model.geom_bodyid == 0)
-            if model.geom_contype[g] or model.geom_conaffinity[g] or g in paired]
+    return [
+        int(g)
+        for g in np.flatnonzero(model.geom_bodyid == 0)
+        if model.geom_contype[g] or model.geom_conaffinity[g] or g in paired
+    ]
 
 
 def ground_pairs(model: mujoco.MjModel, g: int | None) -> list[int]:
@@ -263,8 +278,9 @@ def contact_pairs(model: mujoco.MjModel, o: int) -> list[int]:
     return out
 
 
-def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float,
-            extra: tuple[str, ...] = ()) -> list[Candidate]:
+def library(
+    model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float, extra: tuple[str, ...] = ()
+) -> list[Candidate]:
     """All candidate terms of ``model``; steps scaled from the recordings (``qpos``, ``qvel``).
 
     ``extra``: opt-in kinds of :data:`OPTIONAL` to add.
@@ -278,7 +294,10 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
     cands: list[Candidate] = []
     joint_dofs = []
     for j in range(model.njnt):
-        if root_joint(model, j) or model.jnt_type[j] not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+        if root_joint(model, j) or model.jnt_type[j] not in (
+            int(mujoco.mjtJoint.mjJNT_HINGE),
+            int(mujoco.mjtJoint.mjJNT_SLIDE),
+        ):
             continue
         dof = int(model.jnt_dofadr[j])
         joint_dofs.append(dof)
@@ -313,29 +332,45 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
         cands.append(Candidate("actuator_gain", "all", idx, dofs, 1.0, 0.02))
         cands.append(Candidate("actuator_delay", "all", idx, dofs, 0.0, 1.0))
         cands.append(Candidate("actuator_lag", "all", idx, dofs, 0.0, float(model.opt.timestep)))
+
     def bname(b: int) -> str:
         return label(model, "body", b)
 
     moving = [b for b in range(1, model.nbody) if model.body_mass[b] > 0 and model.body_weldid[b] != 0]
     for cl in mass_aliases(model, moving, qpos, qvel):
         b = cl[0]
-        cands.append(Candidate("mass", bname(b), (b,), (), float(model.body_mass[b]), 0.02,
-                               aliases=tuple(bname(o) for o in cl[1:])))
+        cands.append(
+            Candidate(
+                "mass", bname(b), (b,), (), float(model.body_mass[b]), 0.02, aliases=tuple(bname(o) for o in cl[1:])
+            )
+        )
     for g in ground_geoms(model):
         gname = label(model, "geom", g)
         idx = (g, *touching(model, g))
         pairs = tuple(ground_pairs(model, g))
         tc, dr, mu = ground_values(model, g)
         # MuJoCo clamps the time constant at two timesteps (refsafe)
-        cands.append(Candidate("ground_stiffness", gname, idx, (), tc, 0.05,
-                               floor=2.0 * float(model.opt.timestep) / tc - 1.0 if tc > 0 else -0.9, pairs=pairs))
+        cands.append(
+            Candidate(
+                "ground_stiffness",
+                gname,
+                idx,
+                (),
+                tc,
+                0.05,
+                floor=2.0 * float(model.opt.timestep) / tc - 1.0 if tc > 0 else -0.9,
+                pairs=pairs,
+            )
+        )
         cands.append(Candidate("ground_damping", gname, idx, (), dr, 0.05, pairs=pairs))
         cands.append(Candidate("ground_friction", gname, idx, (), mu, 0.05, pairs=pairs))
     if "contact_offset" in extra:
         seen: set[int] = set()
         for g in ground_geoms(model):
-            others = [int(model.pair_geom2[p] if model.pair_geom1[p] == g else model.pair_geom1[p])
-                      for p in ground_pairs(model, g)] + touching(model, g)
+            others = [
+                int(model.pair_geom2[p] if model.pair_geom1[p] == g else model.pair_geom1[p])
+                for p in ground_pairs(model, g)
+            ] + touching(model, g)
             for o in others:
                 if o in seen:
                     continue
@@ -343,8 +378,18 @@ def library(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dt: float
                 pairs = tuple(contact_pairs(model, o))
                 nominal = float(model.pair_margin[pairs[0]] if pairs else model.geom_margin[o])
                 floor = -math.inf if pairs else float(model.geom_margin[g]) - nominal
-                cands.append(Candidate("contact_offset", label(model, "geom", o), (o,), (), nominal,
-                                       OFFSET_STEP_M, floor=floor, pairs=pairs))
+                cands.append(
+                    Candidate(
+                        "contact_offset",
+                        label(model, "geom", o),
+                        (o,),
+                        (),
+                        nominal,
+                        OFFSET_STEP_M,
+                        floor=floor,
+                        pairs=pairs,
+                    )
+                )
     return cands
 
 

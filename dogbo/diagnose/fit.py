@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import mujoco
 import numpy as np
@@ -58,8 +58,7 @@ RESCREEN = 6  # front runners re-linearised in each later screen
 # - ground friction: where the model's contacts stick, a small change of the friction coefficient
 #   changes nothing, while a much more slippery ground (the robot slides) changes a lot; the tangent
 #   at the nominal value misses it (docs/diagnosis.md)
-SECANTS = {"contact_offset": (1.0, -1.0, 2.5, -2.5),
-           "ground_friction": (1.0, -1.0, 5.0, -5.0, -10.0, -15.0)}
+SECANTS = {"contact_offset": (1.0, -1.0, 2.5, -2.5), "ground_friction": (1.0, -1.0, 5.0, -5.0, -10.0, -15.0)}
 REFLOOR = ("contact_offset",)  # accepting these changes which contacts exist: the floor is recalibrated
 BLOCK_S = 0.25  # blocks of the residuals' own spread in the intervals (longer than a contact event)
 WARMUP_S = 0.2  # the first 0.2 s of each recording is not fitted (actuator history, filter state)
@@ -94,10 +93,16 @@ Terms = list[tuple[Candidate, float]]
 class Fitter:
     """Fits terms of ``cands`` to ``engine``'s one-step residuals against ``floor``."""
 
-    def __init__(self, engine: OneStep, cands: list[Candidate], floor: Floor, progress=None,
-                 refloor: Callable[[mujoco.MjModel], Floor] | None = None,
-                 confirm: Callable[[Terms, Terms], list[tuple[float, float, float, float]]] | None = None,
-                 window_screen: Callable[[Terms, Terms], list[tuple[float, float, float]]] | None = None):
+    def __init__(
+        self,
+        engine: OneStep,
+        cands: list[Candidate],
+        floor: Floor,
+        progress=None,
+        refloor: Callable[[mujoco.MjModel], Floor] | None = None,
+        confirm: Callable[[Terms, Terms], list[tuple[float, float, float, float]]] | None = None,
+        window_screen: Callable[[Terms, Terms], list[tuple[float, float, float]]] | None = None,
+    ):
         """``refloor(model)``: the noise floor calibrated on ``model``; called after accepting a
         term that changes which contacts exist (a contact offset), whose noise gain differs.
 
@@ -181,8 +186,11 @@ class Fitter:
             wr = self.w * (self.target - base)
             taken = {(c.kind, c.target) for c, _ in accepted}
             timed = {a for c, _ in accepted if c.kind in TIMING for a in c.index}
-            pool = [c for c in self.cands if (c.kind, c.target) not in taken
-                    and not (c.kind in TIMING and timed.intersection(c.index))]
+            pool = [
+                c
+                for c in self.cands
+                if (c.kind, c.target) not in taken and not (c.kind in TIMING and timed.intersection(c.index))
+            ]
             scores = self.screen(accepted, pool, base, base_h, wr, fresh=(it == 0))
             if it > 0 and scores:
                 # re-linearise the front runners at the accepted terms and score them again
@@ -196,9 +204,14 @@ class Fitter:
                 break
             scores.sort(key=lambda x: -x[0])
             evidence, theta, c = scores[0]
-            step = {"iteration": it + 1, "best": f"{c.kind}:{c.target}", "evidence": evidence, "theta": theta,
-                    "runner_up": [f"{x[2].kind}:{x[2].target}" for x in scores[1:4]],
-                    "runner_evidence": [x[0] for x in scores[1:4]]}
+            step = {
+                "iteration": it + 1,
+                "best": f"{c.kind}:{c.target}",
+                "evidence": evidence,
+                "theta": theta,
+                "runner_up": [f"{x[2].kind}:{x[2].target}" for x in scores[1:4]],
+                "runner_evidence": [x[0] for x in scores[1:4]],
+            }
             trace.append(step)
             if it == MAX_TERMS:
                 step["accepted"] = False
@@ -223,10 +236,17 @@ class Fitter:
                 step["accepted"] = False
                 break
             c, theta, gain, rival, lo, hi = window
-            step.update(refit=f"{c.kind}:{c.target}", refit_theta=theta, window_gain=gain, window_rival=rival,
-                        accepted=True, one_step_evidence=evidence,
-                        # in evidence units: the window bar counts as the one-step bar
-                        evidence=gain * ACCEPT_EVIDENCE / WINDOW_ACCEPT, window_share=1.0 - rival / gain)
+            step.update(
+                refit=f"{c.kind}:{c.target}",
+                refit_theta=theta,
+                window_gain=gain,
+                window_rival=rival,
+                accepted=True,
+                one_step_evidence=evidence,
+                # in evidence units: the window bar counts as the one-step bar
+                evidence=gain * ACCEPT_EVIDENCE / WINDOW_ACCEPT,
+                window_share=1.0 - rival / gain,
+            )
             step.pop("rejected_by_refit", None)
             accepted.append((c, theta))
             if c.kind != "actuator_delay":
@@ -240,8 +260,11 @@ class Fitter:
         # a window-accepted term's rival caps its confidence only if the rival was not accepted too
         # (then it was a second effect, not another name for the same one)
         names = {f"{c.kind}:{c.target}" for c, _ in accepted}
-        window_share = {f"{t['refit']}": t["window_share"] for t in trace
-                        if "window_share" in t and t.get("window_rival_term") not in names}
+        window_share = {
+            f"{t['refit']}": t["window_share"]
+            for t in trace
+            if "window_share" in t and t.get("window_rival_term") not in names
+        }
         terms, sse_final = self.joint_refit(accepted)
         # what is left: the best evidence of the last (rejected) screen
         left = trace[-1]["evidence"] if trace and not trace[-1].get("accepted") else 0.0
@@ -266,7 +289,7 @@ class Fitter:
             return
         for key in [k for k in self.window_keys if k[0] not in REFLOOR]:
             i = next(j for j, (c, _) in enumerate(accepted) if (c.kind, c.target) == key)
-            rest = accepted[:i] + accepted[i + 1:]
+            rest = accepted[:i] + accepted[i + 1 :]
             [(gain, theta, lo, hi)] = self.confirm(rest, [accepted[i]])
             step.setdefault("window_drop_one", {})[f"{key[0]}:{key[1]}"] = float(gain)
             if gain > WINDOW_ACCEPT:
@@ -293,9 +316,10 @@ class Fitter:
             steps = [(c, self._secant_at(c, th) * (1.0 if c.kind == "actuator_delay" else c.step)) for c, th in rest]
             res = self.window_screen(accepted, steps)
             # ranked by the drop measured at the linearised estimate (the fit starts there)
-            screened = sorted(((d, th, c) for (_, th, d), (c, _) in zip(res, steps) if np.isfinite(d)),
-                              key=lambda x: -x[0])
-            step["window_screen"] = {f"{c.kind}:{c.target}": float(d) for d, _, c in screened[:2 * WINDOW_SCREEN_TOP]}
+            screened = sorted(
+                ((d, th, c) for (_, th, d), (c, _) in zip(res, steps) if np.isfinite(d)), key=lambda x: -x[0]
+            )
+            step["window_screen"] = {f"{c.kind}:{c.target}": float(d) for d, _, c in screened[: 2 * WINDOW_SCREEN_TOP]}
             trials += [(c, th) for d, th, c in screened[:WINDOW_SCREEN_TOP] if d > WINDOW_SCREEN_MIN]
         if self.progress:
             self.progress(f"window test of {len(trials)} front runner(s)")
@@ -313,8 +337,12 @@ class Fitter:
             start = {(c.kind, c.target): th for _, th, c in scores}
             fits = {best.kind: (gain, best, theta, lo, hi)}
             for x in self.cands:
-                if (x.kind in DISSIPATION and x.target == best.target and x.kind != best.kind
-                        and (x.kind, x.target) not in taken):
+                if (
+                    x.kind in DISSIPATION
+                    and x.target == best.target
+                    and x.kind != best.kind
+                    and (x.kind, x.target) not in taken
+                ):
                     [(g, th, lo_x, hi_x)] = self.confirm(accepted, [(x, start.get((x.kind, x.target), 0.0))])
                     fits[x.kind] = (g, x, th, lo_x, hi_x)
             step["window_dissipation"] = {k: float(v[0]) for k, v in fits.items()}
@@ -322,9 +350,13 @@ class Fitter:
         rival = 0.0
         # the runner-up's gain with the winner in: what it adds beyond it (the winner's own
         # dissipation rivals are other names for it, already compared above)
-        others = [trials[i] for i in order[1:]
-                  if not (best.kind in DISSIPATION and trials[i][0].kind in DISSIPATION
-                          and trials[i][0].target == best.target)]
+        others = [
+            trials[i]
+            for i in order[1:]
+            if not (
+                best.kind in DISSIPATION and trials[i][0].kind in DISSIPATION and trials[i][0].target == best.target
+            )
+        ]
         if others:
             runner = others[0]
             rival = max(float(self.confirm(accepted + [(best, theta)], [runner])[0][0]), 0.0)
@@ -384,8 +416,11 @@ class Fitter:
             timed = {a for t, _ in accepted if t.kind in TIMING for a in t.index}
             if timed.intersection(c.index):
                 lag = delay = None
-            if (gain is not None and c.kind != "actuator_gain"
-                    and any((t.kind, t.target) == ("actuator_gain", c.target) for t, _ in accepted)):
+            if (
+                gain is not None
+                and c.kind != "actuator_gain"
+                and any((t.kind, t.target) == ("actuator_gain", c.target) for t, _ in accepted)
+            ):
                 gain = None
             fits = []
             if gain is not None:
@@ -405,8 +440,11 @@ class Fitter:
             # a joint's dissipation: Coulomb, viscous and quadratic drag look alike on a joint that
             # turns in one speed band; each is refit natively and the best sum of squares kept
             taken = {(t.kind, t.target) for t, _ in accepted}
-            rivals = [x for x in self.cands if x.kind in DISSIPATION and x.target == c.target
-                      and (x.kind, x.target) not in taken]
+            rivals = [
+                x
+                for x in self.cands
+                if x.kind in DISSIPATION and x.target == c.target and (x.kind, x.target) not in taken
+            ]
             fits = []
             for x in rivals:
                 th = self._gauss_newton(accepted, x, theta if x is c else 0.0)
@@ -466,9 +504,12 @@ class Fitter:
         """First-order lag τ (s) by a bounded scalar search on log τ around ``guess``."""
         lo, hi = math.log(self.h / 4), math.log(0.5)
         g = float(np.clip(math.log(max(guess, self.h / 4)), lo, hi))
-        res = minimize_scalar(lambda x: self.sse(accepted + [(c, math.exp(x))]),
-                              bounds=(max(lo, g - 2.0), min(hi, g + 2.0)), method="bounded",
-                              options={"xatol": 0.01})
+        res = minimize_scalar(
+            lambda x: self.sse(accepted + [(c, math.exp(x))]),
+            bounds=(max(lo, g - 2.0), min(hi, g + 2.0)),
+            method="bounded",
+            options={"xatol": 0.01},
+        )
         return float(math.exp(res.x)), float(res.fun)
 
     def _blocks(self) -> list[np.ndarray]:
@@ -484,11 +525,12 @@ class Fitter:
         if not accepted:
             return [], self.sse([])
         thetas = [th for _, th in accepted]
-        cont = [i for i, (c, _) in enumerate(accepted)
-                if c.kind != "actuator_delay" and (c.kind, c.target) not in self.held]
+        cont = [
+            i for i, (c, _) in enumerate(accepted) if c.kind != "actuator_delay" and (c.kind, c.target) not in self.held
+        ]
         var = None
         blocks = self._blocks()
-        for it in range(4):
+        for _ in range(4):
             terms = [(c, th) for (c, _), th in zip(accepted, thetas)]
             if not cont:
                 break
@@ -529,7 +571,7 @@ class Fitter:
                 _, _, tried = self.fit_delay(others, c, th)
                 best = min(tried.values())
                 kap = self.kappa.get((c.kind, c.target), 1.0)
-                ok = [d for d, v in tried.items() if v - best <= Z95 ** 2 * kap]
+                ok = [d for d, v in tried.items() if v - best <= Z95**2 * kap]
                 term.lo, term.hi = float(min(ok)), float(max(ok))
             elif (c.kind, c.target) in self.held:
                 term.lo, term.hi = self.held[(c.kind, c.target)]

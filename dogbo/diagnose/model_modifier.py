@@ -11,8 +11,15 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from dogbo.diagnose.candidates import (KINDS, root_joint, touching, contact_pairs, ground_geoms, ground_pairs,
-                                       ground_values)
+from dogbo.diagnose.candidates import (
+    KINDS,
+    contact_pairs,
+    ground_geoms,
+    ground_pairs,
+    ground_values,
+    root_joint,
+    touching,
+)
 from dogbo.diagnose.names import index
 
 
@@ -23,8 +30,12 @@ def _joint_targets(model: mujoco.MjModel, target: str) -> list[int]:
         if model.jnt_type[j] not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
             raise ValueError(f"joint {target!r} is not a hinge or slide joint; joint terms act on one DoF")
         return [j]
-    return [j for j in range(model.njnt)
-            if not root_joint(model, j) and model.jnt_type[j] in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))]
+    return [
+        j
+        for j in range(model.njnt)
+        if not root_joint(model, j)
+        and model.jnt_type[j] in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+    ]
 
 
 def _actuator_targets(model: mujoco.MjModel, target: str) -> list[int]:
@@ -59,8 +70,12 @@ def apply_effect(spec: mujoco.MjSpec, model: mujoco.MjModel, kind: str, target: 
     if kind in ("frictionloss", "damping", "damping_quadratic", "armature"):
         joints = _joint_targets(model, target)
         dofs = [int(model.jnt_dofadr[j]) for j in joints]
-        field = {"frictionloss": model.dof_frictionloss, "damping": model.dof_damping,
-                 "damping_quadratic": model.dof_dampingpoly[:, 0], "armature": model.dof_armature}[kind]
+        field = {
+            "frictionloss": model.dof_frictionloss,
+            "damping": model.dof_damping,
+            "damping_quadratic": model.dof_dampingpoly[:, 0],
+            "armature": model.dof_armature,
+        }[kind]
         added = value - float(np.mean(field[dofs]))
         for jid, d in zip(joints, dofs):
             j = element(spec, "joint", jid)

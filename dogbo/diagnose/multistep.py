@@ -61,13 +61,19 @@ class MultiStepFit:
     evaluations: int
 
     def as_dict(self) -> dict:
-        return {"window_s": self.window_s, "windows": self.n_windows, "evaluations": self.evaluations,
-                "cost_before": self.cost_before, "cost_after": self.cost_after}
+        return {
+            "window_s": self.window_s,
+            "windows": self.n_windows,
+            "evaluations": self.evaluations,
+            "cost_before": self.cost_before,
+            "cost_after": self.cost_after,
+        }
 
 
 def _sysid():
     try:
         from mujoco import sysid
+
         sysid.optimize  # noqa: B018 -- the package imports an empty module without its extras
     except (ImportError, AttributeError) as err:
         raise ImportError("the multi-step refit needs mujoco.sysid: pip install 'mujoco[sysid]'") from err
@@ -84,8 +90,16 @@ def _qpos_diff(model: mujoco.MjModel, qa: np.ndarray, qb: np.ndarray) -> np.ndar
     return out
 
 
-def _window_spread(engine: OneStep, rows: np.ndarray, model: mujoco.MjModel, timing, sq: float, sv: float,
-                   reps: int = WINDOW_REPS, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def _window_spread(
+    engine: OneStep,
+    rows: np.ndarray,
+    model: mujoco.MjModel,
+    timing,
+    sq: float,
+    sv: float,
+    reps: int = WINDOW_REPS,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Standard deviation of each window's end state under sensor noise (``rows x nv`` twice).
 
     A window starts at a noisy recorded state: the start's noise, carried through the window's
@@ -120,8 +134,15 @@ class Windows:
     ``whiten_at`` terms (:meth:`whiten`), so costs of different terms compare on one scale.
     """
 
-    def __init__(self, model: mujoco.MjModel, recordings: list[Recording], noise_qpos: float, noise_qvel: float,
-                 nthread: int = 2, window_s: float = WINDOW_S):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        recordings: list[Recording],
+        noise_qpos: float,
+        noise_qvel: float,
+        nthread: int = 2,
+        window_s: float = WINDOW_S,
+    ):
         if not (noise_qpos > 0 and noise_qvel > 0):
             raise ValueError(f"sensor noise must be positive; got qpos {noise_qpos}, qvel {noise_qvel}")
         self.sysid = _sysid()
@@ -163,8 +184,9 @@ class Windows:
         self.evaluations += 1
         m, timing = apply(self.model, terms)
         q, v = self.engine.predict(m, timing, rows=self.rows)
-        r = np.concatenate([(_qpos_diff(self.model, q, self.q_rec) / self.sd_q).ravel(),
-                            ((v - self.v_rec) / self.sd_v).ravel()])
+        r = np.concatenate(
+            [(_qpos_diff(self.model, q, self.q_rec) / self.sd_q).ravel(), ((v - self.v_rec) / self.sd_v).ravel()]
+        )
         return np.where(np.isfinite(r), r, 1e6)  # a diverged window is a large residual, not a crash
 
     def cost(self, terms: list[tuple[Candidate, float]]) -> float:
@@ -193,12 +215,21 @@ class Windows:
         for k, i in enumerate(free):
             c = terms[i][0]
             x0 = theta0[i] / scale[k]
-            params.add(sysid.Parameter(f"{c.kind}:{c.target}", nominal=x0,
-                                       min_value=c.lower() / scale[k], max_value=x0 + REACH))
+            params.add(
+                sysid.Parameter(
+                    f"{c.kind}:{c.target}", nominal=x0, min_value=c.lower() / scale[k], max_value=x0 + REACH
+                )
+            )
         r0 = residual(params.as_vector())
         with contextlib.redirect_stdout(io.StringIO()):  # the backend prints its iterations
-            opt, _ = sysid.optimize(initial_params=params, residual_fn=lambda x, _p: ([residual(x)], None, None),
-                                    optimizer="scipy", verbose=False, max_iters=MAX_ITERS, diff_step=FD_STEP)
+            opt, _ = sysid.optimize(
+                initial_params=params,
+                residual_fn=lambda x, _p: ([residual(x)], None, None),
+                optimizer="scipy",
+                verbose=False,
+                max_iters=MAX_ITERS,
+                diff_step=FD_STEP,
+            )
         x = opt.as_vector()
         r1 = residual(x)
         c0, c1 = float(r0 @ r0), float(r1 @ r1)
@@ -207,16 +238,22 @@ class Windows:
         th = thetas_of(x)
         lo, hi = [math.nan] * len(terms), [math.nan] * len(terms)
         if intervals:
-            jac = np.stack([(residual(x + FD_INTERVAL * e) - residual(x - FD_INTERVAL * e)) / (2 * FD_INTERVAL)
-                            for e in np.eye(len(x))], 1)
+            jac = np.stack(
+                [
+                    (residual(x + FD_INTERVAL * e) - residual(x - FD_INTERVAL * e)) / (2 * FD_INTERVAL)
+                    for e in np.eye(len(x))
+                ],
+                1,
+            )
             _, half = sysid.calculate_intervals([r1], jac)
             for k, i in enumerate(free):
                 w = float(half[k]) * scale[k]
                 lo[i], hi[i] = max(th[i] - w, terms[i][0].lower()), th[i] + w
         return th, lo, hi, c0, c1
 
-    def screen(self, accepted: list[tuple[Candidate, float]], trials: list[tuple[Candidate, float]],
-               verify: int = 6) -> list[tuple[float, float, float]]:
+    def screen(
+        self, accepted: list[tuple[Candidate, float]], trials: list[tuple[Candidate, float]], verify: int = 6
+    ) -> list[tuple[float, float, float]]:
         """Window screen of each trial ``(candidate, step)`` added to ``accepted``: ``(gain, theta, drop)``.
 
         One window rollout per trial: the secant ``J`` of the whitened window residuals over
@@ -272,8 +309,9 @@ class Windows:
         self._held_at = (key, held, cost)
         return held, cost
 
-    def test(self, accepted: list[tuple[Candidate, float]],
-             trials: list[tuple[Candidate, float]]) -> list[tuple[float, float, float, float]]:
+    def test(
+        self, accepted: list[tuple[Candidate, float]], trials: list[tuple[Candidate, float]]
+    ) -> list[tuple[float, float, float, float]]:
         """Window likelihood-ratio of each trial term added to ``accepted``: ``(gain, theta, lo, hi)``.
 
         ``gain`` is the drop of the whitened window sum of squares when the term, started at
@@ -294,8 +332,15 @@ class Windows:
         return out
 
 
-def refit(model: mujoco.MjModel, recordings: list[Recording], terms: list[tuple[Candidate, float]],
-          noise_qpos: float, noise_qvel: float, nthread: int = 2, window_s: float = WINDOW_S) -> MultiStepFit:
+def refit(
+    model: mujoco.MjModel,
+    recordings: list[Recording],
+    terms: list[tuple[Candidate, float]],
+    noise_qpos: float,
+    noise_qvel: float,
+    nthread: int = 2,
+    window_s: float = WINDOW_S,
+) -> MultiStepFit:
     """Refit ``terms`` (``(candidate, theta)`` from the one-step fit) on ``window_s`` windows.
 
     ``model``: the nominal model the terms apply to (its step must divide the recording step).
@@ -310,10 +355,17 @@ def refit(model: mujoco.MjModel, recordings: list[Recording], terms: list[tuple[
         free = [i for i, (c, _) in enumerate(terms) if c.kind != "actuator_delay"]
         if not free:  # delays only: nothing continuous to refit
             c0 = win.cost(terms) / win.n
-            return MultiStepFit([th for _, th in terms], [math.nan] * len(terms), [math.nan] * len(terms),
-                                c0, c0, win.window_s, len(win.rows), win.evaluations)
+            return MultiStepFit(
+                [th for _, th in terms],
+                [math.nan] * len(terms),
+                [math.nan] * len(terms),
+                c0,
+                c0,
+                win.window_s,
+                len(win.rows),
+                win.evaluations,
+            )
         th, lo, hi, c0, c1 = win.fit(terms, free)
-        return MultiStepFit(th.tolist(), lo, hi, c0 / win.n, c1 / win.n, win.window_s, len(win.rows),
-                            win.evaluations)
+        return MultiStepFit(th.tolist(), lo, hi, c0 / win.n, c1 / win.n, win.window_s, len(win.rows), win.evaluations)
     finally:
         win.close()

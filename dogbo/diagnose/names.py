@@ -14,15 +14,29 @@ import re
 
 import mujoco
 
-OBJ = {"joint": mujoco.mjtObj.mjOBJ_JOINT, "body": mujoco.mjtObj.mjOBJ_BODY, "geom": mujoco.mjtObj.mjOBJ_GEOM,
-       "actuator": mujoco.mjtObj.mjOBJ_ACTUATOR, "tendon": mujoco.mjtObj.mjOBJ_TENDON,
-       "site": mujoco.mjtObj.mjOBJ_SITE}
+OBJ = {
+    "joint": mujoco.mjtObj.mjOBJ_JOINT,
+    "body": mujoco.mjtObj.mjOBJ_BODY,
+    "geom": mujoco.mjtObj.mjOBJ_GEOM,
+    "actuator": mujoco.mjtObj.mjOBJ_ACTUATOR,
+    "tendon": mujoco.mjtObj.mjOBJ_TENDON,
+    "site": mujoco.mjtObj.mjOBJ_SITE,
+}
 _COUNT = {"joint": "njnt", "body": "nbody", "geom": "ngeom", "actuator": "nu", "tendon": "ntendon", "site": "nsite"}
-_TRN = {int(mujoco.mjtTrn.mjTRN_JOINT): "joint", int(mujoco.mjtTrn.mjTRN_JOINTINPARENT): "joint",
-        int(mujoco.mjtTrn.mjTRN_TENDON): "tendon", int(mujoco.mjtTrn.mjTRN_SITE): "site",
-        int(mujoco.mjtTrn.mjTRN_BODY): "body", int(mujoco.mjtTrn.mjTRN_SLIDERCRANK): "site"}
-_JOINT_TYPE = {int(mujoco.mjtJoint.mjJNT_FREE): "free", int(mujoco.mjtJoint.mjJNT_BALL): "ball",
-               int(mujoco.mjtJoint.mjJNT_SLIDE): "slide", int(mujoco.mjtJoint.mjJNT_HINGE): "hinge"}
+_TRN = {
+    int(mujoco.mjtTrn.mjTRN_JOINT): "joint",
+    int(mujoco.mjtTrn.mjTRN_JOINTINPARENT): "joint",
+    int(mujoco.mjtTrn.mjTRN_TENDON): "tendon",
+    int(mujoco.mjtTrn.mjTRN_SITE): "site",
+    int(mujoco.mjtTrn.mjTRN_BODY): "body",
+    int(mujoco.mjtTrn.mjTRN_SLIDERCRANK): "site",
+}
+_JOINT_TYPE = {
+    int(mujoco.mjtJoint.mjJNT_FREE): "free",
+    int(mujoco.mjtJoint.mjJNT_BALL): "ball",
+    int(mujoco.mjtJoint.mjJNT_SLIDE): "slide",
+    int(mujoco.mjtJoint.mjJNT_HINGE): "hinge",
+}
 
 
 def name_of(model: mujoco.MjModel, kind: str, i: int) -> str:
@@ -72,7 +86,9 @@ def index(model: mujoco.MjModel, kind: str, target: str) -> int:
     n = int(getattr(model, _COUNT[kind]))
     if match and int(match.group(1)) < n:
         i = int(match.group(1))
-        if target == label(model, kind, i) or not target[match.end():].strip() or target.startswith("geom:"):
+        if target == label(model, kind, i) or not target[match.end() :].strip() or target.startswith("geom:"):
             return i
-    raise ValueError(f"no {kind} named {target!r} in the model (give its name, or '{kind} #<index>' for an "
-                     f"unnamed one; the model has {n} {kind}(s))")
+    raise ValueError(
+        f"no {kind} named {target!r} in the model (give its name, or '{kind} #<index>' for an "
+        f"unnamed one; the model has {n} {kind}(s))"
+    )

@@ -38,8 +38,11 @@ def estimate_noise(recordings: list[Recording], model: mujoco.MjModel, substeps:
     equations for the two noise levels, solved per hinge/slide DoF with robust (MAD) moments and
     pooled by the median. (RK4 models fall back to the same formula; the bias is O(h²).)
     """
-    hinge = [j for j in range(model.njnt)
-             if model.jnt_type[j] in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))]
+    hinge = [
+        j
+        for j in range(model.njnt)
+        if model.jnt_type[j] in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+    ]
     qadr = [int(model.jnt_qposadr[j]) for j in hinge]
     vadr = [int(model.jnt_dofadr[j]) for j in hinge]
     k = max(1, int(substeps))
@@ -47,7 +50,7 @@ def estimate_noise(recordings: list[Recording], model: mujoco.MjModel, substeps:
     sq, sv = [], []
     for rec in recordings:
         big_h = rec.dt
-        d = (np.diff(rec.qpos[:, qadr], axis=0) / big_h - a * rec.qvel[1:, vadr] - b * rec.qvel[:-1, vadr])
+        d = np.diff(rec.qpos[:, qadr], axis=0) / big_h - a * rec.qvel[1:, vadr] - b * rec.qvel[:-1, vadr]
         var0 = _robust_var(d)
         var_sum = _robust_var(d[1:] + d[:-1])
         cov1 = 0.5 * (var_sum - 2 * var0)
@@ -90,7 +93,7 @@ def estimate_qvel_noise(engine: OneStep, sigma_qpos: float, seed: int = 7, repli
         if sq == 0.0 and sv == 0.0:
             return np.zeros_like(obs)
         reps = [diff2(noise_residual(engine, q0, v0, base, sq, sv, rng)) for _ in range(replicates)]
-        return np.mean(reps, 0) / (test ** 2 if sv else 1.0)
+        return np.mean(reps, 0) / (test**2 if sv else 1.0)
 
     # two independent sets: one weighs the samples, the other is summed with those weights (a
     # weight computed from the same noisy a_t it multiplies biases the ratio by a few per cent)
@@ -129,8 +132,16 @@ def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
     return float(x[order][np.searchsorted(cum, 0.5 * cum[-1])])
 
 
-def noise_residual(engine: OneStep, q0: np.ndarray, v0: np.ndarray, base: np.ndarray, sigma_qpos: float,
-                   sigma_qvel: float, rng: np.random.Generator, model: mujoco.MjModel | None = None) -> np.ndarray:
+def noise_residual(
+    engine: OneStep,
+    q0: np.ndarray,
+    v0: np.ndarray,
+    base: np.ndarray,
+    sigma_qpos: float,
+    sigma_qvel: float,
+    rng: np.random.Generator,
+    model: mujoco.MjModel | None = None,
+) -> np.ndarray:
     """Residual a perfect model leaves on noisy data around the states ``(q0, v0)`` (``N x nv``).
 
     One noise sequence per recording, as a sensor makes it: the noise on sample ``t+1``'s
@@ -173,8 +184,16 @@ class Floor:
     var: np.ndarray
 
 
-def calibrate_floor(engine: OneStep, phase: np.ndarray, nphase: int, sigma_qpos: float, sigma_qvel: float,
-                    replicates: int = 16, seed: int = 0, model: mujoco.MjModel | None = None) -> Floor:
+def calibrate_floor(
+    engine: OneStep,
+    phase: np.ndarray,
+    nphase: int,
+    sigma_qpos: float,
+    sigma_qvel: float,
+    replicates: int = 16,
+    seed: int = 0,
+    model: mujoco.MjModel | None = None,
+) -> Floor:
     """Calibrate the residual floor of ``engine``'s samples (see module docstring)."""
     rng = np.random.default_rng(seed)
     m = engine.model if model is None else model
@@ -217,7 +236,7 @@ def cell_power(r: np.ndarray, phase: np.ndarray, nphase: int) -> np.ndarray:
         sel = phase == p
         if sel.any():
             out[p] = np.mean(r[sel] ** 2, axis=0)
-    out[-1] = np.mean(r ** 2, axis=0)
+    out[-1] = np.mean(r**2, axis=0)
     return out
 
 
@@ -232,8 +251,8 @@ def cell_excess(r: np.ndarray, floor: Floor, phase: np.ndarray, nphase: int) -> 
     nv = r.shape[1]
     excess = np.zeros((nphase + 1, nv))
     z = np.zeros((nphase + 1, nv))
-    wr = r ** 2 / floor.var
-    we = floor.e ** 2 / floor.var[None]
+    wr = r**2 / floor.var
+    we = floor.e**2 / floor.var[None]
     for p in range(nphase + 1):
         sel = np.ones(len(phase), bool) if p == nphase else phase == p
         if sel.sum() < 2:

@@ -23,8 +23,8 @@ import math
 import os
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import mujoco
 import numpy as np
@@ -70,8 +70,15 @@ def _cells(excess: np.ndarray, z: np.ndarray, names: list[str], phases: list[str
     sig = significant(excess, z)
     for p, ph in enumerate(phases + ["all"]):
         for d, dof in enumerate(names):
-            out.append({"dof": dof, "phase": ph, "excess": float(excess[p, d]), "z": float(z[p, d]),
-                        "significant": bool(sig[p, d])})
+            out.append(
+                {
+                    "dof": dof,
+                    "phase": ph,
+                    "excess": float(excess[p, d]),
+                    "z": float(z[p, d]),
+                    "significant": bool(sig[p, d]),
+                }
+            )
     return out
 
 
@@ -80,12 +87,16 @@ def check_lengths(train: list[Recording], heldout: list[Recording]) -> None:
     for rec in train:
         need = WARMUP_S + MIN_SAMPLES * rec.dt
         if rec.duration_s < need:
-            raise RecordingError(f"{rec.name}: {rec.duration_s:.3g} s long; a training recording needs at least "
-                                 f"{need:.3g} s (its first {WARMUP_S:g} s only seed the actuator history)")
+            raise RecordingError(
+                f"{rec.name}: {rec.duration_s:.3g} s long; a training recording needs at least "
+                f"{need:.3g} s (its first {WARMUP_S:g} s only seed the actuator history)"
+            )
     for rec in heldout:
         if rec.duration_s < 2 * ROLLOUT_HORIZON_S:
-            raise RecordingError(f"{rec.name}: {rec.duration_s:.3g} s long; a held-out recording needs at least "
-                                 f"{2 * ROLLOUT_HORIZON_S:g} s (open-loop windows of {ROLLOUT_HORIZON_S:g} s)")
+            raise RecordingError(
+                f"{rec.name}: {rec.duration_s:.3g} s long; a held-out recording needs at least "
+                f"{2 * ROLLOUT_HORIZON_S:g} s (open-loop windows of {ROLLOUT_HORIZON_S:g} s)"
+            )
 
 
 def confidence(dofs: tuple[int, ...], ex_before: np.ndarray, ex_after: np.ndarray, nv: int) -> tuple[float, dict]:
@@ -131,11 +142,19 @@ def theta_of(cands: list, effect: dict, timestep: float) -> tuple:
     raise ValueError(f"no candidate {effect['kind']}:{effect['target']} in the library")
 
 
-def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], heldout: list[Recording],
-                        noise_qpos: float | None = None, noise_qvel: float | None = None, nthread: int = 2,
-                        progress: Callable[[str], None] | None = None, oracle: list[dict] | None = None,
-                        extra_terms: Sequence[str] = (), refit: str = "one_step",
-                        window_test: bool = True) -> tuple[dict, dict]:
+def diagnose_recordings(
+    model_path: str | os.PathLike,
+    train: list[Recording],
+    heldout: list[Recording],
+    noise_qpos: float | None = None,
+    noise_qvel: float | None = None,
+    nthread: int = 2,
+    progress: Callable[[str], None] | None = None,
+    oracle: list[dict] | None = None,
+    extra_terms: Sequence[str] = (),
+    refit: str = "one_step",
+    window_test: bool = True,
+) -> tuple[dict, dict]:
     """Diagnose ``model_path`` against recordings; return ``(diagnosis, extras)``.
 
     ``diagnosis`` is the content of ``diagnosis.json`` without ``corrected_model``; ``extras``
@@ -173,10 +192,15 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     # mismatch swamps the estimator) leaves it to the one-step evidence alone
     window_test = bool(window_test and sq > 0 and sv > 0)
     windows = ms_mod.Windows(m, train, sq, sv, nthread=nthread) if window_test else None
-    fitter = Fitter(engine, cands, floor, progress=say,
-                    refloor=lambda model: calibrate_floor(engine, phase, len(phases), sq, sv, model=model),
-                    confirm=windows.test if windows is not None else None,
-                    window_screen=windows.screen if windows is not None else None)
+    fitter = Fitter(
+        engine,
+        cands,
+        floor,
+        progress=say,
+        refloor=lambda model: calibrate_floor(engine, phase, len(phases), sq, sv, model=model),
+        confirm=windows.test if windows is not None else None,
+        window_screen=windows.screen if windows is not None else None,
+    )
     try:
         sel: Selection = fitter.select()
     finally:
@@ -192,12 +216,13 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     floor_after = floor
     if fitter.floor is not floor:  # recalibrated at acceptance; again at the jointly refitted values
         floor_after = calibrate_floor(engine, phase, len(phases), sq, sv, model=all_after)
-    nr_after = float(math.sqrt(np.mean(r_all ** 2 / np.maximum(floor_after.power[phase], 1e-300))))
-    complete = float(min(1.0, (COMPLETE_NRMSE ** 2 - 1.0) / max(nr_after ** 2 - 1.0, 1e-12)))
+    nr_after = float(math.sqrt(np.mean(r_all**2 / np.maximum(floor_after.power[phase], 1e-300))))
+    complete = float(min(1.0, (COMPLETE_NRMSE**2 - 1.0) / max(nr_after**2 - 1.0, 1e-12)))
     for t in sel.terms:
         t.share *= complete
-    conf_detail = [{"term": f"{t.cand.kind}:{t.cand.target}", "evidence": t.evidence, "confidence": t.share}
-                   for t in sel.terms]
+    conf_detail = [
+        {"term": f"{t.cand.kind}:{t.cand.target}", "evidence": t.evidence, "confidence": t.share} for t in sel.terms
+    ]
     named = [t for t in sel.terms if t.share >= MIN_SHARE]
     weak = [t for t in sel.terms if t.share < MIN_SHARE]
     multistep = None
@@ -220,16 +245,27 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     after, timing = cand_mod.apply(m, terms)
     r1 = engine.residual(after, timing)
     ex1, z1 = cell_excess(r1, floor_after, phase, len(phases))
-    unexplained = [{k: c[k] for k in ("dof", "phase", "excess")} for c in _cells(ex1, z1, names, phases) if c["significant"]]
+    unexplained = [
+        {k: c[k] for k in ("dof", "phase", "excess")} for c in _cells(ex1, z1, names, phases) if c["significant"]
+    ]
     any_located = any(c["significant"] for c in located)
     h = float(m.opt.timestep)
     effects = []
     for t in named:
         c = t.cand
         lo, hi = sorted((c.value(t.lo, h), c.value(t.hi, h)))
-        effects.append({"kind": "other" if c.kind in cand_mod.OPTIONAL else c.kind, "target": c.target, "nominal": c.value(0.0, h) if c.kind not in cand_mod.TIMING else 0.0,
-                        "value": c.value(t.theta, h), "unit": c.unit, "interval": [lo, hi],
-                        "confidence": round(t.share, 3), "aliases": list(c.aliases)})
+        effects.append(
+            {
+                "kind": "other" if c.kind in cand_mod.OPTIONAL else c.kind,
+                "target": c.target,
+                "nominal": c.value(0.0, h) if c.kind not in cand_mod.TIMING else 0.0,
+                "value": c.value(t.theta, h),
+                "unit": c.unit,
+                "interval": [lo, hi],
+                "confidence": round(t.share, 3),
+                "aliases": list(c.aliases),
+            }
+        )
         if c.kind in cand_mod.OPTIONAL:
             effects[-1]["physics"] = c.kind
     if not effects and not any_located and not unexplained:
@@ -248,8 +284,9 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
     hfloor = calibrate_floor(held, hphase, len(phases), sq, sv, seed=1)
     before = _nrmse(held, hfloor, hphase, held.model, None)
     if floor_after is not floor:  # contacts changed: the corrected model's own floor is 1.0
-        after_h = _nrmse(held, calibrate_floor(held, hphase, len(phases), sq, sv, seed=1, model=after), hphase,
-                         after, timing)
+        after_h = _nrmse(
+            held, calibrate_floor(held, hphase, len(phases), sq, sv, seed=1, model=after), hphase, after, timing
+        )
     else:
         after_h = _nrmse(held, hfloor, hphase, after, timing)
     oracle_v = None
@@ -265,32 +302,57 @@ def diagnose_recordings(model_path: str | os.PathLike, train: list[Recording], h
         "located": located,
         "effects": effects,
         "unexplained": unexplained,
-        "fit": {"heldout_one_step_nrmse": {"before": before, "after": after_h, "oracle": oracle_v},
-                "heldout_rollout_error": {"horizon_s": ROLLOUT_HORIZON_S, "before": rb, "after": ra}},
+        "fit": {
+            "heldout_one_step_nrmse": {"before": before, "after": after_h, "oracle": oracle_v},
+            "heldout_rollout_error": {"horizon_s": ROLLOUT_HORIZON_S, "before": rb, "after": ra},
+        },
         "noise": {"qpos": sq, "qvel": sv, "estimated": estimated, "estimate": {"qpos": est_q, "qvel": est_v}},
-        "model": {"path": str(model_path), "timestep_s": h, "substeps": engine.substeps, "note": engine.note,
-                  "recording_step_s": train[0].dt},
+        "model": {
+            "path": str(model_path),
+            "timestep_s": h,
+            "substeps": engine.substeps,
+            "note": engine.note,
+            "recording_step_s": train[0].dt,
+        },
         "recordings": {"train": [r.name for r in train], "heldout": [r.name for r in heldout]},
         "phases": phases,
-        "weak_terms": [{"kind": t.cand.kind, "target": t.cand.target, "value": t.cand.value(t.theta, h),
-                        "share": t.share} for t in weak],
-        "selection": {"trace": sel.trace, "confidence": conf_detail, "train_nrmse_after_all_terms": nr_after,
-                      "completeness": complete, "sse_nominal": sel.sse_nominal,
-                      "sse_final": sel.sse_final, "sse_floor": sel.sse_floor},
+        "weak_terms": [
+            {"kind": t.cand.kind, "target": t.cand.target, "value": t.cand.value(t.theta, h), "share": t.share}
+            for t in weak
+        ],
+        "selection": {
+            "trace": sel.trace,
+            "confidence": conf_detail,
+            "train_nrmse_after_all_terms": nr_after,
+            "completeness": complete,
+            "sse_nominal": sel.sse_nominal,
+            "sse_final": sel.sse_final,
+            "sse_floor": sel.sse_floor,
+        },
         "multistep": multistep,
         "window_test": window_test,
         "seconds": time.perf_counter() - t0,
     }
-    extras = {"excess_before": ex0, "excess_after": ex1, "dof_names": names, "phases": phases,
-              "heldout": heldout, "after": after, "timing": timing, "nominal": held.model, "effects": effects}
+    extras = {
+        "excess_before": ex0,
+        "excess_after": ex1,
+        "dof_names": names,
+        "phases": phases,
+        "heldout": heldout,
+        "after": after,
+        "timing": timing,
+        "nominal": held.model,
+        "effects": effects,
+    }
     return diagnosis, extras
 
 
 def contact_phases_like(engine: OneStep, phases: list[str]) -> tuple[np.ndarray, list[str]]:
     """Contact phases of ``engine``'s samples coded with the training set's phase names."""
     codes, names = contact_phases(engine.model, engine.qpos)
-    lookup = {n: (phases.index(n) if n in phases else (phases.index("other") if "other" in phases else 0))
-              for n in names}
+    lookup = {
+        n: (phases.index(n) if n in phases else (phases.index("other") if "other" in phases else 0)) for n in names
+    }
     return np.array([lookup[names[c]] for c in codes], np.int64), phases
 
 
@@ -306,11 +368,20 @@ def write_corrected(model_path: str | os.PathLike, effects: list[dict], timestep
     return out
 
 
-def diagnose(model_path: str | os.PathLike, recordings: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
-             heldout: Sequence[str | os.PathLike] | None = None, noise_qpos: float | None = None,
-             noise_qvel: float | None = None, nthread: int = 2, report: bool = True,
-             progress: Callable[[str], None] | None = None, extra_terms: Sequence[str] = (),
-             refit: str = "one_step", window_test: bool = True) -> dict:
+def diagnose(
+    model_path: str | os.PathLike,
+    recordings: Sequence[str | os.PathLike],
+    out_dir: str | os.PathLike,
+    heldout: Sequence[str | os.PathLike] | None = None,
+    noise_qpos: float | None = None,
+    noise_qvel: float | None = None,
+    nthread: int = 2,
+    report: bool = True,
+    progress: Callable[[str], None] | None = None,
+    extra_terms: Sequence[str] = (),
+    refit: str = "one_step",
+    window_test: bool = True,
+) -> dict:
     """Diagnose ``model_path`` against recording files; write ``out_dir/diagnosis.json`` and the rest.
 
     ``extra_terms``: opt-in candidate kinds added to the library (``contact_offset``).
@@ -335,17 +406,30 @@ def diagnose(model_path: str | os.PathLike, recordings: Sequence[str | os.PathLi
     if heldout:
         train, held = recs, load_recordings(heldout, nominal)
         if abs(held[0].dt - train[0].dt) > 1e-3 * train[0].dt:
-            raise ValueError(f"held-out recordings have step {held[0].dt:.6g} s; training recordings {train[0].dt:.6g} s")
+            raise ValueError(
+                f"held-out recordings have step {held[0].dt:.6g} s; training recordings {train[0].dt:.6g} s"
+            )
     else:
         train, held = split_by_trajectory(recs)
-    diagnosis, extras = diagnose_recordings(model_path, train, held, noise_qpos, noise_qvel, nthread, progress,
-                                            extra_terms=extra_terms, refit=refit, window_test=window_test)
+    diagnosis, extras = diagnose_recordings(
+        model_path,
+        train,
+        held,
+        noise_qpos,
+        noise_qvel,
+        nthread,
+        progress,
+        extra_terms=extra_terms,
+        refit=refit,
+        window_test=window_test,
+    )
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}."))
     try:
-        corrected = write_corrected(model_path, diagnosis["effects"], diagnosis["model"]["timestep_s"],
-                                    tmp / "corrected_model.xml")
+        corrected = write_corrected(
+            model_path, diagnosis["effects"], diagnosis["model"]["timestep_s"], tmp / "corrected_model.xml"
+        )
         diagnosis["corrected_model"] = corrected.name
         if report:
             write_report(tmp, diagnosis, extras)
@@ -354,10 +438,13 @@ def diagnose(model_path: str | os.PathLike, recordings: Sequence[str | os.PathLi
             # only an earlier diagnosis is replaced; any other content is left alone
             ours = {"diagnosis.json", "corrected_model.xml", "report.md", "residuals.png", "overlay.png"}
             items = list(out_dir.iterdir())
-            if items and ("diagnosis.json" not in {p.name for p in items}
-                          or any(p.name not in ours or not p.is_file() for p in items)):
-                raise FileExistsError(f"{out_dir} exists and holds other files than an earlier diagnosis; "
-                                      "choose an empty or new --out")
+            if items and (
+                "diagnosis.json" not in {p.name for p in items}
+                or any(p.name not in ours or not p.is_file() for p in items)
+            ):
+                raise FileExistsError(
+                    f"{out_dir} exists and holds other files than an earlier diagnosis; choose an empty or new --out"
+                )
             for p in items:
                 p.unlink()
             out_dir.rmdir()

@@ -11,8 +11,8 @@ from __future__ import annotations
 import dataclasses
 import os
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import mujoco
 import numpy as np
@@ -58,8 +58,12 @@ class Recording:
 
 def expected_columns(model: mujoco.MjModel) -> list[str]:
     """The columns a recording of ``model`` must have, in order."""
-    return (["time"] + [f"qpos_{i}" for i in range(model.nq)] + [f"qvel_{i}" for i in range(model.nv)]
-            + [f"ctrl_{i}" for i in range(model.nu)])
+    return (
+        ["time"]
+        + [f"qpos_{i}" for i in range(model.nq)]
+        + [f"qvel_{i}" for i in range(model.nv)]
+        + [f"ctrl_{i}" for i in range(model.nu)]
+    )
 
 
 def _read_frame(path: Path) -> pd.DataFrame:
@@ -90,36 +94,49 @@ def load_recording(path: str | os.PathLike, model: mujoco.MjModel) -> Recording:
             parts.append(f"missing column(s) {', '.join(missing[:6])}{' …' if len(missing) > 6 else ''}")
         if extra:
             parts.append(f"unexpected column(s) {', '.join(extra[:6])}{' …' if len(extra) > 6 else ''}")
-        raise RecordingError(f"{path}: {'; '.join(parts)}; the model (nq={model.nq}, nv={model.nv}, "
-                             f"nu={model.nu}) expects time, qpos_0..qpos_{model.nq - 1}, "
-                             f"qvel_0..qvel_{model.nv - 1}, ctrl_0..ctrl_{model.nu - 1}")
+        raise RecordingError(
+            f"{path}: {'; '.join(parts)}; the model (nq={model.nq}, nv={model.nv}, "
+            f"nu={model.nu}) expects time, qpos_0..qpos_{model.nq - 1}, "
+            f"qvel_0..qvel_{model.nv - 1}, ctrl_0..ctrl_{model.nu - 1}"
+        )
     for col in want:
         if not pd.api.types.is_numeric_dtype(frame[col]):
             raise RecordingError(f"{path}: column {col} is not numeric (dtype {frame[col].dtype})")
         values = frame[col].to_numpy(np.float64)
         bad = ~np.isfinite(values)
         if bad.any():
-            raise RecordingError(f"{path}: column {col} has {int(bad.sum())} NaN/inf value(s), first at "
-                                 f"row {int(np.argmax(bad))}; expected finite numbers")
+            raise RecordingError(
+                f"{path}: column {col} has {int(bad.sum())} NaN/inf value(s), first at "
+                f"row {int(np.argmax(bad))}; expected finite numbers"
+            )
     if len(frame) < MIN_SAMPLES:
         raise RecordingError(f"{path}: {len(frame)} samples; a recording needs at least {MIN_SAMPLES}")
     t = frame["time"].to_numpy(np.float64)
     dt = np.diff(t)
     if (dt <= 0).any():
         row = int(np.argmax(dt <= 0)) + 1
-        raise RecordingError(f"{path}: column time is not strictly increasing (row {row}: "
-                             f"{t[row - 1]!r} -> {t[row]!r}); expected strictly increasing seconds")
+        raise RecordingError(
+            f"{path}: column time is not strictly increasing (row {row}: "
+            f"{t[row - 1]!r} -> {t[row]!r}); expected strictly increasing seconds"
+        )
     step = (t[-1] - t[0]) / (len(t) - 1)
     worst = float(np.max(np.abs(dt - step)) / step)
     if worst > UNIFORM_RTOL:
         row = int(np.argmax(np.abs(dt - step))) + 1
-        raise RecordingError(f"{path}: column time is not uniformly sampled (step {dt[row - 1]:.6g} s at row "
-                             f"{row} vs mean {step:.6g} s, {100 * worst:.2g} % off; allowed "
-                             f"{100 * UNIFORM_RTOL:.2g} %)")
+        raise RecordingError(
+            f"{path}: column time is not uniformly sampled (step {dt[row - 1]:.6g} s at row "
+            f"{row} vs mean {step:.6g} s, {100 * worst:.2g} % off; allowed "
+            f"{100 * UNIFORM_RTOL:.2g} %)"
+        )
     block = frame[want].to_numpy(np.float64)
     nq, nv = model.nq, model.nv
-    return Recording(name=path.name, time=t, qpos=block[:, 1:1 + nq], qvel=block[:, 1 + nq:1 + nq + nv],
-                     ctrl=block[:, 1 + nq + nv:])
+    return Recording(
+        name=path.name,
+        time=t,
+        qpos=block[:, 1 : 1 + nq],
+        qvel=block[:, 1 + nq : 1 + nq + nv],
+        ctrl=block[:, 1 + nq + nv :],
+    )
 
 
 def load_recordings(paths: Sequence[str | os.PathLike], model: mujoco.MjModel) -> list[Recording]:
@@ -130,8 +147,10 @@ def load_recordings(paths: Sequence[str | os.PathLike], model: mujoco.MjModel) -
     step = recs[0].dt
     for rec in recs[1:]:
         if abs(rec.dt - step) > UNIFORM_RTOL * step:
-            raise RecordingError(f"{rec.name}: recording step {rec.dt:.6g} s differs from "
-                                 f"{recs[0].name}'s {step:.6g} s; all recordings need the same step")
+            raise RecordingError(
+                f"{rec.name}: recording step {rec.dt:.6g} s differs from "
+                f"{recs[0].name}'s {step:.6g} s; all recordings need the same step"
+            )
     return recs
 
 
@@ -160,8 +179,10 @@ def split_by_trajectory(recs: list[Recording], heldout_share: float = 0.34) -> t
     With one recording there is nothing to hold out: raise, asking for ``--heldout`` or more files.
     """
     if len(recs) < 2:
-        raise RecordingError(f"only {len(recs)} recording: give at least two (split by trajectory) or "
-                             "pass held-out recordings explicitly")
+        raise RecordingError(
+            f"only {len(recs)} recording: give at least two (split by trajectory) or "
+            "pass held-out recordings explicitly"
+        )
     nheld = max(1, int(round(heldout_share * len(recs))))
     nheld = min(nheld, len(recs) - 1)
     return recs[:-nheld], recs[-nheld:]

@@ -47,8 +47,13 @@ def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
         dt = held[0].dt
         fig, ax = plt.subplots(figsize=(10, 3.2))
         shown = start * dt < 3.0
-        ax.plot(held[0].time[held[0].time < 3.0 + horizon], held[0].qpos[held[0].time < 3.0 + horizon, qcol],
-                color="black", lw=1.2, label="recorded")
+        ax.plot(
+            held[0].time[held[0].time < 3.0 + horizon],
+            held[0].qpos[held[0].time < 3.0 + horizon, qcol],
+            color="black",
+            lw=1.2,
+            label="recorded",
+        )
         for i in np.flatnonzero(shown):
             t = (start[i] + 1 + np.arange(qn.shape[1])) * dt
             ax.plot(t, qn[i, :, qcol], color="tab:red", lw=1, label="nominal model" if i == 0 else None)
@@ -63,33 +68,58 @@ def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
         engine.close()
 
     f = diagnosis["fit"]
-    lines = [f"# Diagnosis of {Path(diagnosis['model']['path']).name}", "",
-             f"**Verdict: {diagnosis['verdict']}**", ""]
+    lines = [f"# Diagnosis of {Path(diagnosis['model']['path']).name}", "", f"**Verdict: {diagnosis['verdict']}**", ""]
     if diagnosis["model"]["note"]:
         lines += [f"Note: {diagnosis['model']['note']}.", ""]
     nz = diagnosis["noise"]
-    lines += [f"Sensor noise ({'estimated' if nz['estimated'] else 'given'}): qpos {nz['qpos']:.3g}, "
-              f"qvel {nz['qvel']:.3g} (estimate from the data: {nz['estimate']['qpos']:.3g}, "
-              f"{nz['estimate']['qvel']:.3g}).", "", "## Named effects", ""]
+    lines += [
+        f"Sensor noise ({'estimated' if nz['estimated'] else 'given'}): qpos {nz['qpos']:.3g}, "
+        f"qvel {nz['qvel']:.3g} (estimate from the data: {nz['estimate']['qpos']:.3g}, "
+        f"{nz['estimate']['qvel']:.3g}).",
+        "",
+        "## Named effects",
+        "",
+    ]
     if diagnosis["effects"]:
-        lines += ["| kind | target | nominal | fitted | 95 % interval | unit | confidence |", "|---|---|---|---|---|---|---|"]
+        lines += [
+            "| kind | target | nominal | fitted | 95 % interval | unit | confidence |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for e in diagnosis["effects"]:
-            lines.append(f"| {e.get('physics', e['kind'])} | {e['target']} | {e['nominal']:.4g} | {e['value']:.4g} | "
-                         f"[{e['interval'][0]:.4g}, {e['interval'][1]:.4g}] | {e['unit']} | {e['confidence']:.2f} |")
+            lines.append(
+                f"| {e.get('physics', e['kind'])} | {e['target']} | {e['nominal']:.4g} | {e['value']:.4g} | "
+                f"[{e['interval'][0]:.4g}, {e['interval'][1]:.4g}] | {e['unit']} | {e['confidence']:.2f} |"
+            )
     else:
         lines.append("None.")
     lines += ["", "## Located and unexplained", ""]
     sig = [c for c in diagnosis["located"] if c["significant"]]
-    lines.append("Located before the fit (DoF, phase, excess over the floor): " +
-                 (", ".join(f"{c['dof']}/{c['phase']} {c['excess']:.2f}" for c in sig[:12]) or "nothing") + ".")
+    lines.append(
+        "Located before the fit (DoF, phase, excess over the floor): "
+        + (", ".join(f"{c['dof']}/{c['phase']} {c['excess']:.2f}" for c in sig[:12]) or "nothing")
+        + "."
+    )
     lines.append("")
-    lines.append("Left above the floor after the fit: " +
-                 (", ".join(f"{c['dof']}/{c['phase']} {c['excess']:.2f}" for c in diagnosis["unexplained"][:12])
-                  or "nothing") + ".")
+    lines.append(
+        "Left above the floor after the fit: "
+        + (", ".join(f"{c['dof']}/{c['phase']} {c['excess']:.2f}" for c in diagnosis["unexplained"][:12]) or "nothing")
+        + "."
+    )
     one, roll = f["heldout_one_step_nrmse"], f["heldout_rollout_error"]
-    lines += ["", "## Held-out evidence", "", "| measure | nominal | corrected |", "|---|---|---|",
-              f"| one-step NRMSE (1.0 = noise floor) | {one['before']:.3f} | {one['after']:.3f} |",
-              f"| {roll['horizon_s']:.2g} s open-loop qpos RMS error | {roll['before']:.4g} | {roll['after']:.4g} |",
-              "", "![residual heat map](residuals.png)", "", "![held-out overlay](overlay.png)", "",
-              f"Corrected model: `{diagnosis.get('corrected_model', 'corrected_model.xml')}`.", ""]
+    lines += [
+        "",
+        "## Held-out evidence",
+        "",
+        "| measure | nominal | corrected |",
+        "|---|---|---|",
+        f"| one-step NRMSE (1.0 = noise floor) | {one['before']:.3f} | {one['after']:.3f} |",
+        f"| {roll['horizon_s']:.2g} s open-loop qpos RMS error | {roll['before']:.4g} | {roll['after']:.4g} |",
+        "",
+        "![residual heat map](residuals.png)",
+        "",
+        "![held-out overlay](overlay.png)",
+        "",
+        f"Corrected model: `{diagnosis.get('corrected_model', 'corrected_model.xml')}`.",
+        "",
+    ]
     (out / "report.md").write_text("\n".join(lines))

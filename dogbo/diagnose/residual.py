@@ -45,11 +45,14 @@ def dof_names(model: mujoco.MjModel) -> list[str]:
 def check_supported(model: mujoco.MjModel) -> None:
     """The nominal model must have no actuator activation states and no actuator/sensor delays."""
     if model.na:
-        raise ValueError(f"the model has {model.na} actuator activation state(s) (dyntype filter, integrator "
-                         "or muscle); recordings carry no activations, so such models are not supported yet")
+        raise ValueError(
+            f"the model has {model.na} actuator activation state(s) (dyntype filter, integrator "
+            "or muscle); recordings carry no activations, so such models are not supported yet"
+        )
     if model.nhistory:
-        raise ValueError("the model already has actuator or sensor delays (history buffers); "
-                         "remove them from the nominal model")
+        raise ValueError(
+            "the model already has actuator or sensor delays (history buffers); remove them from the nominal model"
+        )
 
 
 def matched_model(model: mujoco.MjModel, rec_dt: float) -> tuple[mujoco.MjModel, int, str | None]:
@@ -61,8 +64,14 @@ def matched_model(model: mujoco.MjModel, rec_dt: float) -> tuple[mujoco.MjModel,
         return m, k, None
     k = int(np.ceil(rec_dt / h - 1e-9))
     m.opt.timestep = rec_dt / k
-    return m, k, (f"the recording step {rec_dt * 1e3:.4g} ms is not a multiple of the model timestep "
-                  f"{h * 1e3:.4g} ms; simulating at {m.opt.timestep * 1e3:.4g} ms ({k} step(s) per sample)")
+    return (
+        m,
+        k,
+        (
+            f"the recording step {rec_dt * 1e3:.4g} ms is not a multiple of the model timestep "
+            f"{h * 1e3:.4g} ms; simulating at {m.opt.timestep * 1e3:.4g} ms ({k} step(s) per sample)"
+        ),
+    )
 
 
 def qpos_difference(model: mujoco.MjModel, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
@@ -83,10 +92,10 @@ class Timing:
     lag_s: np.ndarray  # (nu,) float, 0 = none
 
     @classmethod
-    def none(cls, nu: int) -> "Timing":
+    def none(cls, nu: int) -> Timing:
         return cls(np.zeros(nu, np.int64), np.zeros(nu))
 
-    def copy(self) -> "Timing":
+    def copy(self) -> Timing:
         return Timing(self.delay_steps.copy(), self.lag_s.copy())
 
 
@@ -100,8 +109,9 @@ class OneStep:
       substeps: model steps per recording step.
     """
 
-    def __init__(self, model: mujoco.MjModel, recordings: list[Recording], nthread: int = 2,
-                 horizon: int = 1, stride: int = 1):
+    def __init__(
+        self, model: mujoco.MjModel, recordings: list[Recording], nthread: int = 2, horizon: int = 1, stride: int = 1
+    ):
         check_supported(model)
         self.model, self.substeps, self.note = matched_model(model, recordings[0].dt)
         self.recordings = recordings
@@ -160,7 +170,7 @@ class OneStep:
                     act[1:] = filt[:-1]
                     applied[:, a] = act
             t = self.t_index[self.rec_id == len(out)]
-            idx = (t[:, None] * k + np.arange(self.horizon * k)[None, :])
+            idx = t[:, None] * k + np.arange(self.horizon * k)[None, :]
             out.append(applied[idx])
         res = np.concatenate(out)
         if len(self._ctrl_cache) > 64:
@@ -175,9 +185,14 @@ class OneStep:
         state[:, self._qvel_slice] = self.qvel if qvel is None else qvel
         return state
 
-    def predict(self, model: mujoco.MjModel | None = None, timing: Timing | None = None,
-                qpos: np.ndarray | None = None, qvel: np.ndarray | None = None,
-                rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def predict(
+        self,
+        model: mujoco.MjModel | None = None,
+        timing: Timing | None = None,
+        qpos: np.ndarray | None = None,
+        qvel: np.ndarray | None = None,
+        rows: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """One-step predictions ``(qpos_next N x nq, qvel_next N x nv)`` from the recorded (or given) states."""
         m = self.model if model is None else model
         state = self.initial_states(qpos, qvel)
@@ -246,8 +261,9 @@ def contact_phases(model: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray,
     return np.array([code[x] for x in labels], np.int64), names
 
 
-def rollout_windows(engine: OneStep, model: mujoco.MjModel, timing: Timing | None, horizon_s: float,
-                    every_s: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def rollout_windows(
+    engine: OneStep, model: mujoco.MjModel, timing: Timing | None, horizon_s: float, every_s: float = 0.5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Open-loop rollouts of ``horizon_s`` from recorded states every ``every_s``, replaying the commands.
 
     Returns ``(recording index (W,), start sample (W,), predicted qpos W x H x nq, recorded qpos
@@ -266,23 +282,24 @@ def rollout_windows(engine: OneStep, model: mujoco.MjModel, timing: Timing | Non
             rid.append(i)
             starts.append(t)
             rows.append(offset + t)
-            ctrls.append(cmds[offset + t: offset + t + hor].reshape(hor * k, -1))
-            targets.append(rec.qpos[t + 1: t + 1 + hor])
+            ctrls.append(cmds[offset + t : offset + t + hor].reshape(hor * k, -1))
+            targets.append(rec.qpos[t + 1 : t + 1 + hor])
         offset += npair
     if not rows:
         empty = np.zeros((0, hor, model.nq))
         return np.zeros(0, int), np.zeros(0, int), empty, empty
     state = engine.initial_states()[np.array(rows)]
     traj, _ = engine._pool.rollout(model, engine._datas, state, np.stack(ctrls), nstep=hor * k)
-    q = traj[:, k - 1::k, engine._qpos_slice]
+    q = traj[:, k - 1 :: k, engine._qpos_slice]
     return np.array(rid), np.array(starts), q, np.stack(targets)
 
 
-def rollout_error(engine: OneStep, model: mujoco.MjModel, timing: Timing | None, horizon_s: float,
-                  every_s: float = 0.5) -> float:
+def rollout_error(
+    engine: OneStep, model: mujoco.MjModel, timing: Timing | None, horizon_s: float, every_s: float = 0.5
+) -> float:
     """RMS qpos error (over DoFs, windows and the horizon) of the open-loop rollout windows."""
     _, _, q, tgt = rollout_windows(engine, model, timing, horizon_s, every_s)
     if len(q) == 0:
         return float("nan")
     diff = qpos_difference(model, q.reshape(-1, model.nq), tgt.reshape(-1, model.nq))
-    return float(np.sqrt(np.mean(diff ** 2)))
+    return float(np.sqrt(np.mean(diff**2)))

@@ -25,10 +25,14 @@ def relocate(row: dict) -> dict:
     the z-score bar is unchanged, so today's significant cells are a subset that these stored
     cells determine. The fit and the named effects do not depend on the bars.
     """
+
     def keep(cells: list[dict]) -> list[dict]:
         pooled = {c["dof"] for c in cells if c["phase"] == "all" and c["excess"] > D.LOC_EXCESS_ALL}
-        return [c for c in cells if c["dof"] in pooled
-                and c["excess"] > (D.LOC_EXCESS_ALL if c["phase"] == "all" else D.LOC_EXCESS_PHASE)]
+        return [
+            c
+            for c in cells
+            if c["dof"] in pooled and c["excess"] > (D.LOC_EXCESS_ALL if c["phase"] == "all" else D.LOC_EXCESS_PHASE)
+        ]
 
     row = dict(row)
     row["unexplained"] = keep(row["unexplained"])
@@ -62,8 +66,10 @@ def score(rows: list[dict]) -> dict:
     by = lambda k: [r for r in rows if r["hidden"]["kind"] == k]  # noqa: E731
     clean = by("clean")
     out: dict = {"twins": len(rows)}
-    out["false_positive_rate"] = (float(np.mean([r["verdict"] != "no_mismatch" for r in clean])) if clean else None,
-                                  len(clean))
+    out["false_positive_rate"] = (
+        float(np.mean([r["verdict"] != "no_mismatch" for r in clean])) if clean else None,
+        len(clean),
+    )
     classes = [k for k in twins.CLASSES if k not in ("clean", "backlash")]
     acc, loc, mag = {}, {}, {}
     errors = []
@@ -82,8 +88,13 @@ def score(rows: list[dict]) -> dict:
                     continue
                 true = hd["value"] - hd["nominal"]
                 fit = e["value"] - e["nominal"]
-                errors.append({"kind": k, "error": abs(fit - true) / abs(true) if true else math.nan,
-                               "in_interval": bool(e["interval"][0] <= hd["value"] <= e["interval"][1])})
+                errors.append(
+                    {
+                        "kind": k,
+                        "error": abs(fit - true) / abs(true) if true else math.nan,
+                        "in_interval": bool(e["interval"][0] <= hd["value"] <= e["interval"][1]),
+                    }
+                )
     out["class_accuracy"] = acc
     out["location_accuracy_given_class"] = loc
     errs = [e["error"] for e in errors if np.isfinite(e["error"])]
@@ -96,8 +107,10 @@ def score(rows: list[dict]) -> dict:
     out["median_magnitude_error_by_class"] = mag
     timing = by("actuator_delay") + by("actuator_lag")
     told = [r for r in timing if (top_effect(r) or {}).get("kind") in ("actuator_delay", "actuator_lag")]
-    out["delay_vs_lag"] = (float(np.mean([top_effect(r)["kind"] == r["hidden"]["kind"] for r in told])) if told else None,
-                           len(told))
+    out["delay_vs_lag"] = (
+        float(np.mean([top_effect(r)["kind"] == r["hidden"]["kind"] for r in told])) if told else None,
+        len(told),
+    )
     gaps = []
     for r in rows:
         f = r["fit"]["heldout_one_step_nrmse"]
@@ -109,12 +122,17 @@ def score(rows: list[dict]) -> dict:
         g = np.array(gaps)
         big = g[:, 0] > 0.01  # twins where the oracle is measurably better than the nominal model
         out["oracle_gap_closed"] = (float(g[big, 1].sum() / g[big, 0].sum()) if big.any() else None, int(big.sum()))
-        out["oracle_gap_closed_median"] = (float(np.median(g[big, 1] / g[big, 0])) if big.any() else None, int(big.sum()))
+        out["oracle_gap_closed_median"] = (
+            float(np.median(g[big, 1] / g[big, 0])) if big.any() else None,
+            int(big.sum()),
+        )
     bl = by("backlash")
     if bl:
         out["backlash_confident_wrong_name"] = (float(np.mean([top_effect(r) is not None for r in bl])), len(bl))
-        out["backlash_located_unexplained"] = (float(np.mean([
-            any(u["dof"] == r["hidden"]["target"] for u in r["unexplained"]) for r in bl])), len(bl))
+        out["backlash_located_unexplained"] = (
+            float(np.mean([any(u["dof"] == r["hidden"]["target"] for u in r["unexplained"]) for r in bl])),
+            len(bl),
+        )
     out["seconds_median"] = float(np.median([r["seconds"] for r in rows])) if rows else None
     return out
 
@@ -153,7 +171,9 @@ def benchmark_figures(rows: list[dict], out: Path, name: str) -> None:
     for k in kinds:
         rs = sorted([r for r in rows if r["hidden"]["kind"] == k], key=lambda r: r["hidden"]["size"])
         size = np.array([r["hidden"]["size"] for r in rs])
-        ok = np.array([(top_effect(r) or {}).get("kind") == k and located(top_effect(r), r["hidden"]) for r in rs], float)
+        ok = np.array(
+            [(top_effect(r) or {}).get("kind") == k and located(top_effect(r), r["hidden"]) for r in rs], float
+        )
         ax.plot(size, ok + np.random.default_rng(0).uniform(-0.04, 0.04, len(ok)), "o", ms=4, label=k)
     ax.set_xscale("log")
     ax.set_xlabel("effect size (relative to its scale, see docs)")

@@ -14,18 +14,30 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import mujoco
 import numpy as np
 
-from dogbo.diagnose.candidates import root_joint, dof_inertia, ground_geoms, ground_values
+from dogbo.diagnose.candidates import dof_inertia, ground_geoms, ground_values, root_joint
 from dogbo.diagnose.model_modifier import apply_effect, element
 from dogbo.diagnose.names import index, label
 from dogbo.diagnose.recordings import Recording
 
-CLASSES = ("clean", "frictionloss", "damping", "armature", "mass", "actuator_gain", "actuator_delay",
-           "actuator_lag", "ground_stiffness", "ground_damping", "ground_friction", "backlash")
+CLASSES = (
+    "clean",
+    "frictionloss",
+    "damping",
+    "armature",
+    "mass",
+    "actuator_gain",
+    "actuator_delay",
+    "actuator_lag",
+    "ground_stiffness",
+    "ground_damping",
+    "ground_friction",
+    "backlash",
+)
 SIGMA_QPOS = 1e-4  # rad or m: a fine encoder
 SIGMA_QVEL = 1e-2  # rad/s or m/s: a differentiated encoder
 
@@ -52,22 +64,35 @@ def _loguniform(rng: np.random.Generator, lo: float, hi: float) -> float:
 
 def hinge_joints(model: mujoco.MjModel) -> list[int]:
     """Non-root hinge joints: the targets of joint effects and backlash."""
-    return [j for j in range(model.njnt) if not root_joint(model, j)
-            and model.jnt_type[j] == int(mujoco.mjtJoint.mjJNT_HINGE)]
+    return [
+        j
+        for j in range(model.njnt)
+        if not root_joint(model, j) and model.jnt_type[j] == int(mujoco.mjtJoint.mjJNT_HINGE)
+    ]
 
 
 def joint_torque_scale(model: mujoco.MjModel, j: int) -> float:
     """Peak actuator torque on joint ``j`` (or the model's largest actuator if it is not actuated)."""
     peak = np.abs(model.actuator_gear[:, 0]) * np.abs(model.actuator_ctrlrange).max(1)
-    peak = np.where(model.actuator_forcelimited.astype(bool),
-                    np.minimum(peak, np.abs(model.actuator_forcerange).max(1)), peak)
-    on = [a for a in range(model.nu) if model.actuator_trntype[a] == int(mujoco.mjtTrn.mjTRN_JOINT)
-          and model.actuator_trnid[a, 0] == j]
+    peak = np.where(
+        model.actuator_forcelimited.astype(bool), np.minimum(peak, np.abs(model.actuator_forcerange).max(1)), peak
+    )
+    on = [
+        a
+        for a in range(model.nu)
+        if model.actuator_trntype[a] == int(mujoco.mjtTrn.mjTRN_JOINT) and model.actuator_trnid[a, 0] == j
+    ]
     return float(peak[on].max() if on else peak.max())
 
 
-def draw_hidden(model: mujoco.MjModel, seed: int, vrms: np.ndarray, inertia: np.ndarray,
-                classes: tuple[str, ...] = CLASSES, stratified: bool = False) -> Hidden:
+def draw_hidden(
+    model: mujoco.MjModel,
+    seed: int,
+    vrms: np.ndarray,
+    inertia: np.ndarray,
+    classes: tuple[str, ...] = CLASSES,
+    stratified: bool = False,
+) -> Hidden:
     """Draw a twin's hidden effect from ``seed`` (``vrms``, ``inertia``: per-DoF scales of the model).
 
     The class is drawn uniformly from ``classes``, or, when ``stratified``, is ``classes[seed %
@@ -90,18 +115,30 @@ def draw_hidden(model: mujoco.MjModel, seed: int, vrms: np.ndarray, inertia: np.
         scale = joint_torque_scale(model, j)
         size = _loguniform(rng, 0.005, 0.05)
         if kind == "frictionloss":
-            return Hidden(kind, name, float(model.dof_frictionloss[dof]), float(model.dof_frictionloss[dof] + size * scale), size)
+            return Hidden(
+                kind, name, float(model.dof_frictionloss[dof]), float(model.dof_frictionloss[dof] + size * scale), size
+            )
         if kind == "damping":
-            return Hidden(kind, name, float(model.dof_damping[dof]), float(model.dof_damping[dof] + size * scale / vrms[dof]), size)
+            return Hidden(
+                kind,
+                name,
+                float(model.dof_damping[dof]),
+                float(model.dof_damping[dof] + size * scale / vrms[dof]),
+                size,
+            )
         size = _loguniform(rng, 0.1, 1.0)
-        return Hidden(kind, name, float(model.dof_armature[dof]), float(model.dof_armature[dof] + size * inertia[dof]), size)
+        return Hidden(
+            kind, name, float(model.dof_armature[dof]), float(model.dof_armature[dof] + size * inertia[dof]), size
+        )
     if kind in ("mass", "actuator_gain"):
         size = _loguniform(rng, 0.05, 0.3)
         ratio = 1.0 + size * (1 if rng.random() < 0.5 else -1)
         if kind == "mass":
             bodies = [b for b in range(1, model.nbody) if model.body_mass[b] > 0.05 * model.body_mass.max()]
             b = int(rng.choice(bodies))
-            return Hidden(kind, label(model, "body", b), float(model.body_mass[b]), float(model.body_mass[b] * ratio), size)
+            return Hidden(
+                kind, label(model, "body", b), float(model.body_mass[b]), float(model.body_mass[b] * ratio), size
+            )
         a = int(rng.integers(model.nu))
         return Hidden(kind, label(model, "actuator", a), 1.0, ratio, size)
     if kind in ("actuator_delay", "actuator_lag"):
@@ -132,10 +169,16 @@ def add_backlash(spec: mujoco.MjSpec, model: mujoco.MjModel, joint: str, gap: fl
     j = index(model, "joint", joint)
     body = element(spec, "body", int(model.jnt_bodyid[j]))
     src = element(spec, "joint", j)
-    body.add_joint(name=f"{src.name or f'joint{j}'}_backlash", type=mujoco.mjtJoint.mjJNT_HINGE, axis=list(src.axis),
-                   pos=list(src.pos), range=[-gap / 2, gap / 2], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
-                   damping=0.01 * max(float(model.dof_damping[model.jnt_dofadr[j]]), 1e-3),
-                   armature=float(model.dof_armature[model.jnt_dofadr[j]]))
+    body.add_joint(
+        name=f"{src.name or f'joint{j}'}_backlash",
+        type=mujoco.mjtJoint.mjJNT_HINGE,
+        axis=list(src.axis),
+        pos=list(src.pos),
+        range=[-gap / 2, gap / 2],
+        limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+        damping=0.01 * max(float(model.dof_damping[model.jnt_dofadr[j]]), 1e-3),
+        armature=float(model.dof_armature[model.jnt_dofadr[j]]),
+    )
 
 
 @dataclasses.dataclass
@@ -168,10 +211,20 @@ def build_twin(xml_path: str, nominal: mujoco.MjModel, hidden: Hidden, timestep:
     return Twin(hidden, m, np.array(keep_q), np.array(keep_v))
 
 
-def record(twin: Twin, controller: Controller, qpos0: np.ndarray, qvel0: np.ndarray, duration_s: float,
-           rec_dt: float, rng: np.random.Generator, sigma_qpos: float = SIGMA_QPOS,
-           sigma_qvel: float = SIGMA_QVEL, name: str = "rec", stop: Callable[[np.ndarray], bool] | None = None,
-           preroll_s: float = 0.2) -> Recording:
+def record(
+    twin: Twin,
+    controller: Controller,
+    qpos0: np.ndarray,
+    qvel0: np.ndarray,
+    duration_s: float,
+    rec_dt: float,
+    rng: np.random.Generator,
+    sigma_qpos: float = SIGMA_QPOS,
+    sigma_qvel: float = SIGMA_QVEL,
+    name: str = "rec",
+    stop: Callable[[np.ndarray], bool] | None = None,
+    preroll_s: float = 0.2,
+) -> Recording:
     """One closed-loop recording of ``twin`` (nominal DoFs, noisy), controller at the recording rate.
 
     The controller runs ``preroll_s`` before the recording starts, as on a robot whose logging
@@ -243,4 +296,4 @@ def pd_gait(model: mujoco.MjModel, seed: int) -> Controller:
 
 def pilot_scales(model: mujoco.MjModel, rec: Recording) -> tuple[np.ndarray, np.ndarray]:
     """Per-DoF rms speed and mean inertia (mass-matrix diagonal) along a clean recording."""
-    return np.sqrt(np.mean(rec.qvel ** 2, 0)) + 1e-3, dof_inertia(model, rec.qpos, 10)
+    return np.sqrt(np.mean(rec.qvel**2, 0)) + 1e-3, dof_inertia(model, rec.qpos, 10)

@@ -12,5 +12,17 @@ The names a user needs are here::
 from dogbo.maps.elites import EliteMap, EliteSpec, build_elites, load_elites, shipped_elites
 from dogbo.maps.features import FeatureMapData, MapSpec, build_map, export_map, load_map, shipped_map, sobol_grid
 
-__all__ = ["EliteMap", "EliteSpec", "FeatureMapData", "MapSpec", "build_elites", "build_map", "export_map",
-           "load_elites", "load_map", "shipped_elites", "shipped_map", "sobol_grid"]
+__all__ = [
+    "EliteMap",
+    "EliteSpec",
+    "FeatureMapData",
+    "MapSpec",
+    "build_elites",
+    "build_map",
+    "export_map",
+    "load_elites",
+    "load_map",
+    "shipped_elites",
+    "shipped_map",
+    "sobol_grid",
+]

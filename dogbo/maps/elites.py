@@ -46,9 +46,8 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from dogbo.maps import store
-from dogbo.sim import behaviour
+from dogbo.sim import behaviour, rollout
 from dogbo.sim import robot as _robot
-from dogbo.sim import rollout
 from dogbo.sim.controllers import registry
 
 log = logging.getLogger("dogbo.maps.elites")
@@ -99,8 +98,10 @@ class EliteSpec:
                 raise ValueError(f"EliteSpec.{name} must be an integer; got {v!r}")
             object.__setattr__(self, name, int(v))
         if self.batch_size < 1 or self.init < 1 or self.seed < 0:
-            raise ValueError(f"EliteSpec needs batch_size >= 1, init >= 1, seed >= 0; got "
-                             f"{self.batch_size}, {self.init}, {self.seed}")
+            raise ValueError(
+                f"EliteSpec needs batch_size >= 1, init >= 1, seed >= 0; got "
+                f"{self.batch_size}, {self.init}, {self.seed}"
+            )
         if self.evaluations < self.init:
             raise ValueError(f"EliteSpec.evaluations ({self.evaluations}) must be at least init ({self.init})")
         for name in ("episode_s", "iso_sigma", "line_sigma"):
@@ -128,7 +129,7 @@ class EliteSpec:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "EliteSpec":
+    def from_dict(cls, d: dict[str, Any]) -> EliteSpec:
         names = {f.name for f in dataclasses.fields(cls)}
         d = {k: v for k, v in d.items() if k in names}
         if "ranges" in d:
@@ -151,11 +152,14 @@ class EliteSpec:
         return store.key_of(json.loads(json.dumps(self.fingerprint(), default=list)))
 
     def describe(self) -> str:
-        return (f"MAP-Elites of {self.controller} on {self.level}, {self.evaluations} evaluations of "
-                f"{self.episode_s:g} s, {self.descriptors.ncells} cells, seed {self.seed}")
+        return (
+            f"MAP-Elites of {self.controller} on {self.level}, {self.evaluations} evaluations of "
+            f"{self.episode_s:g} s, {self.descriptors.ncells} cells, seed {self.seed}"
+        )
 
 
 # --- the data ------------------------------------------------------------------------------------
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class EliteMap:
@@ -179,8 +183,14 @@ class EliteMap:
     def __post_init__(self) -> None:
         m = len(self.cell)
         d = len(self.meta.get("free", [])) or (self.grid.shape[1] if self.grid.ndim == 2 else 0)
-        shapes = {"grid": (m, d), "descriptor": (m, len(behaviour.NAMES)), "cost": (m,), "dog": (m,),
-                  "status": (m,), "found_at": (m,)}
+        shapes = {
+            "grid": (m, d),
+            "descriptor": (m, len(behaviour.NAMES)),
+            "cost": (m,),
+            "dog": (m,),
+            "status": (m,),
+            "found_at": (m,),
+        }
         where = f" in {self.path}" if self.path else ""
         for name, shape in shapes.items():
             a = np.asarray(getattr(self, name))
@@ -214,8 +224,9 @@ class EliteMap:
 
     @property
     def descriptors(self) -> behaviour.DescriptorSpace:
-        return behaviour.DescriptorSpace(ranges=tuple(tuple(r) for r in self.meta["spec"]["ranges"]),
-                                         bins=tuple(self.meta["spec"]["bins"]))
+        return behaviour.DescriptorSpace(
+            ranges=tuple(tuple(r) for r in self.meta["spec"]["ranges"]), bins=tuple(self.meta["spec"]["bins"])
+        )
 
     @property
     def coverage(self) -> float:
@@ -225,20 +236,24 @@ class EliteMap:
         """``M x 3`` descriptors scaled to [0, 1] by the map's ranges (the space IT&E's GP is on)."""
         return self.descriptors.normalise(self.descriptor)
 
-    def check_for(self, controller: str) -> "EliteMap":
+    def check_for(self, controller: str) -> EliteMap:
         """Raise unless this map is for ``controller`` and has at least two elites to choose from."""
         where = f" ({self.path})" if self.path else ""
         if self.controller != controller:
             raise ValueError(f"this behaviour map{where} is of controller {self.controller!r}, not {controller!r}")
         space = registry.space(controller)
         if self.grid.shape[1] != space.dim:
-            raise ValueError(f"behaviour map{where} has {self.grid.shape[1]}-D controllers, "
-                             f"controller {controller!r} has {space.dim} parameters")
+            raise ValueError(
+                f"behaviour map{where} has {self.grid.shape[1]}-D controllers, "
+                f"controller {controller!r} has {space.dim} parameters"
+            )
         if len(self) == 0:
             raise ValueError(f"behaviour map{where} is empty: no simulated controller produced a gait descriptor")
         if len(self) == 1:
-            raise ValueError(f"behaviour map{where} has a single filled cell: its descriptor ranges "
-                             f"{self.meta['spec']['ranges']} do not tell the gaits apart")
+            raise ValueError(
+                f"behaviour map{where} has a single filled cell: its descriptor ranges "
+                f"{self.meta['spec']['ranges']} do not tell the gaits apart"
+            )
         return self
 
     def to_frame(self) -> pd.DataFrame:
@@ -251,18 +266,31 @@ class EliteMap:
         return pd.DataFrame(cols)
 
     @classmethod
-    def from_frame(cls, df: pd.DataFrame, meta: dict, path: Path | None = None) -> "EliteMap":
+    def from_frame(cls, df: pd.DataFrame, meta: dict, path: Path | None = None) -> EliteMap:
         d = int(meta.get("dim", 0))
-        need = ["cell", *(f"u_{j}" for j in range(d)), *(f"desc_{n}" for n in behaviour.NAMES),
-                "cost", "dog", "status", "found_at"]
+        need = [
+            "cell",
+            *(f"u_{j}" for j in range(d)),
+            *(f"desc_{n}" for n in behaviour.NAMES),
+            "cost",
+            "dog",
+            "status",
+            "found_at",
+        ]
         missing = [c for c in need if c not in df.columns]
         if missing:
             raise ValueError(f"behaviour map{f' {path}' if path else ''} lacks columns {missing}")
-        return cls(cell=df["cell"].to_numpy(np.int64), grid=df[[f"u_{j}" for j in range(d)]].to_numpy(float),
-                   descriptor=df[[f"desc_{n}" for n in behaviour.NAMES]].to_numpy(float),
-                   cost=df["cost"].to_numpy(float), dog=df["dog"].to_numpy(float),
-                   status=df["status"].to_numpy(str), found_at=df["found_at"].to_numpy(np.int64),
-                   meta=meta, path=path)
+        return cls(
+            cell=df["cell"].to_numpy(np.int64),
+            grid=df[[f"u_{j}" for j in range(d)]].to_numpy(float),
+            descriptor=df[[f"desc_{n}" for n in behaviour.NAMES]].to_numpy(float),
+            cost=df["cost"].to_numpy(float),
+            dog=df["dog"].to_numpy(float),
+            status=df["status"].to_numpy(str),
+            found_at=df["found_at"].to_numpy(np.int64),
+            meta=meta,
+            path=path,
+        )
 
 
 def load_elites(path_or_dir: str | Path) -> EliteMap:
@@ -292,8 +320,10 @@ def export_elites(data: EliteMap, dest_dir: str | Path, name: str | None = None)
 
 
 def rebuild_command(spec: EliteSpec, export: str | None = None) -> str:
-    cmd = (f"dogbo-elites controller={spec.controller} simulator={spec.level} "
-           f"evaluations={spec.evaluations} seed={spec.seed}")
+    cmd = (
+        f"dogbo-elites controller={spec.controller} simulator={spec.level} "
+        f"evaluations={spec.evaluations} seed={spec.seed}"
+    )
     return cmd + (f" export={export}" if export else "")
 
 
@@ -312,8 +342,10 @@ def shipped_elites(controller: str, level: str, maps_dir: str | Path | None = No
     name = f"{SHIPPED_PREFIX}{controller}_{level}.parquet"
     path = Path(maps_dir) / name if maps_dir is not None else store.shipped_path(name)
     if path is None or not path.is_file():
-        raise FileNotFoundError(f"no shipped behaviour map {store.SHIPPED_MAPS_DIR}/{name}; build it with "
-                                f"`dogbo-elites controller={controller} simulator={level} export=assets/maps`")
+        raise FileNotFoundError(
+            f"no shipped behaviour map {store.SHIPPED_MAPS_DIR}/{name}; build it with "
+            f"`dogbo-elites controller={controller} simulator={level} export=assets/maps`"
+        )
     data = load_elites(path)
     if data.level != level:
         raise ValueError(f"{path} is a behaviour map of level {data.level!r}, not {level!r}")
@@ -321,31 +353,61 @@ def shipped_elites(controller: str, level: str, maps_dir: str | Path | None = No
     spec = data.spec
     if data.key != spec.key():
         why = "; ".join(stale_reasons(data.meta, spec)) or "its key differs"
-        raise ValueError(f"shipped behaviour map {path} is stale: {why} changed since it was built. "
-                         f"Rebuild it with `{rebuild_command(spec, export=str(path.parent))}`")
+        raise ValueError(
+            f"shipped behaviour map {path} is stale: {why} changed since it was built. "
+            f"Rebuild it with `{rebuild_command(spec, export=str(path.parent))}`"
+        )
     return data
 
 
 # --- building ------------------------------------------------------------------------------------
 
+
 def evaluate(spec: EliteSpec, u: np.ndarray, first_seed: int, nthread: int = 2) -> dict[str, np.ndarray]:
     """Simulate unit-cube controllers ``n x d`` on the spec's level: descriptor, validity, cost, DoG."""
-    r = rollout.simulate(spec.level, spec.controller, spec.space.from_unit(u), duration_s=spec.episode_s,
-                         seeds=range(first_seed, first_seed + len(u)), nthread=nthread)
+    r = rollout.simulate(
+        spec.level,
+        spec.controller,
+        spec.space.from_unit(u),
+        duration_s=spec.episode_s,
+        seeds=range(first_seed, first_seed + len(u)),
+        nthread=nthread,
+    )
     desc, valid = behaviour.describe(r.signals, r.outcome)
-    return {"desc": desc, "valid": valid, "cost": np.asarray(r.outcome.cost, float),
-            "dog": np.asarray(r.outcome.dog, float),
-            "status": np.array([store.STATUSES.index(s) for s in r.outcome.status], np.int8)}
+    return {
+        "desc": desc,
+        "valid": valid,
+        "cost": np.asarray(r.outcome.cost, float),
+        "dog": np.asarray(r.outcome.dog, float),
+        "status": np.array([store.STATUSES.index(s) for s in r.outcome.status], np.int8),
+    }
 
 
 def _new_state(spec: EliteSpec) -> dict[str, Any]:
     from ribs.archives import GridArchive
 
-    archive = GridArchive(solution_dim=spec.space.dim, dims=list(spec.bins), ranges=list(spec.ranges),
-                          seed=spec.seed, extra_fields={"cost": ((), np.float64), "dog": ((), np.float64),
-                                                        "status": ((), np.int8), "found_at": ((), np.int64)})
-    return {"key": spec.key(), "evaluations": 0, "generation": 0, "archive": archive, "emitter": None,
-            "rng": np.random.default_rng(spec.seed), "history": [], "sim_wall_s": 0.0}
+    archive = GridArchive(
+        solution_dim=spec.space.dim,
+        dims=list(spec.bins),
+        ranges=list(spec.ranges),
+        seed=spec.seed,
+        extra_fields={
+            "cost": ((), np.float64),
+            "dog": ((), np.float64),
+            "status": ((), np.int8),
+            "found_at": ((), np.int64),
+        },
+    )
+    return {
+        "key": spec.key(),
+        "evaluations": 0,
+        "generation": 0,
+        "archive": archive,
+        "emitter": None,
+        "rng": np.random.default_rng(spec.seed),
+        "history": [],
+        "sim_wall_s": 0.0,
+    }
 
 
 def _offspring(spec: EliteSpec, state: dict[str, Any], n: int) -> np.ndarray:
@@ -354,9 +416,15 @@ def _offspring(spec: EliteSpec, state: dict[str, Any], n: int) -> np.ndarray:
     if state["emitter"] is None:
         from ribs.emitters import IsoLineEmitter
 
-        state["emitter"] = IsoLineEmitter(state["archive"], iso_sigma=spec.iso_sigma, line_sigma=spec.line_sigma,
-                                          bounds=[(0.0, 1.0)] * spec.space.dim, batch_size=spec.batch_size,
-                                          x0=np.full(spec.space.dim, 0.5), seed=spec.seed + 1)
+        state["emitter"] = IsoLineEmitter(
+            state["archive"],
+            iso_sigma=spec.iso_sigma,
+            line_sigma=spec.line_sigma,
+            bounds=[(0.0, 1.0)] * spec.space.dim,
+            batch_size=spec.batch_size,
+            x0=np.full(spec.space.dim, 0.5),
+            seed=spec.seed + 1,
+        )
     return np.clip(state["emitter"].ask()[:n], 0.0, 1.0)
 
 
@@ -401,8 +469,14 @@ def build_elites(spec: EliteSpec, cache_dir: str | Path, nthread: int = 2, progr
     out_dir.mkdir(parents=True, exist_ok=True)
     state = _load_state(out_dir / STATE_FILE, key) or _new_state(spec)
     archive = state["archive"]
-    with tqdm(total=spec.evaluations, initial=state["evaluations"], unit="sim", disable=not progress,
-              desc=f"MAP-Elites {spec.controller}/{spec.level}", smoothing=0.1) as bar:
+    with tqdm(
+        total=spec.evaluations,
+        initial=state["evaluations"],
+        unit="sim",
+        disable=not progress,
+        desc=f"MAP-Elites {spec.controller}/{spec.level}",
+        smoothing=0.1,
+    ) as bar:
         while state["evaluations"] < spec.evaluations:
             u = _offspring(spec, state, min(spec.batch_size, spec.evaluations - state["evaluations"]))
             t1 = time.perf_counter()
@@ -411,20 +485,35 @@ def build_elites(spec: EliteSpec, cache_dir: str | Path, nthread: int = 2, progr
             ok = res["valid"]
             if state["generation"] == 0:
                 if not ok.any():
-                    raise ValueError(f"none of the {len(u)} initial controllers of {spec.describe()} "
-                                     f"made {behaviour.MIN_STEPS} complete steps: no gait to describe")
+                    raise ValueError(
+                        f"none of the {len(u)} initial controllers of {spec.describe()} "
+                        f"made {behaviour.MIN_STEPS} complete steps: no gait to describe"
+                    )
                 behaviour.check_spread(spec.descriptors, res["desc"][ok], f"the initial {len(u)} controllers")
             found = state["evaluations"] + np.flatnonzero(ok)
             if ok.any():
-                archive.add(u[ok], -res["cost"][ok], res["desc"][ok], cost=res["cost"][ok], dog=res["dog"][ok],
-                            status=res["status"][ok], found_at=found)
+                archive.add(
+                    u[ok],
+                    -res["cost"][ok],
+                    res["desc"][ok],
+                    cost=res["cost"][ok],
+                    dog=res["dog"][ok],
+                    status=res["status"][ok],
+                    found_at=found,
+                )
             state["evaluations"] += len(u)
             state["generation"] += 1
             stats = archive.stats
-            state["history"].append({"generation": state["generation"], "evaluations": state["evaluations"],
-                                     "filled": int(stats.num_elites), "coverage": float(stats.coverage),
-                                     "best_cost": float(-stats.obj_max) if stats.num_elites else None,
-                                     "valid": int(ok.sum())})
+            state["history"].append(
+                {
+                    "generation": state["generation"],
+                    "evaluations": state["evaluations"],
+                    "filled": int(stats.num_elites),
+                    "coverage": float(stats.coverage),
+                    "best_cost": float(-stats.obj_max) if stats.num_elites else None,
+                    "valid": int(ok.sum()),
+                }
+            )
             _save_state(out_dir / STATE_FILE, state)
             bar.update(len(u))
             bar.set_postfix(cells=int(stats.num_elites), best=f"{-stats.obj_max:.2f}")
@@ -432,19 +521,42 @@ def build_elites(spec: EliteSpec, cache_dir: str | Path, nthread: int = 2, progr
     filled = len(t["index"])
     walking = float(np.mean(t["status"] == 0)) if filled else 0.0
     meta = {
-        "kind": "elites", "format": ELITES_FORMAT, "key": key, "spec": spec.to_dict(),
+        "kind": "elites",
+        "format": ELITES_FORMAT,
+        "key": key,
+        "spec": spec.to_dict(),
         "fingerprint": json.loads(json.dumps(spec.fingerprint(), default=list)),
-        "dim": spec.space.dim, "free": list(spec.space.free), "descriptor": spec.descriptors.to_dict(),
-        "filled": filled, "cells": spec.descriptors.ncells, "coverage": filled / spec.descriptors.ncells,
-        "walking_elites": walking, "history": state["history"], "sim_wall_s": state["sim_wall_s"],
+        "dim": spec.space.dim,
+        "free": list(spec.space.free),
+        "descriptor": spec.descriptors.to_dict(),
+        "filled": filled,
+        "cells": spec.descriptors.ncells,
+        "coverage": filled / spec.descriptors.ncells,
+        "walking_elites": walking,
+        "history": state["history"],
+        "sim_wall_s": state["sim_wall_s"],
         "wall_s": time.perf_counter() - t0,
-        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
     }
-    data = EliteMap(cell=t["index"].astype(np.int64), grid=t["solution"], descriptor=t["measures"],
-                    cost=t["cost"], dog=t["dog"], status=np.array(store.STATUSES)[t["status"]],
-                    found_at=t["found_at"], meta=meta, path=out_dir / ELITES_FILE)
+    data = EliteMap(
+        cell=t["index"].astype(np.int64),
+        grid=t["solution"],
+        descriptor=t["measures"],
+        cost=t["cost"],
+        dog=t["dog"],
+        status=np.array(store.STATUSES)[t["status"]],
+        found_at=t["found_at"],
+        meta=meta,
+        path=out_dir / ELITES_FILE,
+    )
     store.atomic_write(out_dir / META_FILE, lambda f: f.write(store.json_bytes(meta)))
     store.atomic_write(out_dir / ELITES_FILE, lambda f: data.to_frame().to_parquet(f, index=False))
-    log.info("behaviour map %s: %d of %d cells filled (%.0f %% walk) in %.1f s", key, filled,
-             spec.descriptors.ncells, 100 * walking, meta["wall_s"])
+    log.info(
+        "behaviour map %s: %d of %d cells filled (%.0f %% walk) in %.1f s",
+        key,
+        filled,
+        spec.descriptors.ncells,
+        100 * walking,
+        meta["wall_s"],
+    )
     return data

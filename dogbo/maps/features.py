@@ -40,10 +40,9 @@ import pyarrow.parquet as pq
 from scipy.stats import qmc
 from tqdm.auto import tqdm
 
-from dogbo.sim import gait
-from dogbo.sim import robot as _robot
-from dogbo.sim import rollout
 from dogbo.maps import store
+from dogbo.sim import gait, rollout
+from dogbo.sim import robot as _robot
 from dogbo.sim.controllers import registry
 
 log = logging.getLogger("dogbo.maps.features")
@@ -63,6 +62,7 @@ def sobol_grid(dim: int, n: int, seed: int = 0) -> np.ndarray:
 
 
 # --- the spec ------------------------------------------------------------------------------------
+
 
 @dataclasses.dataclass(frozen=True)
 class MapSpec:
@@ -111,25 +111,31 @@ class MapSpec:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "MapSpec":
+    def from_dict(cls, d: dict[str, Any]) -> MapSpec:
         names = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
 
     def fingerprint(self) -> dict[str, Any]:
         """Everything hashed into :meth:`key`, as plain JSON data."""
-        return {"format": MAP_FORMAT, "spec": self.to_dict(),
-                **store.simulation_fingerprint(self.controller, self.level)}
+        return {
+            "format": MAP_FORMAT,
+            "spec": self.to_dict(),
+            **store.simulation_fingerprint(self.controller, self.level),
+        }
 
     def key(self) -> str:
         """Content hash (first 16 hex digits of a sha256) of :meth:`fingerprint`."""
         return store.key_of(self.fingerprint())
 
     def describe(self) -> str:
-        return (f"{self.controller} on {self.level}, {self.grid_size} points, "
-                f"{self.episode_s:g} s episodes, Sobol seed {self.seed}")
+        return (
+            f"{self.controller} on {self.level}, {self.grid_size} points, "
+            f"{self.episode_s:g} s episodes, Sobol seed {self.seed}"
+        )
 
 
 # --- the data ------------------------------------------------------------------------------------
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class FeatureMapData:
@@ -177,8 +183,10 @@ class FeatureMapData:
                 raise ValueError(f"map column 'u_{k}' leaves the unit cube [0, 1]{where}")
         bad = ~np.isin(status, store.STATUSES)
         if bad.any():
-            raise ValueError(f"map column 'status' has unknown value {str(status[bad][0])!r} "
-                             f"(allowed: {', '.join(store.STATUSES)}){where}")
+            raise ValueError(
+                f"map column 'status' has unknown value {str(status[bad][0])!r} "
+                f"(allowed: {', '.join(store.STATUSES)}){where}"
+            )
         if not isinstance(self.meta, dict) or "spec" not in self.meta:
             raise ValueError(f"map meta data lacks its spec{where}")
         spec = self.meta["spec"]
@@ -227,19 +235,25 @@ class FeatureMapData:
         """The grid in physical units of the controller's free parameters."""
         return registry.space(self.controller).from_unit(self.grid)
 
-    def check_for(self, controller: str, grid_size: int | None = None) -> "FeatureMapData":
+    def check_for(self, controller: str, grid_size: int | None = None) -> FeatureMapData:
         """Raise ``ValueError`` unless this map is of ``controller`` (and has ``grid_size`` rows)."""
         space = registry.space(controller)
         where = f" ({self.path})" if self.path is not None else ""
         if self.controller != controller:
-            raise ValueError(f"this feature map is of the {self.controller!r} controller, not "
-                             f"{controller!r}{where}; build one with `dogbo-map controller={controller}`")
+            raise ValueError(
+                f"this feature map is of the {self.controller!r} controller, not "
+                f"{controller!r}{where}; build one with `dogbo-map controller={controller}`"
+            )
         if self.dim != space.dim:
-            raise ValueError(f"this feature map has {self.dim} grid dimensions but the {controller} "
-                             f"controller has {space.dim} ({', '.join(space.free)}){where}")
+            raise ValueError(
+                f"this feature map has {self.dim} grid dimensions but the {controller} "
+                f"controller has {space.dim} ({', '.join(space.free)}){where}"
+            )
         if grid_size is not None and len(self) != int(grid_size):
-            raise ValueError(f"this feature map has {len(self)} points, not {grid_size}{where}; "
-                             f"build one with `dogbo-map controller={controller} grid_size={grid_size}`")
+            raise ValueError(
+                f"this feature map has {len(self)} points, not {grid_size}{where}; "
+                f"build one with `dogbo-map controller={controller} grid_size={grid_size}`"
+            )
         return self
 
     def to_frame(self) -> pd.DataFrame:
@@ -252,7 +266,7 @@ class FeatureMapData:
         return pd.DataFrame(cols)
 
     @classmethod
-    def from_frame(cls, df: pd.DataFrame, meta: dict[str, Any], path: Path | None = None) -> "FeatureMapData":
+    def from_frame(cls, df: pd.DataFrame, meta: dict[str, Any], path: Path | None = None) -> FeatureMapData:
         where = f" in {path}" if path is not None else ""
         ucols = sorted((c for c in df.columns if c.startswith("u_")), key=lambda c: int(c[2:]))
         if not ucols or ucols != [f"u_{k}" for k in range(len(ucols))]:
@@ -275,6 +289,7 @@ class FeatureMapData:
 
 
 # --- files ---------------------------------------------------------------------------------------
+
 
 def _write_parquet(data: FeatureMapData, path: Path) -> None:
     table = pa.Table.from_pandas(data.to_frame(), preserve_index=False)
@@ -302,14 +317,16 @@ def load_map(path_or_dir: str | Path) -> FeatureMapData:
         if cand.is_file():
             meta = json.loads(cand.read_text())
             if embedded_meta is not None and meta.get("key") != embedded_meta.get("key"):
-                raise ValueError(f"{cand} (key {meta.get('key')}) does not belong to {file} "
-                                 f"(key {embedded_meta.get('key')})")
+                raise ValueError(
+                    f"{cand} (key {meta.get('key')}) does not belong to {file} (key {embedded_meta.get('key')})"
+                )
             break
     if meta is None:
         meta = embedded_meta
     if meta is None:
-        raise ValueError(f"{file} has no meta data (no {file.with_suffix('.json').name} or "
-                         f"{META_FILE} next to it, none inside)")
+        raise ValueError(
+            f"{file} has no meta data (no {file.with_suffix('.json').name} or {META_FILE} next to it, none inside)"
+        )
     return FeatureMapData.from_frame(table.to_pandas(), meta, path=file)
 
 
@@ -327,8 +344,10 @@ def export_map(data: FeatureMapData, dest_dir: str | Path, name: str | None = No
 
 
 def rebuild_command(spec: MapSpec, export: str | None = None) -> str:
-    cmd = (f"dogbo-map controller={spec.controller} simulator={spec.level} grid_size={spec.grid_size} "
-           f"episode_s={spec.episode_s:g} seed={spec.seed}")
+    cmd = (
+        f"dogbo-map controller={spec.controller} simulator={spec.level} grid_size={spec.grid_size} "
+        f"episode_s={spec.episode_s:g} seed={spec.seed}"
+    )
     return cmd + (f" export={export}" if export else "")
 
 
@@ -341,8 +360,9 @@ def stale_reasons(meta: dict[str, Any], spec: MapSpec | None = None) -> list[str
     return out
 
 
-def shipped_map(controller: str, level: str, grid_size: int | None = None,
-                maps_dir: str | Path | None = None) -> FeatureMapData:
+def shipped_map(
+    controller: str, level: str, grid_size: int | None = None, maps_dir: str | Path | None = None
+) -> FeatureMapData:
     """The map shipped as ``assets/maps/<controller>_<level>.parquet`` (+ ``.json``), checked.
 
     Raises ``FileNotFoundError`` if there is none and ``ValueError`` if it was built by other code,
@@ -366,11 +386,13 @@ def shipped_map(controller: str, level: str, grid_size: int | None = None,
         raise ValueError(
             f"shipped feature map {path} is stale: {why or 'its key differs'} changed since it was "
             f"built (key {data.key}, now {spec.key()}). Rebuild it with "
-            f"`{rebuild_command(spec, export=str(path.parent))}`")
+            f"`{rebuild_command(spec, export=str(path.parent))}`"
+        )
     return data
 
 
 # --- building ------------------------------------------------------------------------------------
+
 
 def shard_path(map_dir: Path, index: int) -> Path:
     return map_dir / f"shard_{index:05d}.npz"
@@ -384,8 +406,11 @@ def _read_shard(path: Path, start: int, stop: int, grid: np.ndarray) -> dict[str
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:  # truncated, foreign: redo
         log.warning("unreadable shard %s (%s): simulating it again", path.name, err)
         return None
-    if int(s.get("start", -1)) != start or int(s.get("stop", -1)) != stop or \
-            not np.array_equal(s.get("grid"), grid[start:stop]):
+    if (
+        int(s.get("start", -1)) != start
+        or int(s.get("stop", -1)) != stop
+        or not np.array_equal(s.get("grid"), grid[start:stop])
+    ):
         log.warning("shard %s holds other rows (another shard_size?): simulating it again", path.name)
         return None
     return s
@@ -394,21 +419,25 @@ def _read_shard(path: Path, start: int, stop: int, grid: np.ndarray) -> dict[str
 def _simulate_shard(spec: MapSpec, rows: np.ndarray, start: int, stop: int, nthread: int) -> dict:
     """Simulate grid rows ``start:stop`` (``rows``, unit cube) into a shard's arrays."""
     x = spec.space.from_unit(rows)
-    r = rollout.simulate(spec.level, spec.controller, x, duration_s=spec.episode_s,
-                         seeds=range(start, stop), nthread=nthread)
+    r = rollout.simulate(
+        spec.level, spec.controller, x, duration_s=spec.episode_s, seeds=range(start, stop), nthread=nthread
+    )
     o = r.outcome
     return {
-        "start": np.int64(start), "stop": np.int64(stop), "grid": rows,
-        "dog": np.asarray(o.dog, np.float64), "dog4": np.asarray(o.dog4, np.float64),
+        "start": np.int64(start),
+        "stop": np.int64(stop),
+        "grid": rows,
+        "dog": np.asarray(o.dog, np.float64),
+        "dog4": np.asarray(o.dog4, np.float64),
         "cost": np.asarray(o.cost, np.float64),
         "status": np.array([store.STATUSES.index(s) for s in o.status], np.int8),
         "fall_reason": np.asarray(r.fall_reason).astype(str),
-        "sim_steps": np.int64(r.sim_steps), "wall_s": np.float64(r.wall_s),
+        "sim_steps": np.int64(r.sim_steps),
+        "wall_s": np.float64(r.wall_s),
     }
 
 
-def _shards(spec: MapSpec, grid: np.ndarray, bounds: list[tuple[int, int]], ids: list[int], nthread: int,
-            workers: int):
+def _shards(spec: MapSpec, grid: np.ndarray, bounds: list[tuple[int, int]], ids: list[int], nthread: int, workers: int):
     """Yield ``(id, shard)`` as shards finish: in this process, or in ``workers`` processes."""
     if workers == 1 or len(bounds) <= 1:
         for i, (a, b) in zip(ids, bounds):
@@ -428,8 +457,14 @@ def _shards(spec: MapSpec, grid: np.ndarray, bounds: list[tuple[int, int]], ids:
             raise
 
 
-def build_map(spec: MapSpec, cache_dir: str | Path, shard_size: int = 1000, nthread: int = 2,
-              progress: bool = True, workers: int = 1) -> FeatureMapData:
+def build_map(
+    spec: MapSpec,
+    cache_dir: str | Path,
+    shard_size: int = 1000,
+    nthread: int = 2,
+    progress: bool = True,
+    workers: int = 1,
+) -> FeatureMapData:
     """Simulate (or load) the map of ``spec`` under ``cache_dir/<key>/``.
 
     If ``map.parquet`` exists for the key it is loaded without simulating. Otherwise the grid is
@@ -464,13 +499,18 @@ def build_map(spec: MapSpec, cache_dir: str | Path, shard_size: int = 1000, nthr
             shards[i] = _read_shard(shard_path(map_dir, i), a, b, grid)
     done = sum(b - a for s, (a, b) in zip(shards, bounds) if s is not None)
     todo = [i for i, s in enumerate(shards) if s is None]
-    log.info("map %s (%s): %d of %d shards to simulate in %s", key, spec.describe(), len(todo),
-             len(bounds), map_dir)
-    with tqdm(total=n, initial=done, unit="pt", desc=f"map {spec.controller}/{spec.level}",
-              disable=not progress, smoothing=0.1) as bar:
+    log.info("map %s (%s): %d of %d shards to simulate in %s", key, spec.describe(), len(todo), len(bounds), map_dir)
+    with tqdm(
+        total=n,
+        initial=done,
+        unit="pt",
+        desc=f"map {spec.controller}/{spec.level}",
+        disable=not progress,
+        smoothing=0.1,
+    ) as bar:
         for i, s in _shards(spec, grid, [bounds[i] for i in todo], todo, nthread, workers):
             a, b = bounds[i]
-            store.atomic_write(shard_path(map_dir, i), lambda f: np.savez(f, **s))
+            store.atomic_write(shard_path(map_dir, i), lambda f, s=s: np.savez(f, **s))
             shards[i] = s
             bar.update(b - a)
             bar.set_postfix(walk=f"{np.mean(s['status'] == 0):.0%}")
@@ -484,8 +524,14 @@ def build_map(spec: MapSpec, cache_dir: str | Path, shard_size: int = 1000, nthr
         "fingerprint": fingerprint,
         "dim": spec.dim,
         "free": list(spec.space.free),
-        "columns": [*(f"u_{k}" for k in range(spec.dim)), "dog", *(f"dog4_{k}" for k in range(4)),
-                    "cost", "status", "fall_reason"],
+        "columns": [
+            *(f"u_{k}" for k in range(spec.dim)),
+            "dog",
+            *(f"dog4_{k}" for k in range(4)),
+            "cost",
+            "status",
+            "fall_reason",
+        ],
         "shard_size": shard_size,
         "nthread": nthread,
         "workers": workers,
@@ -495,14 +541,27 @@ def build_map(spec: MapSpec, cache_dir: str | Path, shard_size: int = 1000, nthr
         "sim_wall_s": float(sum(float(s["wall_s"]) for s in shards)),
         "wall_s": time.perf_counter() - t0,
         "walking_fraction": walking,
-        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
     }
-    data = FeatureMapData(grid=grid, dog=cat["dog"], dog4=cat["dog4"], cost=cat["cost"],
-                          status=status, fall_reason=cat["fall_reason"], meta=meta,
-                          path=map_dir / MAP_FILE)
+    data = FeatureMapData(
+        grid=grid,
+        dog=cat["dog"],
+        dog4=cat["dog4"],
+        cost=cat["cost"],
+        status=status,
+        fall_reason=cat["fall_reason"],
+        meta=meta,
+        path=map_dir / MAP_FILE,
+    )
     store.atomic_write(map_dir / META_FILE, lambda f: f.write(store.json_bytes(meta)))
     _write_parquet(data, map_dir / MAP_FILE)
-    log.info("map %s: %d points in %.1f s (simulation %.1f s, %d steps), %.1f %% walk",
-             key, n, meta["wall_s"], meta["sim_wall_s"], meta["sim_steps"], 100 * walking)
+    log.info(
+        "map %s: %d points in %.1f s (simulation %.1f s, %d steps), %.1f %% walk",
+        key,
+        n,
+        meta["wall_s"],
+        meta["sim_wall_s"],
+        meta["sim_steps"],
+        100 * walking,
+    )
     return data
-

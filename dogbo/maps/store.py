@@ -16,8 +16,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, BinaryIO, Callable
+from typing import Any, BinaryIO
 
 import mujoco
 import numpy as np
@@ -87,8 +88,11 @@ def simulation_fingerprint(controller: str, level: str) -> dict[str, Any]:
 def stale_reasons(then: dict[str, Any], now: dict[str, Any]) -> list[str]:
     """What differs between a stored fingerprint and today's, one phrase per entry (empty: same)."""
     keys = list(now) + [k for k in then if k not in now]
-    return [f"{FINGERPRINT_LABELS.get(k, k)} ({short(then.get(k))} -> {short(now.get(k))})"
-            for k in keys if then.get(k) != now.get(k)]
+    return [
+        f"{FINGERPRINT_LABELS.get(k, k)} ({short(then.get(k))} -> {short(now.get(k))})"
+        for k in keys
+        if then.get(k) != now.get(k)
+    ]
 
 
 def short(v: Any) -> str:
@@ -105,8 +109,9 @@ def check_finite(name: str, a: np.ndarray, where: str) -> None:
     if bad.any():
         rows = np.flatnonzero(bad)
         more = ", ..." if rows.size > 5 else ""
-        raise ValueError(f"map column {name!r} has {rows.size} NaN/inf value(s) "
-                         f"(rows {', '.join(map(str, rows[:5]))}{more}){where}")
+        raise ValueError(
+            f"map column {name!r} has {rows.size} NaN/inf value(s) (rows {', '.join(map(str, rows[:5]))}{more}){where}"
+        )
 
 
 def atomic_write(path: Path, write: Callable[[BinaryIO], Any]) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import os
 from pathlib import Path
+
 import numpy as np
 import torch
 
@@ -70,15 +71,28 @@ class TrialJournal:
                 e = self.entries[k]
                 if torch.equal(e["X"], X) and np.array_equal(e["seeds"].numpy(), seeds):
                     self.replayed += 1
-                    return TrialResult(cost=e["cost"].clone(), walked=e["walked"].clone(),
-                                       phi_hw=None if e["phi_hw"] is None else e["phi_hw"].clone())
-                log.warning("trial %d of %s differs from its journal: the journal's remaining %d trials "
-                            "are dropped", k + 1, self.path.name, len(self.entries) - k)
+                    return TrialResult(
+                        cost=e["cost"].clone(),
+                        walked=e["walked"].clone(),
+                        phi_hw=None if e["phi_hw"] is None else e["phi_hw"].clone(),
+                    )
+                log.warning(
+                    "trial %d of %s differs from its journal: the journal's remaining %d trials are dropped",
+                    k + 1,
+                    self.path.name,
+                    len(self.entries) - k,
+                )
                 del self.entries[k:]
             result = evaluate(X, seeds)
-            self.entries.append({"X": X.detach().clone(), "seeds": torch.as_tensor(seeds.copy()),
-                                 "cost": result.cost.detach().clone(), "walked": result.walked.detach().clone(),
-                                 "phi_hw": None if result.phi_hw is None else result.phi_hw.detach().clone()})
+            self.entries.append(
+                {
+                    "X": X.detach().clone(),
+                    "seeds": torch.as_tensor(seeds.copy()),
+                    "cost": result.cost.detach().clone(),
+                    "walked": result.walked.detach().clone(),
+                    "phi_hw": None if result.phi_hw is None else result.phi_hw.detach().clone(),
+                }
+            )
             self._write()
             return result
 

@@ -52,8 +52,9 @@ BAND = "95 % bootstrap interval of the mean over runs"
 BOOTSTRAP_SAMPLES = 2000
 
 
-def mean_interval(values: np.ndarray, level: float = 0.95, samples: int = BOOTSTRAP_SAMPLES,
-                  seed: int = 0) -> tuple[float, float]:
+def mean_interval(
+    values: np.ndarray, level: float = 0.95, samples: int = BOOTSTRAP_SAMPLES, seed: int = 0
+) -> tuple[float, float]:
     """Percentile-bootstrap interval of the mean of ``values``, clipped to their range.
 
     A normal interval (mean ± 1.96 sd/√n) of costs piled up at 0 with a few falls near 100
@@ -75,8 +76,12 @@ def mean_interval(values: np.ndarray, level: float = 0.95, samples: int = BOOTST
 def curves(df: pd.DataFrame) -> pd.DataFrame:
     """Per (setting, method, trial): mean best cost with its band (:data:`BAND`), fraction of runs walked."""
     g = df.groupby(GROUP + ["method", "trial"])
-    out = g.agg(mean_best_cost=("best_cost", "mean"), sd=("best_cost", "std"), n=("best_cost", "size"),
-                walked_fraction=("walked_so_far", "mean")).reset_index()
+    out = g.agg(
+        mean_best_cost=("best_cost", "mean"),
+        sd=("best_cost", "std"),
+        n=("best_cost", "size"),
+        walked_fraction=("walked_so_far", "mean"),
+    ).reset_index()
     bands = [mean_interval(part.to_numpy()) for _, part in g["best_cost"]]
     out["lo"], out["hi"] = np.array(bands).reshape(-1, 2).T if bands else ([], [])
     return out
@@ -113,8 +118,11 @@ def to_markdown(table: pd.DataFrame) -> str:
         for c in cols:
             v = r[c]
             if isinstance(v, float):
-                cells.append("never" if np.isinf(v) else ("–" if np.isnan(v) else
-                             (f"{v:.0%}" if c.startswith("walked@") else f"{v:g}")))
+                cells.append(
+                    "never"
+                    if np.isinf(v)
+                    else ("–" if np.isnan(v) else (f"{v:.0%}" if c.startswith("walked@") else f"{v:g}"))
+                )
             else:
                 cells.append(str(v))
         lines.append("| " + " | ".join(cells) + " |")
@@ -123,8 +131,18 @@ def to_markdown(table: pd.DataFrame) -> str:
 
 #: line styles per method, in the order of the sorted method names: colour, dash and a hollow
 #: marker each, so lines that lie on top of each other stay visible
-COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
-          "tab:gray", "tab:olive", "tab:cyan")
+COLORS = (
+    "tab:blue",
+    "tab:orange",
+    "tab:green",
+    "tab:red",
+    "tab:purple",
+    "tab:brown",
+    "tab:pink",
+    "tab:gray",
+    "tab:olive",
+    "tab:cyan",
+)
 DASHES = ("-", "--", "-.", ":")
 MARKERS = ("o", "s", "^", "D", "v", "P", "X", "<", ">", "*")
 
@@ -133,9 +151,18 @@ def styles(methods) -> dict[str, dict]:
     """Matplotlib line properties per method, the same in every panel and column. The solid line
     is the widest and drawn first, each later one narrower and above it, so where lines coincide
     every one of them still shows (a dotted line on a dashed on a solid one)."""
-    return {m: dict(color=COLORS[i % len(COLORS)], ls=DASHES[i % len(DASHES)], marker=MARKERS[i % len(MARKERS)],
-                    mfc="white", ms=5, lw=2.6 - 0.4 * (i % len(DASHES)), zorder=2 + i)
-            for i, m in enumerate(sorted(set(methods)))}
+    return {
+        m: dict(
+            color=COLORS[i % len(COLORS)],
+            ls=DASHES[i % len(DASHES)],
+            marker=MARKERS[i % len(MARKERS)],
+            mfc="white",
+            ms=5,
+            lw=2.6 - 0.4 * (i % len(DASHES)),
+            zorder=2 + i,
+        )
+        for i, m in enumerate(sorted(set(methods)))
+    }
 
 
 def figure(df: pd.DataFrame):
@@ -150,8 +177,9 @@ def figure(df: pd.DataFrame):
     c = curves(df)
     settings = list(c.groupby(GROUP).groups)
     style = styles(c["method"])
-    fig, axes = plt.subplots(2, len(settings), figsize=(5.2 * len(settings), 7.5), squeeze=False,
-                             constrained_layout=True)
+    fig, axes = plt.subplots(
+        2, len(settings), figsize=(5.2 * len(settings), 7.5), squeeze=False, constrained_layout=True
+    )
     for col, key in enumerate(settings):
         part = c[(c[GROUP] == pd.Series(dict(zip(GROUP, key)))).all(axis=1)]
         top, bottom = axes[0, col], axes[1, col]
@@ -168,8 +196,7 @@ def figure(df: pd.DataFrame):
         top.set_title("controller {}, map {}, ±{:.0%}".format(*key))
         top.set_ylabel("best cost so far (mean over runs)")
         runs = int(part["n"].max())
-        top.legend(fontsize=8, title=f"band: 95 % bootstrap interval\nof the mean over {runs} runs",
-                   title_fontsize=8)
+        top.legend(fontsize=8, title=f"band: 95 % bootstrap interval\nof the mean over {runs} runs", title_fontsize=8)
         bottom.set_ylabel("fraction of runs walked")
         bottom.set_ylim(-0.02, 1.02)
         bottom.legend(fontsize=8, loc="lower right")
@@ -199,7 +226,9 @@ def report(root: str | Path, out: str | Path | None = None) -> tuple[Path, Path]
     out.mkdir(parents=True, exist_ok=True)
     fig = plot(df, out / "report.png")
     md = out / "report.md"
-    text = ("# BO results\n\n![best cost and walking fraction](report.png)\n\n"
-            f"Best cost: mean over runs; band: {BAND}.\n\n" + to_markdown(summary_table(df)))
+    text = (
+        "# BO results\n\n![best cost and walking fraction](report.png)\n\n"
+        f"Best cost: mean over runs; band: {BAND}.\n\n" + to_markdown(summary_table(df))
+    )
     md.write_text(text)
     return fig, md

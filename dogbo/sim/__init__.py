@@ -16,5 +16,5 @@ try:  # the simulator is an extra of the package: say which one when it is missi
     import mujoco  # noqa: F401
 except ModuleNotFoundError as err:  # pragma: no cover - exercised by the wheel check's core install
     raise ModuleNotFoundError(
-        f"dogbo.sim needs {err.name!r}, which the core install leaves out: pip install 'dogbo[sim]'",
-        name=err.name) from err
+        f"dogbo.sim needs {err.name!r}, which the core install leaves out: pip install 'dogbo[sim]'", name=err.name
+    ) from err

@@ -27,6 +27,7 @@ This module knows nothing of GPs or of MAP-Elites; it turns batched trajectories
 from __future__ import annotations
 
 import dataclasses
+
 import numpy as np
 
 from dogbo.sim import gait
@@ -50,8 +51,9 @@ class DescriptorSpace:
         ranges = tuple(tuple(float(v) for v in r) for r in self.ranges)
         bins = tuple(self.bins)
         if len(ranges) != k or any(len(r) != 2 for r in ranges):
-            raise ValueError(f"descriptor ranges must be {k} (lo, hi) pairs for {', '.join(NAMES)}; "
-                             f"got {self.ranges!r}")
+            raise ValueError(
+                f"descriptor ranges must be {k} (lo, hi) pairs for {', '.join(NAMES)}; got {self.ranges!r}"
+            )
         for name, (lo, hi) in zip(NAMES, ranges):
             if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
                 raise ValueError(f"descriptor range of {name!r} must be finite with lo < hi; got ({lo}, {hi})")
@@ -88,18 +90,21 @@ class DescriptorSpace:
         return np.ravel_multi_index(tuple(ijk.T), self.bins)
 
     def to_dict(self) -> dict:
-        return {"names": list(NAMES), "units": list(UNITS), "ranges": [list(r) for r in self.ranges],
-                "bins": list(self.bins)}
+        return {
+            "names": list(NAMES),
+            "units": list(UNITS),
+            "ranges": [list(r) for r in self.ranges],
+            "bins": list(self.bins),
+        }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "DescriptorSpace":
+    def from_dict(cls, d: dict) -> DescriptorSpace:
         if list(d.get("names", NAMES)) != list(NAMES):
             raise ValueError(f"descriptor names {d.get('names')} differ from this version's {list(NAMES)}")
         return cls(ranges=tuple(tuple(r) for r in d["ranges"]), bins=tuple(d["bins"]))
 
 
-def describe(signals: gait.GaitSignals, outcome: gait.GaitOutcome | None = None
-             ) -> tuple[np.ndarray, np.ndarray]:
+def describe(signals: gait.GaitSignals, outcome: gait.GaitOutcome | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Behaviour descriptors of a batch of episodes.
 
     Args:
@@ -138,4 +143,5 @@ def check_spread(space: DescriptorSpace, desc: np.ndarray, what: str = "the init
         raise ValueError(
             f"every one of {int(ok.sum())} gaits of {what} falls into one cell of the behaviour map "
             f"(ranges {dict(zip(NAMES, space.ranges))}, bins {space.bins}); their descriptors span "
-            f"{seen}: choose ranges that cover these values")
+            f"{seen}: choose ranges that cover these values"
+        )

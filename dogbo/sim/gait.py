@@ -24,7 +24,7 @@ Conventions
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any
 
 import numpy as np
 
@@ -238,7 +238,7 @@ class GaitOutcome:
         """(nsim,) bool, cost < WALK_COST_THRESHOLD."""
         return self.cost < WALK_COST_THRESHOLD
 
-    def to_records(self) -> List[Dict[str, Any]]:
+    def to_records(self) -> list[dict[str, Any]]:
         """One plain-Python dict per episode (dog4 as a list of 4 floats)."""
         return [
             {
@@ -272,7 +272,7 @@ def _segment_reduce(ufunc: np.ufunc, x: np.ndarray, a: np.ndarray, b: np.ndarray
         return ufunc.reduceat(x, idx, dtype=np.float64)[0::2]
 
 
-def effective_n_valid(signals: GaitSignals) -> Tuple[np.ndarray, np.ndarray]:
+def effective_n_valid(signals: GaitSignals) -> tuple[np.ndarray, np.ndarray]:
     """Valid-sample counts after truncation at the first non-finite value.
 
     Returns ``(n_valid, nonfinite)``, both ``(nsim,)``: the count capped at T
@@ -311,8 +311,9 @@ def segment_steps(contact: np.ndarray, n_valid: np.ndarray) -> StepSegments:
     s_sim = sim[:-1][same]
     start = flat[:-1][same] - s_sim * T
     stop = flat[1:][same] - s_sim * T
-    return StepSegments(sim=s_sim.astype(np.int64), start=start.astype(np.int64),
-                        stop=stop.astype(np.int64), nsim=nsim, n_samples=T)
+    return StepSegments(
+        sim=s_sim.astype(np.int64), start=start.astype(np.int64), stop=stop.astype(np.int64), nsim=nsim, n_samples=T
+    )
 
 
 def step_features(signals: GaitSignals) -> StepFeatures:
@@ -376,8 +377,7 @@ def _distance(signals: GaitSignals, nv: np.ndarray) -> np.ndarray:
     return out
 
 
-def dog_features(signals: GaitSignals, features: Optional[StepFeatures] = None
-                 ) -> Tuple[np.ndarray, np.ndarray]:
+def dog_features(signals: GaitSignals, features: StepFeatures | None = None) -> tuple[np.ndarray, np.ndarray]:
     """DoG per episode.
 
     Returns ``(dog, dog4)``: ``dog`` (nsim,) and ``dog4`` (nsim, 4) =
@@ -388,15 +388,19 @@ def dog_features(signals: GaitSignals, features: Optional[StepFeatures] = None
     f = step_features(signals) if features is None else features
     nsim = signals.nsim
     sim = f.steps.sim
-    terms = np.stack(
-        [
-            np.bincount(sim, weights=f.clearance_ok.astype(np.float64), minlength=nsim),
-            np.bincount(sim, weights=f.height_ok.astype(np.float64), minlength=nsim),
-            np.bincount(sim, weights=f.trunk_ok.astype(np.float64), minlength=nsim),
-            np.bincount(sim, weights=f.progress, minlength=nsim),
-        ],
-        axis=-1,
-    ) if nsim else np.zeros((0, 4))
+    terms = (
+        np.stack(
+            [
+                np.bincount(sim, weights=f.clearance_ok.astype(np.float64), minlength=nsim),
+                np.bincount(sim, weights=f.height_ok.astype(np.float64), minlength=nsim),
+                np.bincount(sim, weights=f.trunk_ok.astype(np.float64), minlength=nsim),
+                np.bincount(sim, weights=f.progress, minlength=nsim),
+            ],
+            axis=-1,
+        )
+        if nsim
+        else np.zeros((0, 4))
+    )
     scale = _t_end(signals, f.n_valid) / signals.duration_s
     with np.errstate(invalid="ignore", over="ignore"):
         dog4 = terms * scale[:, None]
@@ -408,7 +412,7 @@ def dog_features(signals: GaitSignals, features: Optional[StepFeatures] = None
     return dog, dog4
 
 
-def walking_cost(signals: GaitSignals, features: Optional[StepFeatures] = None) -> np.ndarray:
+def walking_cost(signals: GaitSignals, features: StepFeatures | None = None) -> np.ndarray:
     """(nsim,) walking cost.
 
     Fall (fell, diverged, or ended before ``duration_s``): ``FALL_COST_BASE -

@@ -44,8 +44,7 @@ CURRENT_LIMIT_A = 115.0
 GRAVITY_MPS2 = 9.81
 
 LEG_SIDES = ("left", "right")
-ROBOT_BODIES = ("torso", "hip_left", "hip_right", "thigh_left", "shin_left",
-                "thigh_right", "shin_right")
+ROBOT_BODIES = ("torso", "hip_left", "hip_right", "thigh_left", "shin_left", "thigh_right", "shin_right")
 
 
 def asset_path(name: str = "atrias.xml") -> Path:
@@ -101,8 +100,9 @@ def build_spec(level: str = "hardware") -> mujoco.MjSpec:
     torso.add_joint(name=pitch_name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0])
     # the side camera follows the torso instead of the (now fixed) boom
     spec.delete(spec.camera("side"))
-    torso.add_camera(name="side", pos=[0, -4.0, 0.07], xyaxes=[1, 0, 0, 0, 0, 1], fovy=40,
-                     mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACK)
+    torso.add_camera(
+        name="side", pos=[0, -4.0, 0.07], xyaxes=[1, 0, 0, 0, 0, 1], fovy=40, mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACK
+    )
     return spec
 
 
@@ -137,7 +137,7 @@ class Robot:
     def dt(self) -> float:
         return float(self.model.opt.timestep)
 
-    def planar(self, qpos: np.ndarray, qvel: np.ndarray) -> "PlanarState":
+    def planar(self, qpos: np.ndarray, qvel: np.ndarray) -> PlanarState:
         """Sagittal-plane state of ``nsim`` simulations from ``qpos``/``qvel`` (``nsim x nq``).
 
         On the boom the hip moves on a circle: ``x`` is the arc length travelled by the hip
@@ -153,11 +153,20 @@ class Robot:
             x, z = qpos[:, r0], PIVOT_HEIGHT_M + qpos[:, r1]
             xd, zd = qvel[:, r0], qvel[:, r1]
         return PlanarState(
-            x=x, z=z, pitch=qpos[:, r2], xd=xd, zd=zd, pitchd=qvel[:, r2],
-            thigh=qpos[:, self.thigh], knee=qpos[:, self.knee],
-            thighd=qvel[:, self.thigh], kneed=qvel[:, self.knee],
-            rotor_a=qpos[:, self.rotor_a], rotor_b=qpos[:, self.rotor_b],
-            rotor_ad=qvel[:, self.rotor_a], rotor_bd=qvel[:, self.rotor_b],
+            x=x,
+            z=z,
+            pitch=qpos[:, r2],
+            xd=xd,
+            zd=zd,
+            pitchd=qvel[:, r2],
+            thigh=qpos[:, self.thigh],
+            knee=qpos[:, self.knee],
+            thighd=qvel[:, self.thigh],
+            kneed=qvel[:, self.knee],
+            rotor_a=qpos[:, self.rotor_a],
+            rotor_b=qpos[:, self.rotor_b],
+            rotor_ad=qvel[:, self.rotor_a],
+            rotor_bd=qvel[:, self.rotor_b],
         )
 
 

@@ -11,18 +11,21 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Callable, Iterable
+from collections.abc import Callable, Iterable
 
 import mujoco
 import numpy as np
 from mujoco.batch import Batch, SimulationError
 
 from dogbo.sim import actuation, gait, perturb
-from dogbo.sim.start import initial_state
 from dogbo.sim.controllers import legs, registry
 from dogbo.sim.robot import (
-    BOOM_RADIUS_M, Robot, build_robot, check_level,
+    BOOM_RADIUS_M,
+    Robot,
+    build_robot,
+    check_level,
 )
+from dogbo.sim.start import initial_state
 
 # Fall detection (SPEC §4)
 FALL_PITCH_RAD = np.deg2rad(60.0)
@@ -35,9 +38,19 @@ DIVERGED_SPEED = 1e3  # rad/s or m/s in any joint: a numerical blow-up, not a fa
 CONTACT_HEIGHT_M = 0.0  # foot bottom at or below the ground surface: in contact
 
 # warnings after which a simulation's state is not to be trusted (MuJoCo resets it)
-_DIVERGENCE_WARNINGS = np.array([int(getattr(mujoco.mjtWarning, w)) for w in (
-    "mjWARN_CONTACTFULL", "mjWARN_CNSTRFULL", "mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC",
-    "mjWARN_BADCTRL")])
+_DIVERGENCE_WARNINGS = np.array(
+    [
+        int(getattr(mujoco.mjtWarning, w))
+        for w in (
+            "mjWARN_CONTACTFULL",
+            "mjWARN_CNSTRFULL",
+            "mjWARN_BADQPOS",
+            "mjWARN_BADQVEL",
+            "mjWARN_BADQACC",
+            "mjWARN_BADCTRL",
+        )
+    ]
+)
 
 MAP_EPISODE_S = 5.0
 HARDWARE_EPISODE_S = 30.0
@@ -88,7 +101,7 @@ class _JointLimits:
     hi: np.ndarray
 
     @classmethod
-    def of(cls, m: mujoco.MjModel) -> "_JointLimits":
+    def of(cls, m: mujoco.MjModel) -> _JointLimits:
         ids = [j for j in range(m.njnt) if m.jnt_limited[j] and m.joint(j).name.startswith(("thigh", "knee"))]
         return cls([m.joint(j).name for j in ids], m.jnt_qposadr[ids], m.jnt_range[ids, 0], m.jnt_range[ids, 1])
 
@@ -288,11 +301,29 @@ def simulate(
             progress(k)
     wall = time.perf_counter() - t0
     signals = gait.GaitSignals(
-        dt=dt * record_every, duration_s=duration_s, com_x=sig["com_x"], com_z=sig["com_z"],
-        com_vx=sig["com_vx"], pitch=sig["pitch"], foot_z=foot_z,
-        contact=foot_z <= CONTACT_HEIGHT_M, n_valid=n_valid, fell=fell, diverged=diverged,
+        dt=dt * record_every,
+        duration_s=duration_s,
+        com_x=sig["com_x"],
+        com_z=sig["com_z"],
+        com_vx=sig["com_vx"],
+        pitch=sig["pitch"],
+        foot_z=foot_z,
+        contact=foot_z <= CONTACT_HEIGHT_M,
+        n_valid=n_valid,
+        fell=fell,
+        diverged=diverged,
     )
     outcome = gait.evaluate(signals)
-    return Rollout(level=robot.level, params=full, factors=factors, signals=signals, outcome=outcome,
-                   fall_reason=_reason_names(reason, limits), sim_steps=steps_taken, wall_s=wall,
-                   qpos=qpos_log, qpos_dt=dt * keep_qpos_every, ctrl=ctrl_log)
+    return Rollout(
+        level=robot.level,
+        params=full,
+        factors=factors,
+        signals=signals,
+        outcome=outcome,
+        fall_reason=_reason_names(reason, limits),
+        sim_steps=steps_taken,
+        wall_s=wall,
+        qpos=qpos_log,
+        qpos_dt=dt * keep_qpos_every,
+        ctrl=ctrl_log,
+    )

@@ -39,7 +39,11 @@ def initial_state(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
         if loaded:  # foot at rest on the ground: J(q) q̇ = -v_hip
             j = legs.L_SEG * np.array([[-np.cos(a_a), -np.cos(a_b)], [np.sin(a_a), np.sin(a_b)]])
             ad = np.linalg.solve(j, [-START_SPEED_MPS, 0.0])
-            for idx, rate in ((robot.thigh[leg], ad[0]), (robot.knee[leg], ad[1] - ad[0]),
-                              (robot.rotor_a[leg], ad[0]), (robot.rotor_b[leg], ad[1])):
+            for idx, rate in (
+                (robot.thigh[leg], ad[0]),
+                (robot.knee[leg], ad[1] - ad[0]),
+                (robot.rotor_a[leg], ad[0]),
+                (robot.rotor_b[leg], ad[1]),
+            ):
                 qvel[idx] = rate
     return qpos, qvel

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dogbo.sim.gait import GaitSignals
 from dogbo.sim.controllers import legs
+from dogbo.sim.gait import GaitSignals
 from dogbo.sim.robot import Robot
 
 

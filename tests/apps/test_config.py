@@ -14,8 +14,9 @@ APPS = ("run", "map", "elites", "sim")
 
 
 def app(name, *args):
-    return subprocess.run([sys.executable, "-m", f"dogbo.apps.{name}", *args],
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", f"dogbo.apps.{name}", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def one_line(res):
@@ -24,16 +25,19 @@ def one_line(res):
     return lines[0]
 
 
-@pytest.mark.parametrize("name,override,key,expected", [
-    ("run", "runs=abc", "runs", "an integer"),
-    ("run", "perturbation=lots", "perturbation", "a number"),
-    ("run", "refit_gate=maybe", "refit_gate", "true or false"),
-    ("run", "map.grid_size=1.5", "map.grid_size", "an integer"),
-    ("map", "workers=two", "workers", "an integer"),
-    ("elites", "descriptor.bins.speed=x", "descriptor.bins.speed", "an integer"),
-    ("sim", "duration_s=long", "duration_s", "a number"),
-    ("sim", "params=[a,1]", "params[0]", "a number"),
-])
+@pytest.mark.parametrize(
+    "name,override,key,expected",
+    [
+        ("run", "runs=abc", "runs", "an integer"),
+        ("run", "perturbation=lots", "perturbation", "a number"),
+        ("run", "refit_gate=maybe", "refit_gate", "true or false"),
+        ("run", "map.grid_size=1.5", "map.grid_size", "an integer"),
+        ("map", "workers=two", "workers", "an integer"),
+        ("elites", "descriptor.bins.speed=x", "descriptor.bins.speed", "an integer"),
+        ("sim", "duration_s=long", "duration_s", "a number"),
+        ("sim", "params=[a,1]", "params[0]", "a number"),
+    ],
+)
 def test_a_bad_type_is_one_line_naming_key_value_and_type(name, override, key, expected):
     line = one_line(app(name, override))
     value = override.split("=", 1)[1].strip("[]").split(",")[0]

@@ -11,16 +11,32 @@ from dogbo import experiment
 from dogbo.maps import elites
 from dogbo.maps import features as maps
 
-TINY = ["controller=5d", "map.source=cache", "map.grid_size=24", "map.episode_s=0.5",
-        "runs=2", "trials=3", "hardware_episode_s=0.5", "nthread=1"]
+TINY = [
+    "controller=5d",
+    "map.source=cache",
+    "map.grid_size=24",
+    "map.episode_s=0.5",
+    "runs=2",
+    "trials=3",
+    "hardware_episode_s=0.5",
+    "nthread=1",
+]
 
 
 def dogbo_run(tmp_path, *args, results=True):
     """``dogbo-run`` on the tiny map; ``results``: into ``tmp_path/results`` (else the default)."""
     flags = [a for a in args if a.startswith("-")]  # Hydra's flags (-m) go before the overrides
     overrides = [a for a in args if not a.startswith("-")]
-    cmd = [sys.executable, "-m", "dogbo.apps.run", *flags, *TINY, f"map.cache_dir={tmp_path}/maps",
-           *([f"results_dir={tmp_path}/results"] if results else []), *overrides]
+    cmd = [
+        sys.executable,
+        "-m",
+        "dogbo.apps.run",
+        *flags,
+        *TINY,
+        f"map.cache_dir={tmp_path}/maps",
+        *([f"results_dir={tmp_path}/results"] if results else []),
+        *overrides,
+    ]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
 
 
@@ -31,9 +47,26 @@ def test_one_setting_writes_tidy_parquet(tmp_path):
     assert len(files) == 1
     df = pd.read_parquet(files[0])
     assert len(df) == 2 * 3
-    for col in ("run", "trial", "cost", "best_cost", "walked", "x_0", "x_4", "phi_sim_0", "phi_hw_0",
-                "fit_s", "acq_s", "eval_s", "perturbation", "controller", "method", "map_key",
-                "method_options", "variant"):
+    for col in (
+        "run",
+        "trial",
+        "cost",
+        "best_cost",
+        "walked",
+        "x_0",
+        "x_4",
+        "phi_sim_0",
+        "phi_hw_0",
+        "fit_s",
+        "acq_s",
+        "eval_s",
+        "perturbation",
+        "controller",
+        "method",
+        "map_key",
+        "method_options",
+        "variant",
+    ):
         assert col in df.columns, col
     assert (df.variant == "dog").all()  # the defaults: no options in the label
     # each run's own seed (its robot's draw) is kept; the setting's seed is beside it
@@ -53,8 +86,12 @@ def test_a_sweep_keeps_its_tables_in_the_sweep_dir_and_reuses_them(tmp_path):
     assert [t.name.split("-")[0] for t in tables] == ["dog", "se"] and not (tmp_path / "results").exists()
     assert ": reused" not in res.stdout and "trial/s" in res.stderr  # Hydra logs to stdout, tqdm to stderr
     out = tmp_path / "report"
-    res = subprocess.run([sys.executable, "-m", "dogbo.apps.report", str(sweep), "--out", str(out)],
-                         capture_output=True, text=True, timeout=300)
+    res = subprocess.run(
+        [sys.executable, "-m", "dogbo.apps.report", str(sweep), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     table = (out / "report.md").read_text()
     assert "| 5d | hardware | 0 | dog |" in table and "| 5d | hardware | 0 | se |" in table
@@ -75,9 +112,18 @@ def test_unknown_choices_fail_clearly(tmp_path):
 
 
 def test_ite_setting_builds_its_behaviour_map_and_runs(tmp_path):
-    res = dogbo_run(tmp_path, "method=ite", "simulator=simple_gears", "elites.source=cache",
-                    f"elites.cache_dir={tmp_path}/elites", "elites.evaluations=120", "elites.init=60",
-                    "elites.batch_size=60", "elites.episode_s=1.5", f"hydra.run.dir={tmp_path}/out")
+    res = dogbo_run(
+        tmp_path,
+        "method=ite",
+        "simulator=simple_gears",
+        "elites.source=cache",
+        f"elites.cache_dir={tmp_path}/elites",
+        "elites.evaluations=120",
+        "elites.init=60",
+        "elites.batch_size=60",
+        "elites.episode_s=1.5",
+        f"hydra.run.dir={tmp_path}/out",
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     df = pd.read_parquet(next((tmp_path / "results").glob("ite-*.parquet")))
     assert len(df) == 2 * 3 and (df.method == "ite").all() and (df.simulator == "simple_gears").all()
@@ -90,18 +136,28 @@ def test_behaviour_map_for_another_controller_or_level_is_refused(tmp_path):
     spec = elites.EliteSpec("9d", "simple_gears", evaluations=120, init=120, batch_size=120, episode_s=1.5)
     emap = elites.build_elites(spec, tmp_path / "el", nthread=1, progress=False)
     with pytest.raises(ValueError, match="controller '9d', not '5d'"):
-        experiment.run(experiment.Setting(method="ite", simulator="simple_gears", runs=2, trials=3), emap, tmp_path / "r")
+        experiment.run(
+            experiment.Setting(method="ite", simulator="simple_gears", runs=2, trials=3), emap, tmp_path / "r"
+        )
     with pytest.raises(ValueError, match="simulated on 'simple_gears'"):
         experiment.run(experiment.Setting(controller="9d", method="ite", runs=2, trials=3), emap, tmp_path / "r")
     with pytest.raises(ValueError, match="needs a simulated feature map"):
-        experiment.run(experiment.Setting(controller="9d", method="dog", simulator="simple_gears", runs=2, trials=3),
-                       emap, tmp_path / "r")
+        experiment.run(
+            experiment.Setting(controller="9d", method="dog", simulator="simple_gears", runs=2, trials=3),
+            emap,
+            tmp_path / "r",
+        )
 
 
 @pytest.mark.slow
 def test_sweep_through_submitit_local_and_restart(tmp_path):
-    sweep = ["-m", "method=se,adjusted_dog", "hydra/launcher=submitit_local",
-             f"hydra.sweep.dir={tmp_path}/sweep", "hydra.launcher.timeout_min=10"]
+    sweep = [
+        "-m",
+        "method=se,adjusted_dog",
+        "hydra/launcher=submitit_local",
+        f"hydra.sweep.dir={tmp_path}/sweep",
+        "hydra.launcher.timeout_min=10",
+    ]
     res = dogbo_run(tmp_path, *sweep)
     assert res.returncode == 0, res.stderr[-3000:]
     files = sorted((tmp_path / "results").glob("*.parquet"))
@@ -135,8 +191,10 @@ def test_a_result_made_on_another_map_is_run_again(tmp_path, monkeypatch):
     path2, again = experiment.run(setting, fmap, tmp_path / "res", nthread=1)
     assert path2 == path and (again["map_key"] == fmap.meta["key"]).all()
     pd.testing.assert_frame_equal(pd.read_parquet(path), again)
-    pd.testing.assert_frame_equal(again.drop(columns=["wall_s", "fit_s", "acq_s", "eval_s"]),
-                                  first.drop(columns=["wall_s", "fit_s", "acq_s", "eval_s"]))  # same config, same numbers
+    pd.testing.assert_frame_equal(
+        again.drop(columns=["wall_s", "fit_s", "acq_s", "eval_s"]),
+        first.drop(columns=["wall_s", "fit_s", "acq_s", "eval_s"]),
+    )  # same config, same numbers
 
 
 def test_map_for_another_controller_is_refused(tmp_path):
@@ -146,14 +204,17 @@ def test_map_for_another_controller_is_refused(tmp_path):
         experiment.run(experiment.Setting(method="dog", runs=2, trials=3), fmap, tmp_path / "res")
 
 
-@pytest.mark.parametrize("field,value,message", [
-    ("perturbation", 1.5, "perturbation must be a fraction"),
-    ("runs", 0, "runs must be a positive integer"),
-    ("ninit", 5, "ninit"),
-    ("features", "dog9", "allowed: dog, dog4"),
-    ("controller", "7d", "allowed: 5d, 9d"),
-    ("simulator", "moon", "hardware, simple_gears, no_boom"),
-])
+@pytest.mark.parametrize(
+    "field,value,message",
+    [
+        ("perturbation", 1.5, "perturbation must be a fraction"),
+        ("runs", 0, "runs must be a positive integer"),
+        ("ninit", 5, "ninit"),
+        ("features", "dog9", "allowed: dog, dog4"),
+        ("controller", "7d", "allowed: 5d, 9d"),
+        ("simulator", "moon", "hardware, simple_gears, no_boom"),
+    ],
+)
 def test_bad_setting_fails_before_any_work(field, value, message):
     with pytest.raises(ValueError, match=message):
         experiment.Setting(**{field: value, "trials": 3}).check()

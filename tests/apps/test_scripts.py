@@ -15,7 +15,9 @@ SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
 def run_sim(tmp_path, *overrides):
     return subprocess.run(
         [sys.executable, "-m", "dogbo.apps.sim", f"hydra.run.dir={tmp_path}", *overrides],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
 
 
@@ -49,8 +51,7 @@ def test_dogbo_sim_bad_level_names_choices(tmp_path):
 
 def test_stick_figure_fallback(tmp_path, monkeypatch):
     robot = rollout.get_robot("hardware")
-    r = rollout.simulate(robot, "5d", registry.space("5d").nominal_free()[None], duration_s=0.3,
-                         keep_qpos_every=50)
+    r = rollout.simulate(robot, "5d", registry.space("5d").nominal_free()[None], duration_s=0.3, keep_qpos_every=50)
     assert r.qpos.shape == (1, 7, robot.nq) and np.isfinite(r.qpos).all()
 
     def no_gl(*args, **kwargs):
@@ -63,10 +64,23 @@ def test_stick_figure_fallback(tmp_path, monkeypatch):
 
 def run_elites(tmp_path, *overrides):
     return subprocess.run(
-        [sys.executable, "-m", "dogbo.apps.elites", f"hydra.run.dir={tmp_path}/out", f"cache_dir={tmp_path}/cache",
-         "simulator=simple_gears", "evaluations=120", "init=60", "batch_size=60", "episode_s=1.5", "nthread=1",
-         *overrides],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "dogbo.apps.elites",
+            f"hydra.run.dir={tmp_path}/out",
+            f"cache_dir={tmp_path}/cache",
+            "simulator=simple_gears",
+            "evaluations=120",
+            "init=60",
+            "batch_size=60",
+            "episode_s=1.5",
+            "nthread=1",
+            *overrides,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
 
 
@@ -85,8 +99,7 @@ def test_dogbo_elites_unknown_descriptor_is_named(tmp_path):
 
 
 def run_script(name: str, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(SCRIPTS / name), *args],
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, str(SCRIPTS / name), *args], capture_output=True, text=True, timeout=300)
 
 
 def script_json(tmp_path, name: str, *args: str) -> dict:
@@ -98,8 +111,21 @@ def script_json(tmp_path, name: str, *args: str) -> dict:
 
 
 def test_robot_difficulty_script_simulates_the_runs_robots(tmp_path):
-    data = script_json(tmp_path, "robot_difficulty.py", "--runs", "0", "4", "--n", "6", "--episode", "0.3",
-                       "--nthread", "1", "--setting-seed", "2")
+    data = script_json(
+        tmp_path,
+        "robot_difficulty.py",
+        "--runs",
+        "0",
+        "4",
+        "--n",
+        "6",
+        "--episode",
+        "0.3",
+        "--nthread",
+        "1",
+        "--setting-seed",
+        "2",
+    )
     assert [r["seed"] for r in data["robots"].values()] == [2001, 2005]  # engine.run_seeds of seed 2
     assert len(data["bins"]) == 5 and all(0.0 <= r["walked"] <= 1.0 for r in data["robots"].values())
     bad = run_script("robot_difficulty.py", "--runs", "0", "--n", "0")
@@ -110,6 +136,7 @@ def test_robot_difficulty_script_simulates_the_runs_robots(tmp_path):
 
 def _probe_module():
     import importlib.util
+
     spec = importlib.util.spec_from_file_location("probe_sensing_delay", SCRIPTS / "probe_sensing_delay.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -136,10 +163,16 @@ def test_sensing_delay_probe_delays_the_state_and_the_spring_deflection():
 
     def state(k, nsim=3):
         rows = np.arange(nsim, dtype=float)[:, None]
-        one = {f.name: np.full(nsim, 100.0 * k + i) for i, f in enumerate(dataclasses.fields(PlanarState))
-               if f.name in ("x", "z", "pitch", "xd", "zd", "pitchd")}
-        legs = {f.name: 100.0 * k + 10 * (i + 1) + rows + np.array([0.0, 0.5])
-                for i, f in enumerate(dataclasses.fields(PlanarState)) if f.name not in one}
+        one = {
+            f.name: np.full(nsim, 100.0 * k + i)
+            for i, f in enumerate(dataclasses.fields(PlanarState))
+            if f.name in ("x", "z", "pitch", "xd", "zd", "pitchd")
+        }
+        legs = {
+            f.name: 100.0 * k + 10 * (i + 1) + rows + np.array([0.0, 0.5])
+            for i, f in enumerate(dataclasses.fields(PlanarState))
+            if f.name not in one
+        }
         return PlanarState(**one, **legs)
 
     rec = Recorder()
@@ -152,26 +185,44 @@ def test_sensing_delay_probe_delays_the_state_and_the_spring_deflection():
         np.testing.assert_array_equal(got.pitch, seen.pitch)  # the gait sees k - 2
         np.testing.assert_array_equal(got.thigh, seen.thigh)
         np.testing.assert_array_equal(got.rotor_a - got.thigh, then.rotor_a - then.thigh)  # loop: k - 1
-        np.testing.assert_allclose(got.rotor_bd - got.thighd - got.kneed,
-                                   then.rotor_bd - then.thighd - then.kneed)
+        np.testing.assert_allclose(got.rotor_bd - got.thighd - got.kneed, then.rotor_bd - then.thighd - then.kneed)
     # dropping a simulation drops it from the history too
     keep = np.array([True, False, True])
     ctrl.select(keep)
-    ctrl.control(PlanarState(**{f.name: getattr(states[0], f.name)[keep]
-                                for f in dataclasses.fields(PlanarState)}))
+    ctrl.control(PlanarState(**{f.name: getattr(states[0], f.name)[keep] for f in dataclasses.fields(PlanarState)}))
     np.testing.assert_array_equal(rec.seen[-1].pitch, states[4].pitch[keep])
 
 
 def test_sensing_delay_probe_script_runs(tmp_path):
-    data = script_json(tmp_path, "probe_sensing_delay.py", "--n", "16", "--episode", "0.3",
-                       "--settings", "0:0", "0:2", "--gains", "20:0.26", "--nthread", "1")
+    data = script_json(
+        tmp_path,
+        "probe_sensing_delay.py",
+        "--n",
+        "16",
+        "--episode",
+        "0.3",
+        "--settings",
+        "0:0",
+        "0:2",
+        "--gains",
+        "20:0.26",
+        "--nthread",
+        "1",
+    )
     assert (data["torque_loop_kp"], data["torque_loop_kd"]) == (20.0, 0.26)
     rows = data["rows"]
     assert [(r["level"], r["gait_delay_ms"], r["loop_delay_ms"]) for r in rows] == [
-        ("simple_gears", 0, 0), ("hardware", 0, 0), ("hardware", 0, 2)]
+        ("simple_gears", 0, 0),
+        ("hardware", 0, 0),
+        ("hardware", 0, 2),
+    ]
     assert all(0.0 <= r["walk_fraction"] <= 1.0 for r in rows)
-    for args, message in ((["--settings", "1"], "GAIT:LOOP"), (["--settings", "0:-1"], "must be >= 0"),
-                          (["--gains", "20"], "KP:KD"), (["--n", "4"], "--n must be at least 16")):
+    for args, message in (
+        (["--settings", "1"], "GAIT:LOOP"),
+        (["--settings", "0:-1"], "must be >= 0"),
+        (["--gains", "20"], "KP:KD"),
+        (["--n", "4"], "--n must be at least 16"),
+    ):
         bad = run_script("probe_sensing_delay.py", *args)
         assert bad.returncode != 0 and message in bad.stderr, (args, bad.stderr[-500:])
 
@@ -185,6 +236,7 @@ def test_sensing_delay_probe_restores_the_torque_loop_gains():
     slow = probe.simulate("hardware", X, episode_s=0.3, nthread=1, gains=(0.0, 0.0))
     assert (legs.TORQUE_LOOP_KP, legs.TORQUE_LOOP_KD) == before
     plain = probe.simulate("hardware", X, episode_s=0.3, nthread=1)
-    np.testing.assert_array_equal(plain.dog, rollout.simulate("hardware", "5d", X, duration_s=0.3,
-                                                                nthread=1).outcome.dog)
+    np.testing.assert_array_equal(
+        plain.dog, rollout.simulate("hardware", "5d", X, duration_s=0.3, nthread=1).outcome.dog
+    )
     assert not np.array_equal(slow.distance_m, plain.distance_m)  # the gains were in effect

@@ -12,9 +12,9 @@ import pytest
 
 from dogbo.diagnose import candidates as C
 from dogbo.diagnose import scoring, twins
-from dogbo.diagnose.pipeline import theta_of
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.noise import estimate_noise
+from dogbo.diagnose.pipeline import theta_of
 from dogbo.diagnose.recordings import Recording, RecordingError, load_recording, write_recording
 from dogbo.diagnose.residual import OneStep, matched_model
 
@@ -40,8 +40,21 @@ def _recs(xml, nominal, hidden, n=2, duration=2.0, sq=0.0, sv=0.0, seed=0):
     m, _, _ = matched_model(nominal, REC_DT)
     tw = twins.build_twin(str(xml), nominal, hidden, float(m.opt.timestep))
     rng = np.random.default_rng(seed)
-    return [twins.record(tw, twins.pd_gait(nominal, 10 * seed + i), nominal.qpos0, np.zeros(nominal.nv), duration,
-                         REC_DT, rng, sigma_qpos=sq, sigma_qvel=sv, name=f"r{i}") for i in range(n)]
+    return [
+        twins.record(
+            tw,
+            twins.pd_gait(nominal, 10 * seed + i),
+            nominal.qpos0,
+            np.zeros(nominal.nv),
+            duration,
+            REC_DT,
+            rng,
+            sigma_qpos=sq,
+            sigma_qvel=sv,
+            name=f"r{i}",
+        )
+        for i in range(n)
+    ]
 
 
 # -- recordings --------------------------------------------------------------------------------
@@ -50,15 +63,18 @@ def _frame(model, n=100, dt=0.002):
     return rec.to_frame()
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda f: f.drop(columns=["qvel_2"]), "missing column(s) qvel_2"),
-    (lambda f: f.assign(extra=1.0), "unexpected column(s) extra"),
-    (lambda f: f.assign(qpos_0=np.where(np.arange(len(f)) == 7, np.nan, 0.0)), "column qpos_0 has 1 NaN"),
-    (lambda f: f.assign(time=np.r_[f.time[:10], f.time[9:-1]]), "not strictly increasing"),
-    (lambda f: f.assign(time=np.r_[f.time[:50], f.time[50:] + 0.0005]), "not uniformly sampled"),
-    (lambda f: f.iloc[:20], "20 samples"),
-    (lambda f: f.assign(ctrl_1="a"), "ctrl_1 is not numeric"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda f: f.drop(columns=["qvel_2"]), "missing column(s) qvel_2"),
+        (lambda f: f.assign(extra=1.0), "unexpected column(s) extra"),
+        (lambda f: f.assign(qpos_0=np.where(np.arange(len(f)) == 7, np.nan, 0.0)), "column qpos_0 has 1 NaN"),
+        (lambda f: f.assign(time=np.r_[f.time[:10], f.time[9:-1]]), "not strictly increasing"),
+        (lambda f: f.assign(time=np.r_[f.time[:50], f.time[50:] + 0.0005]), "not uniformly sampled"),
+        (lambda f: f.iloc[:20], "20 samples"),
+        (lambda f: f.assign(ctrl_1="a"), "ctrl_1 is not numeric"),
+    ],
+)
 def test_bad_recordings_are_named(tmp_path, walker, edit, message):
     nominal, _ = walker
     path = tmp_path / "bad.csv"
@@ -77,7 +93,9 @@ def test_unreadable_and_wrong_size_recordings(tmp_path, walker):
     (tmp_path / "x.txt").write_text("a")
     with pytest.raises(RecordingError, match="unknown recording format"):
         load_recording(tmp_path / "x.txt", nominal)
-    other = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><joint/><geom size='.1'/></body></worldbody></mujoco>")
+    other = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body><joint/><geom size='.1'/></body></worldbody></mujoco>"
+    )
     path = tmp_path / "small.csv"
     _frame(other).to_csv(path, index=False)
     with pytest.raises(RecordingError, match=r"missing column\(s\).*expects time, qpos_0..qpos_8"):
@@ -86,8 +104,9 @@ def test_unreadable_and_wrong_size_recordings(tmp_path, walker):
 
 def test_recording_round_trip(tmp_path, walker):
     nominal, _ = walker
-    rec = Recording("r", np.arange(60) * 0.002, np.random.default_rng(0).normal(size=(60, 9)),
-                    np.ones((60, 9)), np.zeros((60, 6)))
+    rec = Recording(
+        "r", np.arange(60) * 0.002, np.random.default_rng(0).normal(size=(60, 9)), np.ones((60, 9)), np.zeros((60, 6))
+    )
     for suffix in (".csv", ".parquet"):
         back = load_recording(write_recording(tmp_path / f"r{suffix}", rec), nominal)
         np.testing.assert_allclose(back.qpos, rec.qpos, rtol=1e-9)
@@ -103,15 +122,18 @@ def test_teacher_forcing_is_exact_on_clean_data(walker_xml, walker):
     engine.close()
 
 
-@pytest.mark.parametrize("hidden", [
-    twins.Hidden("actuator_delay", "left_hip", 0.0, 5 * REC_DT),
-    twins.Hidden("actuator_lag", "left_hip", 0.0, 0.012),
-    twins.Hidden("actuator_gain", "right_knee", 1.0, 1.2),
-    twins.Hidden("damping", "left_knee", 0.1, 1.0),
-    twins.Hidden("frictionloss", "right_hip", 0.0, 2.0),
-    twins.Hidden("ground_friction", "floor", 0.7, 0.3),
-    twins.Hidden("ground_stiffness", "floor", 0.02, 0.05),
-])
+@pytest.mark.parametrize(
+    "hidden",
+    [
+        twins.Hidden("actuator_delay", "left_hip", 0.0, 5 * REC_DT),
+        twins.Hidden("actuator_lag", "left_hip", 0.0, 0.012),
+        twins.Hidden("actuator_gain", "right_knee", 1.0, 1.2),
+        twins.Hidden("damping", "left_knee", 0.1, 1.0),
+        twins.Hidden("frictionloss", "right_hip", 0.0, 2.0),
+        twins.Hidden("ground_friction", "floor", 0.7, 0.3),
+        twins.Hidden("ground_stiffness", "floor", 0.02, 0.05),
+    ],
+)
 def test_library_reproduces_native_twins(walker_xml, walker, hidden):
     """The fit's MjModel edits and timing emulation equal MuJoCo's native delay / filterexact / spec edits."""
     nominal, m = walker
@@ -135,10 +157,17 @@ def test_noise_estimate(walker_xml, walker):
     assert sq == pytest.approx(2e-4, rel=0.15)
 
 
-@pytest.mark.parametrize("kind, target, value", [
-    ("frictionloss", "right_hip", 1.5), ("damping", "all", 0.4), ("armature", "left_knee", 0.05),
-    ("mass", "left_thigh", 5.0), ("actuator_gain", "left_ankle", 0.8), ("ground_damping", "floor", 0.5),
-])
+@pytest.mark.parametrize(
+    "kind, target, value",
+    [
+        ("frictionloss", "right_hip", 1.5),
+        ("damping", "all", 0.4),
+        ("armature", "left_knee", 0.05),
+        ("mass", "left_thigh", 5.0),
+        ("actuator_gain", "left_ankle", 0.8),
+        ("ground_damping", "floor", 0.5),
+    ],
+)
 def test_spec_edits_match_model_edits(walker_xml, walker, kind, target, value):
     nominal, m = walker
     spec = mujoco.MjSpec.from_file(str(walker_xml))
@@ -147,10 +176,19 @@ def test_spec_edits_match_model_edits(walker_xml, walker, kind, target, value):
     qpos = np.tile(nominal.qpos0, (3, 1))
     lib = C.library(nominal, qpos, np.ones((3, nominal.nv)), REC_DT)
     edited, _ = C.apply(nominal, [theta_of(lib, {"kind": kind, "target": target, "value": value}, REC_DT)])
-    for field in ("dof_frictionloss", "dof_damping", "dof_armature", "body_mass", "body_inertia",
-                  "actuator_gear", "geom_solref", "geom_friction"):
-        np.testing.assert_allclose(getattr(compiled, field), getattr(edited, field), rtol=1e-9, atol=1e-12,
-                                   err_msg=field)
+    for field in (
+        "dof_frictionloss",
+        "dof_damping",
+        "dof_armature",
+        "body_mass",
+        "body_inertia",
+        "actuator_gear",
+        "geom_solref",
+        "geom_friction",
+    ):
+        np.testing.assert_allclose(
+            getattr(compiled, field), getattr(edited, field), rtol=1e-9, atol=1e-12, err_msg=field
+        )
 
 
 def test_unknown_effect_and_target(walker_xml, walker):
@@ -174,12 +212,37 @@ def test_cli_names_a_hidden_friction(tmp_path, walker_xml, walker, refit):
     from dogbo.apps.cli import main
 
     nominal, _ = walker
-    recs = _recs(walker_xml, nominal, twins.Hidden("frictionloss", "right_hip", 0.0, 3.0), n=4, duration=4.0,
-                 sq=1e-4, sv=1e-2, seed=3)
+    recs = _recs(
+        walker_xml,
+        nominal,
+        twins.Hidden("frictionloss", "right_hip", 0.0, 3.0),
+        n=4,
+        duration=4.0,
+        sq=1e-4,
+        sv=1e-2,
+        seed=3,
+    )
     files = _write(recs, tmp_path / "rec")
     out = tmp_path / "out"
-    assert main(["diagnose", "--model", str(walker_xml), "--recordings", *map(str, files[:3]), "--heldout",
-                 str(files[3]), "--out", str(out), "--quiet", "--refit", refit]) == 0
+    assert (
+        main(
+            [
+                "diagnose",
+                "--model",
+                str(walker_xml),
+                "--recordings",
+                *map(str, files[:3]),
+                "--heldout",
+                str(files[3]),
+                "--out",
+                str(out),
+                "--quiet",
+                "--refit",
+                refit,
+            ]
+        )
+        == 0
+    )
     dg = json.loads((out / "diagnosis.json").read_text())
     assert (dg["multistep"] is not None) == (refit == "multistep")
     assert dg["verdict"] in ("named", "named_and_unexplained")
@@ -202,10 +265,19 @@ def test_multistep_refit_recovers_a_damping(walker_xml, walker):
     from dogbo.diagnose.multistep import refit
 
     nominal, m = walker
-    recs = _recs(walker_xml, nominal, twins.Hidden("damping", "right_knee", 0.1, 2.0), n=3, duration=3.0,
-                 sq=1e-4, sv=1e-2, seed=4)
-    cand = next(c for c in C.library(m, recs[0].qpos, recs[0].qvel, REC_DT)
-                if (c.kind, c.target) == ("damping", "right_knee"))
+    recs = _recs(
+        walker_xml,
+        nominal,
+        twins.Hidden("damping", "right_knee", 0.1, 2.0),
+        n=3,
+        duration=3.0,
+        sq=1e-4,
+        sv=1e-2,
+        seed=4,
+    )
+    cand = next(
+        c for c in C.library(m, recs[0].qpos, recs[0].qvel, REC_DT) if (c.kind, c.target) == ("damping", "right_knee")
+    )
     start = 0.7 * 2.0 - cand.nominal
     fit = refit(m, recs, [(cand, start)], 1e-4, 1e-2, nthread=1)
     value = cand.value(fit.thetas[0], float(m.opt.timestep))
@@ -225,8 +297,16 @@ def test_window_test_compares_nested_fits(walker_xml, walker):
     from dogbo.diagnose.multistep import Windows
 
     nominal, m = walker
-    recs = _recs(walker_xml, nominal, twins.Hidden("damping", "right_knee", 0.1, 2.0), n=3, duration=3.0,
-                 sq=1e-4, sv=1e-2, seed=4)
+    recs = _recs(
+        walker_xml,
+        nominal,
+        twins.Hidden("damping", "right_knee", 0.1, 2.0),
+        n=3,
+        duration=3.0,
+        sq=1e-4,
+        sv=1e-2,
+        seed=4,
+    )
     cands = C.library(m, recs[0].qpos, recs[0].qvel, REC_DT)
     damp = next(c for c in cands if (c.kind, c.target) == ("damping", "right_knee"))
     quad = next(c for c in cands if (c.kind, c.target) == ("damping_quadratic", "right_knee"))
@@ -251,10 +331,16 @@ def test_window_test_tells_a_small_effect_from_noise(walker_xml, walker):
 
     nominal, m = walker
     gains = {}
-    for name, hidden in (("damped", twins.Hidden("damping", "right_knee", 0.1, 0.35)), ("clean", twins.Hidden("clean"))):
+    for name, hidden in (
+        ("damped", twins.Hidden("damping", "right_knee", 0.1, 0.35)),
+        ("clean", twins.Hidden("clean")),
+    ):
         recs = _recs(walker_xml, nominal, hidden, n=3, duration=3.0, sq=1e-4, sv=1e-2, seed=5)
-        cand = next(c for c in C.library(m, recs[0].qpos, recs[0].qvel, REC_DT)
-                    if (c.kind, c.target) == ("damping", "right_knee"))
+        cand = next(
+            c
+            for c in C.library(m, recs[0].qpos, recs[0].qvel, REC_DT)
+            if (c.kind, c.target) == ("damping", "right_knee")
+        )
         win = Windows(m, recs, 1e-4, 1e-2, nthread=1)
         try:
             [(gain, theta, lo, hi)] = win.test([], [(cand, 0.1)])
@@ -275,8 +361,16 @@ def test_window_test_refits_dissipation_rivals(walker_xml, walker):
     from dogbo.diagnose.noise import calibrate_floor
 
     nominal, m = walker
-    recs = _recs(walker_xml, nominal, twins.Hidden("damping", "right_knee", 0.1, 0.6), n=2, duration=3.0,
-                 sq=1e-4, sv=1e-2, seed=6)
+    recs = _recs(
+        walker_xml,
+        nominal,
+        twins.Hidden("damping", "right_knee", 0.1, 0.6),
+        n=2,
+        duration=3.0,
+        sq=1e-4,
+        sv=1e-2,
+        seed=6,
+    )
     engine = OneStep(nominal, recs, nthread=1)
     phase, phases = engine.phases()
     floor = calibrate_floor(engine, phase, len(phases), 1e-4, 1e-2)
@@ -305,8 +399,10 @@ def test_window_screen_finds_a_small_armature_the_one_step_screen_ranks_low(walk
     from dogbo.diagnose.noise import calibrate_floor
 
     nominal, m = walker
-    for name, hidden in (("armature", twins.Hidden("armature", "right_ankle", 0.01, 0.016)),
-                         ("clean", twins.Hidden("clean"))):
+    for name, hidden in (
+        ("armature", twins.Hidden("armature", "right_ankle", 0.01, 0.016)),
+        ("clean", twins.Hidden("clean")),
+    ):
         recs = _recs(walker_xml, nominal, hidden, n=3, duration=3.0, sq=1e-4, sv=1e-2, seed=7)
         cands = C.library(m, recs[0].qpos, recs[0].qvel, REC_DT)
         win = Windows(m, recs, 1e-4, 1e-2, nthread=1)
@@ -363,15 +459,57 @@ def test_cli_errors_and_atomic_output(tmp_path, walker_xml, walker, capsys):
     bad = tmp_path / "rec" / "bad.csv"
     pd.read_csv(files[1]).drop(columns=["ctrl_5"]).to_csv(bad, index=False)
     out = tmp_path / "out"
-    assert main(["diagnose", "--model", str(walker_xml), "--recordings", str(files[0]), str(bad),
-                 "--out", str(out), "--quiet"]) == 2
+    assert (
+        main(
+            [
+                "diagnose",
+                "--model",
+                str(walker_xml),
+                "--recordings",
+                str(files[0]),
+                str(bad),
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 2
+    )
     assert "bad.csv: missing column(s) ctrl_5" in capsys.readouterr().err
     assert not out.exists() and not list(tmp_path.glob(".out.*"))
-    assert main(["diagnose", "--model", str(tmp_path / "none.xml"), "--recordings", str(files[0]),
-                 "--out", str(out), "--quiet"]) == 2
+    assert (
+        main(
+            [
+                "diagnose",
+                "--model",
+                str(tmp_path / "none.xml"),
+                "--recordings",
+                str(files[0]),
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 2
+    )
     assert "no such model file" in capsys.readouterr().err
-    assert main(["diagnose", "--model", str(walker_xml), "--recordings", str(files[0]), "--noise-qpos", "1e-4",
-                 "--out", str(out), "--quiet"]) == 2
+    assert (
+        main(
+            [
+                "diagnose",
+                "--model",
+                str(walker_xml),
+                "--recordings",
+                str(files[0]),
+                "--noise-qpos",
+                "1e-4",
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 2
+    )
     assert "give both --noise-qpos and --noise-qvel" in capsys.readouterr().err
 
 
@@ -410,8 +548,17 @@ def test_biped_subject_walks(tmp_path):
     m, k, _ = matched_model(nominal, REC_DT)
     assert k == 2
     twin = twins.build_twin(str(subject.xml), nominal, twins.Hidden("clean"), float(m.opt.timestep))
-    rec = twins.record(twin, subject.controller(nominal, 0), *subject.start(nominal, 0), 1.0, REC_DT,
-                       np.random.default_rng(0), sigma_qpos=0.0, sigma_qvel=0.0, stop=subject.stop)
+    rec = twins.record(
+        twin,
+        subject.controller(nominal, 0),
+        *subject.start(nominal, 0),
+        1.0,
+        REC_DT,
+        np.random.default_rng(0),
+        sigma_qpos=0.0,
+        sigma_qvel=0.0,
+        stop=subject.stop,
+    )
     assert rec.duration_s == pytest.approx(1.0)
     engine = OneStep(nominal, [rec])  # two model steps per sample, explicit contact pairs, tendons
     assert np.abs(engine.residual()).max() < 1e-5
@@ -499,8 +646,19 @@ def test_slippery_ground_is_named_though_the_model_sticks(tmp_path):
     hidden = twins.Hidden("ground_friction", "floor", mu, 0.15 * mu)
     twin = twins.build_twin(str(subject.xml), nominal, hidden, float(m.opt.timestep))
     rng = np.random.default_rng(1)
-    recs = [twins.record(twin, subject.controller(nominal, i), *subject.start(nominal, i), 3.0, REC_DT, rng,
-                         name=f"r{i}", stop=subject.stop) for i in range(4)]
+    recs = [
+        twins.record(
+            twin,
+            subject.controller(nominal, i),
+            *subject.start(nominal, i),
+            3.0,
+            REC_DT,
+            rng,
+            name=f"r{i}",
+            stop=subject.stop,
+        )
+        for i in range(4)
+    ]
     assert all(r.duration_s < 3.0 for r in recs)  # the twin falls: the sliding regime is recorded
     dg, _ = diagnose_recordings(subject.xml, recs[:3], recs[3:])
     top = max(dg["effects"], key=lambda e: e["confidence"])
@@ -518,8 +676,22 @@ def test_out_dir_with_other_files_is_refused(tmp_path, walker_xml, walker, capsy
     out = tmp_path / "mine"
     out.mkdir()
     (out / "notes.txt").write_text("keep me")
-    assert main(["diagnose", "--model", str(walker_xml), "--recordings", *map(str, files), "--out", str(out),
-                 "--quiet", "--no-report"]) == 2
+    assert (
+        main(
+            [
+                "diagnose",
+                "--model",
+                str(walker_xml),
+                "--recordings",
+                *map(str, files),
+                "--out",
+                str(out),
+                "--quiet",
+                "--no-report",
+            ]
+        )
+        == 2
+    )
     assert "holds other files than an earlier diagnosis" in capsys.readouterr().err
     assert (out / "notes.txt").read_text() == "keep me" and not list(tmp_path.glob(".mine.*"))
 
@@ -532,8 +704,23 @@ def test_too_short_recordings_are_refused(tmp_path, walker_xml, walker, capsys):
     short = _recs(walker_xml, nominal, twins.Hidden("clean"), n=1, duration=0.2)  # 100 samples: loads fine
     files = _write(long, tmp_path / "a") + _write(short, tmp_path / "b")
     out = tmp_path / "out"
-    assert main(["diagnose", "--model", str(walker_xml), "--recordings", str(files[1]), "--heldout", str(files[0]),
-                 "--out", str(out), "--quiet"]) == 2
+    assert (
+        main(
+            [
+                "diagnose",
+                "--model",
+                str(walker_xml),
+                "--recordings",
+                str(files[1]),
+                "--heldout",
+                str(files[0]),
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 2
+    )
     assert "r0.csv: 0.2 s long; a training recording needs at least 0.3 s" in capsys.readouterr().err
     assert not out.exists()
 
@@ -554,8 +741,10 @@ _TREE = """
         <body name="leg"><joint name="hip" axis="0 1 0"/><geom type="capsule" fromto="0 0 0 0 0 -.5" size=".04"/></body>
       </body>
     </body>
-    <body name="arm" pos="2 0 1"><joint name="shoulder" axis="0 1 0"/><geom type="capsule" fromto="0 0 0 .5 0 0" size=".04"/></body>
-    <body name="pendulum" pos="-2 0 1"><joint name="pivot" axis="0 1 0"/><geom type="capsule" fromto="0 0 0 .5 0 0" size=".04"/></body>
+    <body name="arm" pos="2 0 1"><joint name="shoulder" axis="0 1 0"/>
+      <geom type="capsule" fromto="0 0 0 .5 0 0" size=".04"/></body>
+    <body name="pendulum" pos="-2 0 1"><joint name="pivot" axis="0 1 0"/>
+      <geom type="capsule" fromto="0 0 0 .5 0 0" size=".04"/></body>
   </worldbody>
   <actuator><motor joint="hip"/><motor joint="shoulder"/></actuator>
 </mujoco>
@@ -622,10 +811,12 @@ def test_contact_offset_is_opt_in_and_edits_like_the_spec(walker_xml, walker):
     apply_effect(spec, nominal, "contact_offset", "right_foot", 0.004)
     np.testing.assert_allclose(spec.compile().geom_margin, edited.geom_margin)
     # explicit pairs: the pair's margin, either sign
-    m = mujoco.MjModel.from_xml_string(_TREE.replace("</worldbody>", "</worldbody><contact><pair geom1='floor' "
-                                                     "geom2='toe'/></contact>").replace(
-        '<geom type="capsule" fromto="0 0 0 0 0 -.5" size=".04"/></body>',
-        '<geom name="toe" type="capsule" fromto="0 0 0 0 0 -.5" size=".04"/></body>'))
+    m = mujoco.MjModel.from_xml_string(
+        _TREE.replace("</worldbody>", "</worldbody><contact><pair geom1='floor' geom2='toe'/></contact>").replace(
+            '<geom type="capsule" fromto="0 0 0 0 0 -.5" size=".04"/></body>',
+            '<geom name="toe" type="capsule" fromto="0 0 0 0 0 -.5" size=".04"/></body>',
+        )
+    )
     lib = C.library(m, np.tile(m.qpos0, (3, 1)), np.ones((3, m.nv)), REC_DT, extra=("contact_offset",))
     toe = next(c for c in lib if c.kind == "contact_offset" and c.target == "toe")
     assert toe.pairs == (0,) and toe.lower() < 0
@@ -638,8 +829,15 @@ def test_diagnose_names_a_hidden_contact_offset(tmp_path, walker_xml, walker):
     from dogbo.diagnose import diagnose_recordings
 
     nominal, m = walker
-    recs = _recs(walker_xml, nominal, twins.Hidden("contact_offset", "right_foot", 0.0, 0.004), n=4,
-                 duration=3.0, sq=1e-4, sv=1e-2)
+    recs = _recs(
+        walker_xml,
+        nominal,
+        twins.Hidden("contact_offset", "right_foot", 0.0, 0.004),
+        n=4,
+        duration=3.0,
+        sq=1e-4,
+        sv=1e-2,
+    )
     dg, _ = diagnose_recordings(walker_xml, recs[:3], recs[3:], extra_terms=("contact_offset",))
     top = max(dg["effects"], key=lambda e: e["confidence"])
     assert (top["kind"], top.get("physics"), top["target"]) == ("other", "contact_offset", "right_foot")

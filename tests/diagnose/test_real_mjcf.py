@@ -90,8 +90,21 @@ def _recs(xml, nominal, hidden, n, duration, seed=0, sv=SIGMA_QVEL):
     m, _, _ = matched_model(nominal, REC_DT)
     tw = twins.build_twin(str(xml), nominal, hidden, float(m.opt.timestep))
     rng = np.random.default_rng(seed)
-    return [twins.record(tw, twins.pd_gait(nominal, 10 * seed + i), nominal.qpos0, np.zeros(nominal.nv), duration,
-                         REC_DT, rng, sigma_qpos=1e-4, sigma_qvel=sv, name=f"r{i}") for i in range(n)]
+    return [
+        twins.record(
+            tw,
+            twins.pd_gait(nominal, 10 * seed + i),
+            nominal.qpos0,
+            np.zeros(nominal.nv),
+            duration,
+            REC_DT,
+            rng,
+            sigma_qpos=1e-4,
+            sigma_qvel=sv,
+            name=f"r{i}",
+        )
+        for i in range(n)
+    ]
 
 
 def test_unnamed_elements_are_labelled_and_resolved(anon):
@@ -113,11 +126,18 @@ def test_unnamed_elements_are_labelled_and_resolved(anon):
     assert not any(c.target.startswith(("joint #0", "joint #1", "joint #2")) for c in lib)  # the base
 
 
-@pytest.mark.parametrize("kind, target, value", [
-    ("actuator_gain", KNEE_ACT, 0.8), ("actuator_lag", "actuator #4 (joint left_knee)", 0.01),
-    ("mass", "body #4 (joint right_ankle)", 0.9), ("frictionloss", "joint #8", 0.4),
-    ("damping", "all", 0.5), ("armature", "right_knee", 0.05), ("ground_friction", "geom #0 (on world)", 0.5),
-])
+@pytest.mark.parametrize(
+    "kind, target, value",
+    [
+        ("actuator_gain", KNEE_ACT, 0.8),
+        ("actuator_lag", "actuator #4 (joint left_knee)", 0.01),
+        ("mass", "body #4 (joint right_ankle)", 0.9),
+        ("frictionloss", "joint #8", 0.4),
+        ("damping", "all", 0.5),
+        ("armature", "right_knee", 0.05),
+        ("ground_friction", "geom #0 (on world)", 0.5),
+    ],
+)
 def test_spec_edits_match_model_edits_by_index(anon, kind, target, value):
     path, nominal = anon
     spec = mujoco.MjSpec.from_file(str(path))
@@ -126,10 +146,19 @@ def test_spec_edits_match_model_edits_by_index(anon, kind, target, value):
     lib = C.library(nominal, np.tile(nominal.qpos0, (3, 1)), np.ones((3, nominal.nv)), REC_DT)
     full = label(nominal, "joint", 8) if target == "joint #8" else target
     edited, timing = C.apply(nominal, [theta_of(lib, {"kind": kind, "target": full, "value": value}, REC_DT)])
-    for field in ("dof_frictionloss", "dof_damping", "dof_armature", "body_mass", "body_inertia",
-                  "actuator_gear", "geom_friction", "jnt_stiffness"):
-        np.testing.assert_allclose(getattr(compiled, field), getattr(edited, field), rtol=1e-9, atol=1e-12,
-                                   err_msg=field)
+    for field in (
+        "dof_frictionloss",
+        "dof_damping",
+        "dof_armature",
+        "body_mass",
+        "body_inertia",
+        "actuator_gear",
+        "geom_friction",
+        "jnt_stiffness",
+    ):
+        np.testing.assert_allclose(
+            getattr(compiled, field), getattr(edited, field), rtol=1e-9, atol=1e-12, err_msg=field
+        )
     if kind == "actuator_lag":
         assert compiled.actuator_dynprm[4, 0] == pytest.approx(timing.lag_s[4]) == pytest.approx(0.01)
 
@@ -198,8 +227,9 @@ def test_unnamed_actuator_gain_diagnosed_end_to_end(anon, tmp_path):
     assert "not a multiple of the model timestep" in dg["model"]["note"]
     corrected = mujoco.MjModel.from_xml_path(str(tmp_path / "diag" / "corrected_model.xml"))
     assert corrected.opt.timestep == pytest.approx(REC_DT)
-    np.testing.assert_allclose(corrected.actuator_gear[:, 0],
-                               nominal.actuator_gear[:, 0] * [1, top["value"], 1, 1, 1], rtol=1e-5)
+    np.testing.assert_allclose(
+        corrected.actuator_gear[:, 0], nominal.actuator_gear[:, 0] * [1, top["value"], 1, 1, 1], rtol=1e-5
+    )
     np.testing.assert_allclose(corrected.dof_damping, nominal.dof_damping)
     np.testing.assert_allclose(corrected.jnt_stiffness, nominal.jnt_stiffness)
 

@@ -5,9 +5,8 @@ import copy
 import numpy as np
 import pytest
 
-from dogbo.sim import behaviour
 from dogbo.maps import elites
-from dogbo.sim import rollout
+from dogbo.sim import behaviour, rollout
 
 TINY = elites.EliteSpec("5d", "simple_gears", evaluations=360, init=120, batch_size=120, episode_s=1.5)
 
@@ -108,9 +107,12 @@ def test_killed_build_resumes_to_the_same_map(tiny_run, tmp_path, monkeypatch):
 
 
 def test_key_changes_with_what_determines_the_map():
-    keys = {TINY.key(), elites.EliteSpec("5d", "no_boom", 360, 120, 120, 1.5).key(),
-            elites.EliteSpec("5d", "simple_gears", 360, 120, 120, 1.5, bins=(5, 10, 10)).key(),
-            elites.EliteSpec("5d", "simple_gears", 360, 120, 120, 1.5, seed=1).key()}
+    keys = {
+        TINY.key(),
+        elites.EliteSpec("5d", "no_boom", 360, 120, 120, 1.5).key(),
+        elites.EliteSpec("5d", "simple_gears", 360, 120, 120, 1.5, bins=(5, 10, 10)).key(),
+        elites.EliteSpec("5d", "simple_gears", 360, 120, 120, 1.5, seed=1).key(),
+    }
     assert len(keys) == 4
 
 
@@ -122,22 +124,33 @@ def test_export_load_and_checks(tiny_run, tmp_path):
     assert elites.shipped_elites("5d", "simple_gears", maps_dir=tmp_path).key == data.key
     with pytest.raises(ValueError, match="controller '5d', not '9d'"):
         back.check_for("9d")
-    empty = elites.EliteMap(cell=data.cell[:0], grid=data.grid[:0], descriptor=data.descriptor[:0],
-                            cost=data.cost[:0], dog=data.dog[:0], status=data.status[:0],
-                            found_at=data.found_at[:0], meta=data.meta)
+    empty = elites.EliteMap(
+        cell=data.cell[:0],
+        grid=data.grid[:0],
+        descriptor=data.descriptor[:0],
+        cost=data.cost[:0],
+        dog=data.dog[:0],
+        status=data.status[:0],
+        found_at=data.found_at[:0],
+        meta=data.meta,
+    )
     with pytest.raises(ValueError, match="empty"):
         empty.check_for("5d")
     with pytest.raises(FileNotFoundError, match="dogbo-elites controller=5d simulator=no_boom"):
         elites.shipped_elites("5d", "no_boom", maps_dir=tmp_path)
 
 
-@pytest.mark.parametrize("ranges,bins", [
-    (((10.0, 11.0), (10.0, 11.0), (10.0, 11.0)), behaviour.DEFAULT_BINS),  # every gait in the corner cell
-    (behaviour.DEFAULT_RANGES, (1, 1, 1)),
-])
+@pytest.mark.parametrize(
+    "ranges,bins",
+    [
+        (((10.0, 11.0), (10.0, 11.0), (10.0, 11.0)), behaviour.DEFAULT_BINS),  # every gait in the corner cell
+        (behaviour.DEFAULT_RANGES, (1, 1, 1)),
+    ],
+)
 def test_ranges_that_put_every_gait_in_one_cell_fail_after_one_generation(tmp_path, monkeypatch, ranges, bins):
-    spec = elites.EliteSpec("5d", "simple_gears", evaluations=240, init=120, batch_size=60, episode_s=1.5,
-                            ranges=ranges, bins=bins)
+    spec = elites.EliteSpec(
+        "5d", "simple_gears", evaluations=240, init=120, batch_size=60, episode_s=1.5, ranges=ranges, bins=bins
+    )
     calls = []
     real = elites.evaluate
     monkeypatch.setattr(elites, "evaluate", lambda *a, **k: (calls.append(1), real(*a, **k))[1])

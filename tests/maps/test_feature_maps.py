@@ -23,8 +23,9 @@ SIMULATE = rollout.simulate
 
 
 def same(a: maps.FeatureMapData, b: maps.FeatureMapData) -> bool:
-    return all(np.array_equal(getattr(a, f), getattr(b, f))
-               for f in ("grid", "dog", "dog4", "cost", "status", "fall_reason"))
+    return all(
+        np.array_equal(getattr(a, f), getattr(b, f)) for f in ("grid", "dog", "dog4", "cost", "status", "fall_reason")
+    )
 
 
 class CountingSimulate:
@@ -48,10 +49,12 @@ def ref(tmp_path_factory) -> maps.FeatureMapData:
 
 # --- key -----------------------------------------------------------------------------------------
 
+
 def test_key_changes_with_every_spec_field():
-    variants = [TINY] + [dataclasses.replace(TINY, **{k: v}) for k, v in
-                         (("controller", "9d"), ("level", "no_boom"), ("grid_size", 25),
-                          ("episode_s", 2.0), ("seed", 1))]
+    variants = [TINY] + [
+        dataclasses.replace(TINY, **{k: v})
+        for k, v in (("controller", "9d"), ("level", "no_boom"), ("grid_size", 25), ("episode_s", 2.0), ("seed", 1))
+    ]
     keys = [v.key() for v in variants]
     assert len(set(keys)) == len(keys)
     assert all(len(k) == 16 and int(k, 16) >= 0 for k in keys)
@@ -94,8 +97,14 @@ def test_a_controller_without_a_declared_version_is_refused(monkeypatch):
 
 def test_key_is_stable_across_processes():
     code = "from dogbo.maps import features as maps; print(maps.MapSpec('5d', 'hardware', 24, episode_s=1.0).key())"
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                         cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO), "PYTHONHASHSEED": "123"})
+    res = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+        env={**os.environ, "PYTHONPATH": str(REPO), "PYTHONHASHSEED": "123"},
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip() == TINY.key()
 
@@ -105,8 +114,7 @@ def test_bad_spec():
         maps.MapSpec("7d", "hardware", 10)
     with pytest.raises(ValueError, match="hardware"):
         maps.MapSpec("5d", "moon", 10)
-    for kw in ({"grid_size": 0}, {"grid_size": 2.5}, {"episode_s": 0.0}, {"episode_s": float("nan")},
-               {"seed": -1}):
+    for kw in ({"grid_size": 0}, {"grid_size": 2.5}, {"episode_s": 0.0}, {"episode_s": float("nan")}, {"seed": -1}):
         with pytest.raises(ValueError, match="MapSpec"):
             maps.MapSpec(**{"controller": "5d", "level": "hardware", "grid_size": 10, **kw})
 
@@ -124,6 +132,7 @@ def test_grid_is_scrambled_sobol_on_the_unit_cube():
 
 
 # --- building ------------------------------------------------------------------------------------
+
 
 def test_build_writes_the_map_and_its_meta(ref):
     d = ref.path.parent
@@ -197,6 +206,7 @@ def test_killed_build_resumes_missing_shards_only(ref, tmp_path, monkeypatch):
 
 # --- loading and validation ----------------------------------------------------------------------
 
+
 def _write(tmp_path: Path, df: pd.DataFrame, meta: dict) -> Path:
     path = tmp_path / "m.parquet"
     df.to_parquet(path, index=False)
@@ -258,6 +268,7 @@ def test_load_directory_file_and_embedded_meta(ref, tmp_path):
 
 # --- shipped maps --------------------------------------------------------------------------------
 
+
 def test_shipped_map_found_checked_and_stale(ref, tmp_path, monkeypatch):
     maps.export_map(ref, tmp_path / "maps")
     assert same(maps.shipped_map("5d", "hardware", maps_dir=tmp_path / "maps"), ref)
@@ -277,20 +288,36 @@ def test_shipped_map_found_checked_and_stale(ref, tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="24 points, not 20000"):
         maps.shipped_map("5d", "hardware", grid_size=20000)
     monkeypatch.setattr(dogbo.sim, "SIMULATOR_VERSION", dogbo.sim.SIMULATOR_VERSION + 1)
-    with pytest.raises(ValueError, match=r"stale: the simulator version .* Rebuild it with `dogbo-map "
-                                         r"controller=5d simulator=hardware grid_size=24 episode_s=1"):
+    with pytest.raises(
+        ValueError,
+        match=r"stale: the simulator version .* Rebuild it with `dogbo-map "
+        r"controller=5d simulator=hardware grid_size=24 episode_s=1",
+    ):
         maps.shipped_map("5d", "hardware")
 
 
 # --- the app -------------------------------------------------------------------------------------
 
+
 def run_app(tmp_path, *overrides, multirun=False):
     """Run dogbo-map; its log goes to stdout, errors to stderr: both are in ``.stdout``."""
     return subprocess.run(
-        [sys.executable, "-m", "dogbo.apps.map", *(["-m"] if multirun else []),
-         f"cache_dir={tmp_path / 'cache'}", "nthread=1", "progress=false", *overrides],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        text=True, timeout=300, cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
+        [
+            sys.executable,
+            "-m",
+            "dogbo.apps.map",
+            *(["-m"] if multirun else []),
+            f"cache_dir={tmp_path / 'cache'}",
+            "nthread=1",
+            "progress=false",
+            *overrides,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        timeout=300,
+        cwd=REPO,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
     )
 
 
@@ -310,8 +337,14 @@ def test_app_builds_caches_and_exports(tmp_path):
 
 
 def test_app_multirun_over_levels(tmp_path):
-    res = run_app(tmp_path, "simulator=hardware,simple_gears,no_boom", "grid_size=4",
-                  "episode_s=0.2", f"hydra.sweep.dir={tmp_path / 'multi'}", multirun=True)
+    res = run_app(
+        tmp_path,
+        "simulator=hardware,simple_gears,no_boom",
+        "grid_size=4",
+        "episode_s=0.2",
+        f"hydra.sweep.dir={tmp_path / 'multi'}",
+        multirun=True,
+    )
     assert res.returncode == 0, res.stdout[-2000:]
     levels = sorted(json.loads(p.read_text())["spec"]["level"] for p in (tmp_path / "multi").glob("*/map.json"))
     assert levels == ["hardware", "no_boom", "simple_gears"]

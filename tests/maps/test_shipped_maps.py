@@ -22,8 +22,9 @@ def test_shipped_map_matches_a_fresh_simulation(level):
     assert 0.05 < fmap.walking_fraction < 0.6
 
 
-SHIPPED_ELITE_LEVELS = [lvl for lvl in LEVELS
-                        if (maps._robot.asset_path("maps").joinpath(f"elites_5d_{lvl}.parquet")).is_file()]
+SHIPPED_ELITE_LEVELS = [
+    lvl for lvl in LEVELS if (maps._robot.asset_path("maps").joinpath(f"elites_5d_{lvl}.parquet")).is_file()
+]
 
 
 @pytest.mark.parametrize("level", SHIPPED_ELITE_LEVELS)

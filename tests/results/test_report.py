@@ -13,8 +13,17 @@ def fake_results(tmp_path):
             first = walk_at + run  # run r walks first at trial walk_at + r
             for trial in range(1, 13):
                 cost = 20.0 if trial >= first else 99.0 - trial
-                rows.append(dict(method=method, run=run, trial=trial, cost=cost, controller="5d",
-                                 simulator="hardware", perturbation=0.6))
+                rows.append(
+                    dict(
+                        method=method,
+                        run=run,
+                        trial=trial,
+                        cost=cost,
+                        controller="5d",
+                        simulator="hardware",
+                        perturbation=0.6,
+                    )
+                )
     df = pd.DataFrame(rows)
     df["best_cost"] = df.groupby(["method", "run"]).cost.cummin()
     df["walked_so_far"] = df.best_cost < 50
@@ -67,14 +76,19 @@ def test_method_label_names_the_options_that_differ_from_the_defaults():
 
     defaults = {"episode_ratio": 5 / 30, "scale": 10.0, "learn_scale": False}
     assert method_label("adjusted_dog", defaults) == "adjusted_dog"
-    assert method_label("adjusted_dog", {**defaults, "mismatch_space": "phi", "learn_scale": True}) == \
-        "adjusted_dog[learn_scale=True,mismatch_space=phi]"
+    assert (
+        method_label("adjusted_dog", {**defaults, "mismatch_space": "phi", "learn_scale": True})
+        == "adjusted_dog[learn_scale=True,mismatch_space=phi]"
+    )
 
 
 def test_a_setting_off_the_engine_defaults_is_its_own_line(tmp_path):
     df = fake_results(tmp_path)
-    for name, gate, variant in (("gated", True, "dog"), ("ungated", False, "dog"),
-                                ("ungated_phi", False, "dog[mismatch_space=phi]")):
+    for name, gate, variant in (
+        ("gated", True, "dog"),
+        ("ungated", False, "dog"),
+        ("ungated_phi", False, "dog[mismatch_space=phi]"),
+    ):
         part = df[df.method == "adjusted_dog"].copy()
         part["method"], part["variant"], part["refit_gate"] = "dog", variant, gate
         if not gate:  # the ungated runs never walk
@@ -89,9 +103,20 @@ def test_a_setting_off_the_engine_defaults_is_its_own_line(tmp_path):
 
 def skewed_results(ntrials):
     """19 runs of each method walk at once (cost 0), one never does (99): a mean with a long tail."""
-    rows = [dict(method=method, run=run, trial=trial, cost=99.0 if run == 0 else 0.0, controller="5d",
-                 simulator="hardware", perturbation=0.6)
-            for method in ("se", "dog", "adjusted_dog") for run in range(20) for trial in range(1, ntrials + 1)]
+    rows = [
+        dict(
+            method=method,
+            run=run,
+            trial=trial,
+            cost=99.0 if run == 0 else 0.0,
+            controller="5d",
+            simulator="hardware",
+            perturbation=0.6,
+        )
+        for method in ("se", "dog", "adjusted_dog")
+        for run in range(20)
+        for trial in range(1, ntrials + 1)
+    ]
     df = pd.DataFrame(rows)
     df["best_cost"] = df.cost
     df["walked_so_far"] = df.best_cost < 50

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Dict, List, Optional, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import pytest
@@ -33,9 +33,9 @@ def make_episode(
     ds_len: int = DS_LEN,
     swing_h: float = 0.15,
     vx: float = 0.8,
-    com_z: Optional[np.ndarray] = None,
-    pitch: Optional[np.ndarray] = None,
-) -> Dict[str, np.ndarray]:
+    com_z: np.ndarray | None = None,
+    pitch: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
     """One episode: left foot always down, right foot down only in double stance.
 
     The right foot is lifted to ``swing_h`` outside double stance, so the
@@ -44,7 +44,7 @@ def make_episode(
     contact = np.zeros((n, 2), dtype=bool)
     contact[:, 0] = True
     for o in onsets:
-        contact[o:o + ds_len, 1] = True
+        contact[o : o + ds_len, 1] = True
     foot_z = np.zeros((n, 2))
     foot_z[~contact[:, 1], 1] = swing_h
     v = np.full(n, vx, dtype=float) if np.isscalar(vx) else np.asarray(vx, float)
@@ -59,8 +59,15 @@ def make_episode(
     )
 
 
-def batch(episodes: List[Dict[str, np.ndarray]], n_valid=None, fell=None, diverged=None,
-          dt: float = DT, duration: float = DURATION, dtype=np.float64) -> GaitSignals:
+def batch(
+    episodes: list[dict[str, np.ndarray]],
+    n_valid=None,
+    fell=None,
+    diverged=None,
+    dt: float = DT,
+    duration: float = DURATION,
+    dtype=np.float64,
+) -> GaitSignals:
     nsim = len(episodes)
     st = {k: np.stack([e[k] for e in episodes]) for k in episodes[0]}
     for k in ("com_x", "com_z", "com_vx", "pitch", "foot_z"):
@@ -281,7 +288,7 @@ def test_walk_cost():
     v[500:700] = 1.5
     v[700:900] = 1.0
     cost = walking_cost(one(make_episode(vx=v)))
-    np.testing.assert_allclose(cost, [0.8 ** 2 + 0.5 ** 2 + 0.5 ** 2 + 0.0], atol=1e-12)
+    np.testing.assert_allclose(cost, [0.8**2 + 0.5**2 + 0.5**2 + 0.0], atol=1e-12)
 
 
 def test_walk_cost_includes_short_steps():
@@ -309,8 +316,9 @@ def test_early_end_without_flag_is_fall():
 
 def test_status_and_outcome_fields():
     eps = [make_episode(vx=0.8)] * 4
-    o = evaluate(batch(eps, n_valid=[T, 500, T, 250], fell=[False, True, False, True],
-                       diverged=[False, False, True, True]))
+    o = evaluate(
+        batch(eps, n_valid=[T, 500, T, 250], fell=[False, True, False, True], diverged=[False, False, True, True])
+    )
     assert isinstance(o, GaitOutcome)
     assert o.status.tolist() == ["walked", "fell", "diverged", "diverged"]
     np.testing.assert_array_equal(o.walked, [True, False, False, False])
@@ -319,7 +327,7 @@ def test_status_and_outcome_fields():
     np.testing.assert_array_equal(o.n_steps, [4, 1, 4, 0])
     np.testing.assert_allclose(o.distance_m, 0.8 * (np.array([T, 500, T, 250]) - 1) * DT)
     np.testing.assert_allclose(o.mean_speed, o.distance_m / o.duration_s)
-    np.testing.assert_allclose(o.cost[0], 4 * 0.2 ** 2)
+    np.testing.assert_allclose(o.cost[0], 4 * 0.2**2)
     assert o.dog4.shape == (4, 4)
     np.testing.assert_allclose(o.dog4.sum(-1), o.dog)
 
@@ -329,8 +337,7 @@ def test_status_and_outcome_fields():
     assert recs[0]["dog"] == pytest.approx(15.2)
     assert recs[0]["dog4"] == pytest.approx([4, 4, 4, 3.2])
     assert type(recs[0]["cost"]) is float and type(recs[0]["n_steps"]) is int
-    assert set(recs[0]) == {"status", "distance_m", "duration_s", "n_steps", "dog", "dog4",
-                            "cost", "mean_speed"}
+    assert set(recs[0]) == {"status", "distance_m", "duration_s", "n_steps", "dog", "dog4", "cost", "mean_speed"}
 
 
 def test_duration_capped_at_nominal():
@@ -359,8 +366,14 @@ def test_duration_capped_at_nominal():
 )
 def test_shape_validation(field, bad):
     ep = make_episode()
-    kw = dict(dt=DT, duration_s=DURATION, n_valid=np.array([T]), fell=np.array([False]),
-              diverged=np.array([False]), **{k: v[None] for k, v in ep.items()})
+    kw = dict(
+        dt=DT,
+        duration_s=DURATION,
+        n_valid=np.array([T]),
+        fell=np.array([False]),
+        diverged=np.array([False]),
+        **{k: v[None] for k, v in ep.items()},
+    )
     GaitSignals(**kw)  # valid baseline
     kw[field] = bad
     with pytest.raises(ValueError, match=field):
@@ -369,8 +382,14 @@ def test_shape_validation(field, bad):
 
 def test_com_x_must_be_2d():
     ep = make_episode()
-    kw = dict(dt=DT, duration_s=DURATION, n_valid=np.array([T]), fell=np.array([False]),
-              diverged=np.array([False]), **{k: v[None] for k, v in ep.items()})
+    kw = dict(
+        dt=DT,
+        duration_s=DURATION,
+        n_valid=np.array([T]),
+        fell=np.array([False]),
+        diverged=np.array([False]),
+        **{k: v[None] for k, v in ep.items()},
+    )
     kw["com_x"] = ep["com_x"]
     with pytest.raises(ValueError, match="com_x"):
         GaitSignals(**kw)
@@ -403,8 +422,8 @@ def _reference(s: GaitSignals, i: int):
             d4[0] += float(np.max(np.abs(fz[:, 0] - fz[:, 1])) > 0.10)
             z = s.com_z[i].astype(float)
             p = s.pitch[i].astype(float)
-            d4[1] += float(abs(z[a:a + w].mean() - z[b - w:b].mean()) < 0.025)
-            d4[2] += float(abs(p[a:a + w].mean() - p[b - w:b].mean()) < 0.01)
+            d4[1] += float(abs(z[a : a + w].mean() - z[b - w : b].mean()) < 0.025)
+            d4[2] += float(abs(p[a : a + w].mean() - p[b - w : b].mean()) < 0.01)
     t_end = min(n * s.dt, s.duration_s)
     d4 *= t_end / s.duration_s
     dog = d4.sum()
@@ -426,10 +445,10 @@ def _random_batch(rng: np.random.Generator, nsim: int, n: int, dt: float) -> Gai
         while t < n:  # alternate random single / double stance phases, some very short
             single = int(rng.integers(1, 300))
             foot = int(rng.integers(0, 2))
-            contact[i, t:t + single, foot] = True
+            contact[i, t : t + single, foot] = True
             t += single
             dsl = int(rng.integers(1, 40))
-            contact[i, t:t + dsl] = True
+            contact[i, t : t + dsl] = True
             t += dsl
     com_vx = rng.normal(0.7, 0.5, (nsim, n)) * (rng.random((nsim, 1)) < 0.9)
     com_vx[:4] *= -60.0  # blow-ups: rows 0-2 diverged (clipped), row 3 not
@@ -443,21 +462,39 @@ def _random_batch(rng: np.random.Generator, nsim: int, n: int, dt: float) -> Gai
     diverged[:3], diverged[3], n_valid[:4] = True, False, n
     for i in range(nsim):
         if rng.random() < 0.4:  # garbage in padding
-            com_z[i, n_valid[i]:] = np.nan
+            com_z[i, n_valid[i] :] = np.nan
         if rng.random() < 0.15:  # non-finite inside the valid range
             k = int(rng.integers(0, n))
             [com_x, com_z, com_vx, pitch][int(rng.integers(0, 4))][i, k] = np.inf
-    return GaitSignals(dt=dt, duration_s=n * dt, com_x=com_x, com_z=com_z, com_vx=com_vx,
-                       pitch=pitch, foot_z=foot_z, contact=contact, n_valid=n_valid,
-                       fell=fell, diverged=diverged)
+    return GaitSignals(
+        dt=dt,
+        duration_s=n * dt,
+        com_x=com_x,
+        com_z=com_z,
+        com_vx=com_vx,
+        pitch=pitch,
+        foot_z=foot_z,
+        contact=contact,
+        n_valid=n_valid,
+        fell=fell,
+        diverged=diverged,
+    )
 
 
 def _take(s: GaitSignals, i: int) -> GaitSignals:
-    return GaitSignals(dt=s.dt, duration_s=s.duration_s, com_x=s.com_x[i:i + 1],
-                       com_z=s.com_z[i:i + 1], com_vx=s.com_vx[i:i + 1], pitch=s.pitch[i:i + 1],
-                       foot_z=s.foot_z[i:i + 1], contact=s.contact[i:i + 1],
-                       n_valid=s.n_valid[i:i + 1], fell=s.fell[i:i + 1],
-                       diverged=s.diverged[i:i + 1])
+    return GaitSignals(
+        dt=s.dt,
+        duration_s=s.duration_s,
+        com_x=s.com_x[i : i + 1],
+        com_z=s.com_z[i : i + 1],
+        com_vx=s.com_vx[i : i + 1],
+        pitch=s.pitch[i : i + 1],
+        foot_z=s.foot_z[i : i + 1],
+        contact=s.contact[i : i + 1],
+        n_valid=s.n_valid[i : i + 1],
+        fell=s.fell[i : i + 1],
+        diverged=s.diverged[i : i + 1],
+    )
 
 
 @pytest.mark.parametrize("dt, n", [(0.001, 1500), (0.002, 800)])
@@ -497,9 +534,19 @@ def test_fell_flag_at_full_length_is_fall():
 def test_empty_batch_or_no_samples(nsim, n):
     z = np.zeros((nsim, n))
     f = np.zeros((nsim, n, 2))
-    s = GaitSignals(dt=DT, duration_s=DURATION, com_x=z, com_z=z, com_vx=z, pitch=z, foot_z=f,
-                    contact=f.astype(bool), n_valid=np.zeros(nsim, int),
-                    fell=np.zeros(nsim, bool), diverged=np.zeros(nsim, bool))
+    s = GaitSignals(
+        dt=DT,
+        duration_s=DURATION,
+        com_x=z,
+        com_z=z,
+        com_vx=z,
+        pitch=z,
+        foot_z=f,
+        contact=f.astype(bool),
+        n_valid=np.zeros(nsim, int),
+        fell=np.zeros(nsim, bool),
+        diverged=np.zeros(nsim, bool),
+    )
     o = evaluate(s)
     assert o.dog4.shape == (nsim, 4) and o.status.shape == (nsim,)
     assert o.status.tolist() == ["fell"] * nsim

@@ -30,7 +30,7 @@ def test_series_elastic_actuators(level_robot):
         for motor in "ab":
             dof = m.joint(f"rotor_{motor}_{side}").dofadr[0]
             # reflected rotor inertia through the 50:1 gear
-            assert m.dof_armature[dof] == pytest.approx(R.ROTOR_INERTIA_KGM2 * R.GEAR_RATIO ** 2)
+            assert m.dof_armature[dof] == pytest.approx(R.ROTOR_INERTIA_KGM2 * R.GEAR_RATIO**2)
             act = m.actuator(f"motor_{motor}_{side}")
             assert np.allclose(act.ctrlrange, [-R.TORQUE_LIMIT_NM, R.TORQUE_LIMIT_NM])
             assert np.allclose(act.forcerange, [-R.TORQUE_LIMIT_NM, R.TORQUE_LIMIT_NM])
@@ -51,7 +51,7 @@ def test_gear_friction_and_delay_only_on_hardware():
     hw, sg = R.build_robot("hardware"), R.build_robot("simple_gears")
     dof = hw.model.joint("rotor_a_left").dofadr[0]
     assert hw.model.dof_frictionloss[dof] == pytest.approx(R.GEAR_BREAKAWAY_NM * R.GEAR_RATIO)
-    assert hw.model.dof_damping[dof] == pytest.approx(R.GEAR_VISCOUS_NMS * R.GEAR_RATIO ** 2)
+    assert hw.model.dof_damping[dof] == pytest.approx(R.GEAR_VISCOUS_NMS * R.GEAR_RATIO**2)
     assert np.allclose(hw.model.actuator_delay, R.ACTUATOR_DELAY_S)
     assert hw.motor_envelope and hw.breakaway_nm == pytest.approx(2.5)
     assert sg.model.dof_frictionloss[dof] == 0 and sg.model.dof_damping[dof] == 0

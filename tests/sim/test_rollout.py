@@ -34,8 +34,9 @@ def test_nominal_walks_30s(level):
 @pytest.mark.slow
 def test_nominal_walks_30s_perturbed_20():
     n = 20
-    r = R.simulate("hardware", "5d", np.tile(NOMINAL, (n, 1)), duration_s=R.HARDWARE_EPISODE_S,
-                   perturbation=0.2, seeds=range(n))
+    r = R.simulate(
+        "hardware", "5d", np.tile(NOMINAL, (n, 1)), duration_s=R.HARDWARE_EPISODE_S, perturbation=0.2, seeds=range(n)
+    )
     assert r.outcome.walked.mean() >= 0.9, r.fall_reason
 
 
@@ -46,7 +47,7 @@ def test_batch_equals_one_at_a_time():
     seeds = [11, 12, 13, 14]
     batch = R.simulate("hardware", "5d", x, duration_s=1.5, perturbation=0.4, seeds=seeds)
     for i in range(4):
-        one = R.simulate("hardware", "5d", x[i:i + 1], duration_s=1.5, perturbation=0.4, seeds=seeds[i:i + 1])
+        one = R.simulate("hardware", "5d", x[i : i + 1], duration_s=1.5, perturbation=0.4, seeds=seeds[i : i + 1])
         assert one.signals.n_valid[0] == batch.signals.n_valid[i]
         n = one.signals.n_valid[0]
         assert np.array_equal(one.signals.com_x[0, :n], batch.signals.com_x[i, :n])

@@ -158,7 +158,7 @@ def test_batch_equals_one_at_a_time():
     x[0] = NOMINAL
     batch = R.simulate("hardware", "50d", x, duration_s=1.0, nthread=1)
     for i in range(3):
-        one = R.simulate("hardware", "50d", x[i:i + 1], duration_s=1.0, nthread=1)
+        one = R.simulate("hardware", "50d", x[i : i + 1], duration_s=1.0, nthread=1)
         n = one.signals.n_valid[0]
         assert n == batch.signals.n_valid[i]
         assert np.array_equal(one.signals.com_x[0, :n], batch.signals.com_x[i, :n])
@@ -192,8 +192,9 @@ def test_bo_run_with_the_50d_controller(tmp_path):
     from dogbo import experiment
     from dogbo.maps import features as maps
 
-    fmap = maps.build_map(maps.MapSpec("50d", "hardware", 8, episode_s=0.3), tmp_path / "maps", nthread=1,
-                          progress=False)
+    fmap = maps.build_map(
+        maps.MapSpec("50d", "hardware", 8, episode_s=0.3), tmp_path / "maps", nthread=1, progress=False
+    )
     setting = experiment.Setting(controller="50d", method="adjusted_dog", runs=2, trials=3, hardware_episode_s=0.5)
     _, df = experiment.run(setting, fmap, tmp_path / "res", nthread=1)
     assert len(df) == 2 * 3 and {"x_0", "x_49", "phi_hw_0", "g_bar_0"} <= set(df.columns)

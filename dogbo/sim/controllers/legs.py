@@ -28,15 +28,13 @@ def foot_position(a_a: np.ndarray, a_b: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 def foot_velocity(a_a, a_b, ad_a, ad_b):
     """Foot velocity relative to the hip, m/s, from segment angles and rates."""
-    return (-L_SEG * (np.cos(a_a) * ad_a + np.cos(a_b) * ad_b),
-            L_SEG * (np.sin(a_a) * ad_a + np.sin(a_b) * ad_b))
+    return (-L_SEG * (np.cos(a_a) * ad_a + np.cos(a_b) * ad_b), L_SEG * (np.sin(a_a) * ad_a + np.sin(a_b) * ad_b))
 
 
 def force_to_torque(a_a, a_b, fx, fz):
     """Spring torques (A, B) that make the foot push so the ground returns force (fx, fz), N."""
     # τ = -Jᵀ F with J the foot Jacobian w.r.t. the segment angles
-    return (L_SEG * (np.cos(a_a) * fx - np.sin(a_a) * fz),
-            L_SEG * (np.cos(a_b) * fx - np.sin(a_b) * fz))
+    return (L_SEG * (np.cos(a_a) * fx - np.sin(a_a) * fz), L_SEG * (np.cos(a_b) * fx - np.sin(a_b) * fz))
 
 
 def inverse_kinematics(px, pz):

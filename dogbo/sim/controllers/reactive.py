@@ -80,8 +80,9 @@ class ReactiveController:
         self.c = robot.com_offset_m
         self.weight = robot.mass_kg * GRAVITY_MPS2
         n = params.shape[0]
-        (self.k_place, self.t_step, self.cd, self.kpt, self.kdt,
-         self.theta_des, self.z_des, self.kpz, self.kdz) = params.T.copy()
+        (self.k_place, self.t_step, self.cd, self.kpt, self.kdt, self.theta_des, self.z_des, self.kpz, self.kdz) = (
+            params.T.copy()
+        )
         self.rows = np.arange(n)
         self.stance = np.ones(n, dtype=np.int64)  # right leg (1) starts in stance
         self.t_swing = np.zeros(n)
@@ -95,8 +96,26 @@ class ReactiveController:
 
     def select(self, keep: np.ndarray) -> None:
         """Keep only the simulations where ``keep`` is true (the others stopped)."""
-        for name in ("k_place", "t_step", "cd", "kpt", "kdt", "theta_des", "z_des", "kpz", "kdz",
-                     "stance", "t_swing", "t_blend", "t_stance_last", "first", "xd_avg", "swing_x0", "swing_h0", "u"):
+        for name in (
+            "k_place",
+            "t_step",
+            "cd",
+            "kpt",
+            "kdt",
+            "theta_des",
+            "z_des",
+            "kpz",
+            "kdz",
+            "stance",
+            "t_swing",
+            "t_blend",
+            "t_stance_last",
+            "first",
+            "xd_avg",
+            "swing_x0",
+            "swing_h0",
+            "u",
+        ):
             setattr(self, name, getattr(self, name)[keep])
         self.rows = np.arange(self.stance.shape[0])
 
@@ -157,8 +176,11 @@ class ReactiveController:
 
         # --- swing trajectory to the foot-placement target
         stance_foot_x = px[rows, st] - com_x_rel  # relative to the CoM
-        xf = self.cd * (-stance_foot_x) + 0.5 * self.t_stance_last * self.xd_avg \
+        xf = (
+            self.cd * (-stance_foot_x)
+            + 0.5 * self.t_stance_last * self.xd_avg
             + self.k_place * (self.xd_avg - TARGET_SPEED_MPS)
+        )
         xf = np.clip(xf, -PLACEMENT_LIMIT_M, PLACEMENT_LIMIT_M) + com_x_rel  # relative to the hip
         sx = smooth(phase)
         x_des = self.swing_x0 + (xf - self.swing_x0) * sx
@@ -184,8 +206,7 @@ class ReactiveController:
 
         # --- series-elastic torque loop
         ua = legs.spring_torque_command(tau_a, s.rotor_a - s.thigh, s.rotor_ad - s.thighd)
-        ub = legs.spring_torque_command(tau_b, s.rotor_b - s.thigh - s.knee,
-                                        s.rotor_bd - s.thighd - s.kneed)
+        ub = legs.spring_torque_command(tau_b, s.rotor_b - s.thigh - s.knee, s.rotor_bd - s.thighd - s.kneed)
         self.u[:, self.robot.act_a] = ua
         self.u[:, self.robot.act_b] = ub
         return self.u

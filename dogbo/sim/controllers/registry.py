@@ -38,7 +38,9 @@ def _discover() -> dict[str, ModuleType]:
         module = importlib.import_module(f"{_PACKAGE}.{info.name}")
         for name in getattr(module, "SPACES", {}):
             if name in found:
-                raise RuntimeError(f"controller {name!r} is defined by both {found[name].__name__} and {module.__name__}")
+                raise RuntimeError(
+                    f"controller {name!r} is defined by both {found[name].__name__} and {module.__name__}"
+                )
             found[name] = module
     return found
 

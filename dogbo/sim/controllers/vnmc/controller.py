@@ -2,9 +2,10 @@
 
 **Virtual leg.** ATRIAS's leg has a leg angle and a leg length but no knee of its own; the VNMC
 drives a virtual human-like leg with the same hip-to-foot line: two segments of
-``L_v = 0.48 m`` (the virtual leg is straight at ``2 L_v = 0.96 m``, just above the 0.95 m leg-length limit of the reactive controller). With ``φ`` the leg angle
-relative to the torso (foot backward positive) and ``l`` the leg length (``l = 2·0.5·cos(knee/2)``,
-``φ = thigh + knee/2``), the virtual joint angles (180° straight, extension positive) are
+``L_v = 0.48 m`` (the virtual leg is straight at ``2 L_v = 0.96 m``, just above the 0.95 m
+leg-length limit of the reactive controller). With ``φ`` the leg angle relative to the torso
+(foot backward positive) and ``l`` the leg length (``l = 2·0.5·cos(knee/2)``, ``φ = thigh + knee/2``),
+the virtual joint angles (180° straight, extension positive) are
 
     δ = arccos(l / (2 L_v)),    φ_K = π - 2 δ,    φ_H = π + φ - δ,
 
@@ -38,13 +39,18 @@ from __future__ import annotations
 import numpy as np
 
 from dogbo.sim.controllers import legs
-from dogbo.sim.controllers.vnmc import handover
+from dogbo.sim.controllers.vnmc import handover, reflex
 from dogbo.sim.controllers.vnmc import muscle as mu
 from dogbo.sim.controllers.vnmc import params as P
-from dogbo.sim.controllers.vnmc import reflex
 from dogbo.sim.controllers.vnmc.geometry import MIN_DELTA_RAD, VIRTUAL_SEGMENT_M, segment_torques, virtual_leg
 from dogbo.sim.robot import (
-    BOOM_RADIUS_M, GRAVITY_MPS2, LEG_SIDES, PIVOT_HEIGHT_M, SPRING_STIFFNESS_NM_PER_RAD, PlanarState, Robot,
+    BOOM_RADIUS_M,
+    GRAVITY_MPS2,
+    LEG_SIDES,
+    PIVOT_HEIGHT_M,
+    SPRING_STIFFNESS_NM_PER_RAD,
+    PlanarState,
+    Robot,
 )
 
 KNEE_DELAY_S = 0.005
@@ -127,8 +133,21 @@ class VNMController:
 
     def select(self, keep: np.ndarray) -> None:
         """Keep only the simulations where ``keep`` is true."""
-        for name in ("params", "stance", "t_swing", "clear", "hold_k", "stop_l", "prep", "xd_avg",
-                     "act", "l_ce", "stim", "f_mtu", "u"):
+        for name in (
+            "params",
+            "stance",
+            "t_swing",
+            "clear",
+            "hold_k",
+            "stop_l",
+            "prep",
+            "xd_avg",
+            "act",
+            "l_ce",
+            "stim",
+            "f_mtu",
+            "u",
+        ):
             setattr(self, name, getattr(self, name)[keep])
         self.g = reflex.Gains(self.g.phys[keep])
         self.knee_delay.select(keep)
@@ -186,8 +205,9 @@ class VNMController:
         st_leg = np.argmax(np.where(stance, 1.0 + load, 0.0), axis=1)
         d = com_x_rel - px[self.rows, st_leg]
         alpha_tgt = g.alpha0 + g.alpha_cd * d[:, None] + g.alpha_cv * self.xd_avg[:, None]
-        phi_k_clr = np.pi - 2.0 * np.arccos(np.clip(reflex.CLEARANCE_FRACTION * g.l_clr / (2 * VIRTUAL_SEGMENT_M),
-                                                    0.0, 1.0))
+        phi_k_clr = np.pi - 2.0 * np.arccos(
+            np.clip(reflex.CLEARANCE_FRACTION * g.l_clr / (2 * VIRTUAL_SEGMENT_M), 0.0, 1.0)
+        )
         delta_prep = 0.5 * (np.pi - g.sw_prep_knee)
         phi_h_tgt = np.pi + (alpha_tgt - 0.5 * np.pi - pitch) - delta_prep
         swing = ~stance
@@ -198,11 +218,29 @@ class VNMController:
         self.hold_k &= ~(swing & (alpha < alpha_tgt))
         self.prep |= swing & self.stop_l & (dalpha > g.sw_dalpha_del)
 
-        sens = dict(theta=pitch, dtheta=s.pitchd[:, None], alpha=alpha, dalpha=dalpha, alpha_tgt=alpha_tgt,
-                    phi_h=phi_h, phi_h_tgt=phi_h_tgt, phi_k=phi_k, dphi_k=dphi_k, phi_k_clr=phi_k_clr,
-                    load=load, load_c=load_c)
-        phases = dict(stance=stance, trail=trail, csw=csw, clear=self.clear & swing, hold_k=self.hold_k & swing,
-                      stop_l=self.stop_l & swing, prep=self.prep & swing)
+        sens = dict(
+            theta=pitch,
+            dtheta=s.pitchd[:, None],
+            alpha=alpha,
+            dalpha=dalpha,
+            alpha_tgt=alpha_tgt,
+            phi_h=phi_h,
+            phi_h_tgt=phi_h_tgt,
+            phi_k=phi_k,
+            dphi_k=dphi_k,
+            phi_k_clr=phi_k_clr,
+            load=load,
+            load_c=load_c,
+        )
+        phases = dict(
+            stance=stance,
+            trail=trail,
+            csw=csw,
+            clear=self.clear & swing,
+            hold_k=self.hold_k & swing,
+            stop_l=self.stop_l & swing,
+            prep=self.prep & swing,
+        )
         f_vas = self.f_mtu[..., reflex.VAS] / self.mp.f_max[reflex.VAS]
         stim = reflex.stimulations(g, sens, phases, self.stim, f_vas)
         self.stim = stim

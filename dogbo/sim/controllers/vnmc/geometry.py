@@ -19,16 +19,18 @@ def virtual_leg(length: np.ndarray, phi_rel: np.ndarray) -> tuple[np.ndarray, np
     return delta, np.pi + phi_rel - delta, np.pi - 2.0 * delta
 
 
-def segment_torques(tau_h: np.ndarray, tau_k: np.ndarray, delta: np.ndarray, knee: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def segment_torques(
+    tau_h: np.ndarray, tau_k: np.ndarray, delta: np.ndarray, knee: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """ATRIAS spring torques (τ_A, τ_B) that realise virtual hip/knee torques (N m)."""
     f_axial = np.clip((tau_h + 2.0 * tau_k) / (2 * VIRTUAL_SEGMENT_M * np.sin(delta)), -MAX_AXIAL_N, MAX_AXIAL_N)
     arm = legs.L_SEG * np.sin(0.5 * knee)
     return 0.5 * tau_h + f_axial * arm, 0.5 * tau_h - f_axial * arm
 
 
-def virtual_torques(tau_a: np.ndarray, tau_b: np.ndarray, delta: np.ndarray, knee: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def virtual_torques(
+    tau_a: np.ndarray, tau_b: np.ndarray, delta: np.ndarray, knee: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Inverse of :func:`segment_torques` (without the axial clip): (τ_H, τ_K) from (τ_A, τ_B)."""
     tau_h = tau_a + tau_b
     f_axial = (tau_a - tau_b) / (2.0 * legs.L_SEG * np.sin(0.5 * knee))

@@ -27,7 +27,7 @@ HANDOVER_AFTER_TOUCHDOWN_S = 0.15
 REST_ACTIVATION = 0.05
 MAX_HANDOVER_S = 10.0
 
-_CACHE: dict[tuple[str, int], "Handover"] = {}
+_CACHE: dict[tuple[str, int], Handover] = {}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,8 +73,9 @@ def _reactive_until_handover(robot: Robot) -> tuple[float, np.ndarray, np.ndarra
     raise RuntimeError(f"the reactive controller did not take {HANDOVER_STEPS} steps on {robot.level}")
 
 
-def muscle_state(robot: Robot, qpos: np.ndarray, qvel: np.ndarray, stance: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def muscle_state(
+    robot: Robot, qpos: np.ndarray, qvel: np.ndarray, stance: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(activation, CE length, force), each ``(2, 6)``, matched to the springs' torques at ``qpos``."""
     p = mu.leg_muscles(robot.mass_kg)
     s = robot.planar(qpos[None], qvel[None])
@@ -97,8 +98,10 @@ def muscle_state(robot: Robot, qpos: np.ndarray, qvel: np.ndarray, stance: np.nd
             l_se = mu.tendon_length(f, p.l_slack[m_i], p.f_max[m_i])
             lc = max(l_mtu[leg, m_i] - l_se, 0.3 * p.l_opt[m_i])
             fl = mu.force_length(lc, p.l_opt[m_i])
-            pe, be = mu.passive_forces(np.array([lc]), mu.MuscleParams(*(np.array([getattr(p, k)[m_i]])
-                                                                          for k in ("f_max", "l_opt", "l_slack", "v_max"))))
+            pe, be = mu.passive_forces(
+                np.array([lc]),
+                mu.MuscleParams(*(np.array([getattr(p, k)[m_i]]) for k in ("f_max", "l_opt", "l_slack", "v_max"))),
+            )
             act[leg, m_i] = np.clip((f - pe[0] + be[0]) / (p.f_max[m_i] * fl), 0.01, 1.0)
             l_ce[leg, m_i] = lc
             force[leg, m_i] = mu.tendon_force(l_mtu[leg, m_i] - lc, p.l_slack[m_i], p.f_max[m_i])
@@ -114,7 +117,16 @@ def handover(robot: Robot) -> Handover:
         act, l_ce, force = muscle_state(robot, qpos, qvel, stance)
         s = robot.planar(qpos[None], qvel[None])
         com_speed = float(s.xd[0] + robot.com_offset_m * np.cos(s.pitch[0]) * s.pitchd[0])
-        _CACHE[key] = Handover(level=robot.level, t_s=t, qpos=qpos, qvel=qvel, stance=stance,
-                               t_swing=np.where(stance, 0.0, HANDOVER_AFTER_TOUCHDOWN_S), com_speed=com_speed,
-                               act=act, l_ce=l_ce, force=force)
+        _CACHE[key] = Handover(
+            level=robot.level,
+            t_s=t,
+            qpos=qpos,
+            qvel=qvel,
+            stance=stance,
+            t_swing=np.where(stance, 0.0, HANDOVER_AFTER_TOUCHDOWN_S),
+            com_speed=com_speed,
+            act=act,
+            l_ce=l_ce,
+            force=force,
+        )
     return _CACHE[key]

@@ -107,8 +107,9 @@ def passive_forces(l_ce: np.ndarray, p: MuscleParams) -> tuple[np.ndarray, np.nd
     return pe, be
 
 
-def ce_velocity(a: np.ndarray, l_ce: np.ndarray, l_mtu: np.ndarray, p: MuscleParams
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def ce_velocity(
+    a: np.ndarray, l_ce: np.ndarray, l_mtu: np.ndarray, p: MuscleParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """CE velocity (m/s, lengthening positive) from the force balance, the tendon force (N) and the
     ODE's stiffness ``λ`` (1/s): the secant slope of the velocity towards force balance (v = 0)
     times the tendon stiffness, ``λ = (v / (f - 1)) k_se / (a F_max f_l)``,
@@ -129,8 +130,9 @@ def ce_velocity(a: np.ndarray, l_ce: np.ndarray, l_mtu: np.ndarray, p: MusclePar
     return v, f_se, lam
 
 
-def ce_step(a: np.ndarray, l_ce: np.ndarray, l_mtu: np.ndarray, p: MuscleParams, dt: float
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def ce_step(
+    a: np.ndarray, l_ce: np.ndarray, l_mtu: np.ndarray, p: MuscleParams, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Advance the CE length by ``dt``; returns (new l_ce, CE velocity, tendon force before the step)."""
     v, f_se, lam = ce_velocity(a, l_ce, l_mtu, p)
     l_new = l_ce + dt * v / (1.0 + dt * lam)
@@ -175,8 +177,12 @@ KNEE_REF = np.array([180.0, 180.0, 180.0, 125.0, 125.0, 160.0]) * DEG
 
 def leg_muscles(mass_kg: float) -> MuscleParams:
     """The six muscles, forces scaled from the 80 kg human model to a body of ``mass_kg``."""
-    return MuscleParams(f_max=_F_MAX_HUMAN * (mass_kg / HUMAN_MASS_KG), l_opt=L_OPT.copy(),
-                        l_slack=L_SLACK.copy(), v_max=np.full(6, VMAX_LOPT))
+    return MuscleParams(
+        f_max=_F_MAX_HUMAN * (mass_kg / HUMAN_MASS_KG),
+        l_opt=L_OPT.copy(),
+        l_slack=L_SLACK.copy(),
+        v_max=np.full(6, VMAX_LOPT),
+    )
 
 
 _HIP = slice(0, 4)  # HFL, GLU, HAM, RF span the hip

@@ -71,7 +71,12 @@ TABLE: tuple[tuple[str, float, str, str], ...] = (
     ("sw_prep_vas", 0.3, "1/rad", "stance preparation: VAS gain on the knee-angle error"),
     # stance -> swing transition (2)
     ("tr_extensor", 1.0, "1", "double support: stance extensors of the trailing leg fade with the leading leg's load"),
-    ("tr_swing", 1.0, "1", "double support: swing hip/knee reflexes of the trailing leg grow with the leading leg's load"),
+    (
+        "tr_swing",
+        1.0,
+        "1",
+        "double support: swing hip/knee reflexes of the trailing leg grow with the leading leg's load",
+    ),
 )
 
 NAMES = tuple(t[0] for t in TABLE)
@@ -81,27 +86,97 @@ SPEC_VALUE = np.array([t[1] for t in TABLE])
 # parameters'): a hand-tuned stage (10 values) times a CMA-ES stage (scripts/tune_vnmc.py) that
 # scored candidates by their own 5 s walks on hardware and no_boom and by a Sobol sample of the
 # [0.75, 1.25] box around them.
-HAND_TUNING = {"theta_ref": 0.05, "alpha0": 1.05, "alpha_cv": 2.0, "st_vas_force": 1.05,
-               "st_hfl_theta": 10.0, "st_hfl_dtheta": 5.0, "st_glu_theta": 10.0, "st_glu_dtheta": 5.0,
-               "sw_hfl_dalpha": 0.3, "sw_glu_dalpha": 0.3}
-CMA_TUNING = np.array([
-    1.204, 1.060, 0.875, 1.049, 0.857, 0.678, 0.878, 1.079, 1.063, 0.951, 0.904, 1.069, 1.194,
-    0.894, 0.948, 1.415, 1.604, 1.041, 1.039, 0.719, 0.922, 0.889, 1.507, 1.321, 1.010, 0.849,
-    0.843, 1.228, 1.468, 0.662, 1.142, 0.833, 0.799, 1.042, 1.000, 0.999, 1.272, 0.943, 1.301,
-    0.874, 1.186, 1.229, 0.668, 0.937, 0.986, 1.196, 1.276, 0.987, 1.452, 1.036,
-])
+HAND_TUNING = {
+    "theta_ref": 0.05,
+    "alpha0": 1.05,
+    "alpha_cv": 2.0,
+    "st_vas_force": 1.05,
+    "st_hfl_theta": 10.0,
+    "st_hfl_dtheta": 5.0,
+    "st_glu_theta": 10.0,
+    "st_glu_dtheta": 5.0,
+    "sw_hfl_dalpha": 0.3,
+    "sw_glu_dalpha": 0.3,
+}
+CMA_TUNING = np.array(
+    [
+        1.204,
+        1.060,
+        0.875,
+        1.049,
+        0.857,
+        0.678,
+        0.878,
+        1.079,
+        1.063,
+        0.951,
+        0.904,
+        1.069,
+        1.194,
+        0.894,
+        0.948,
+        1.415,
+        1.604,
+        1.041,
+        1.039,
+        0.719,
+        0.922,
+        0.889,
+        1.507,
+        1.321,
+        1.010,
+        0.849,
+        0.843,
+        1.228,
+        1.468,
+        0.662,
+        1.142,
+        0.833,
+        0.799,
+        1.042,
+        1.000,
+        0.999,
+        1.272,
+        0.943,
+        1.301,
+        0.874,
+        1.186,
+        1.229,
+        0.668,
+        0.937,
+        0.986,
+        1.196,
+        1.276,
+        0.987,
+        1.452,
+        1.036,
+    ]
+)
 TUNING = np.array([HAND_TUNING.get(t[0], 1.0) for t in TABLE]) * CMA_TUNING
 NOMINAL = SPEC_VALUE * TUNING
 UNITS = tuple(t[2] for t in TABLE)
 MEANING = tuple(t[3] for t in TABLE)
-GROUPS = {"balance": 1, "foot placement": 3, "swing-leg clearance": 1, "stance": 19, "swing": 24,
-          "stance-swing transition": 2}
+GROUPS = {
+    "balance": 1,
+    "foot placement": 3,
+    "swing-leg clearance": 1,
+    "stance": 19,
+    "swing": 24,
+    "stance-swing transition": 2,
+}
 assert len(NAMES) == 50 == sum(GROUPS.values())
 INDEX = {n: i for i, n in enumerate(NAMES)}
 
 LOWER_MULT, UPPER_MULT = 0.75, 1.25
-SPACE = ParamSpace("50d", NAMES, tuple("x nominal" for _ in NAMES), np.full(50, LOWER_MULT),
-                   np.full(50, UPPER_MULT), np.ones(50), NAMES)
+SPACE = ParamSpace(
+    "50d",
+    NAMES,
+    tuple("x nominal" for _ in NAMES),
+    np.full(50, LOWER_MULT),
+    np.full(50, UPPER_MULT),
+    np.ones(50),
+    NAMES,
+)
 
 
 def physical(mult: np.ndarray) -> np.ndarray:

@@ -54,11 +54,12 @@ class Gains:
     def __init__(self, phys: np.ndarray):
         self.phys = phys
         for name, i in INDEX.items():  # column views, no copies
-            setattr(self, name, phys[:, i:i + 1])
+            setattr(self, name, phys[:, i : i + 1])
 
 
-def stimulations(g: Gains, s: dict[str, np.ndarray], ph: dict[str, np.ndarray],
-                 stim_prev: np.ndarray, f_vas: np.ndarray) -> np.ndarray:
+def stimulations(
+    g: Gains, s: dict[str, np.ndarray], ph: dict[str, np.ndarray], stim_prev: np.ndarray, f_vas: np.ndarray
+) -> np.ndarray:
     """Stimulations ``(nsim, 2, 6)`` of both legs.
 
     ``s`` holds per-leg sensor arrays ``(nsim, 2)``: ``theta``, ``dtheta`` (trunk pitch and rate,
@@ -104,10 +105,15 @@ def stimulations(g: Gains, s: dict[str, np.ndarray], ph: dict[str, np.ndarray],
     e_h = s["phi_h"] - s["phi_h_tgt"]
     sw_hfl = g.sw_pre_hfl + hip_hfl + prep * g.sw_prep_hfl * pos(e_h)
     sw_glu = g.sw_pre_glu + hip_glu + prep * g.sw_prep_glu * pos(-e_h)
-    sw_vas = g.sw_pre_vas + g.sw_rf_vas * (sw_rf - g.sw_pre_rf) \
-        + prep * g.sw_prep_vas * pos(g.sw_prep_knee - s["phi_k"])
-    sw_bfsh = g.sw_pre_bfsh + clear * knee_clr + hold_k * g.sw_bfsh_dknee * pos(s["dphi_k"]) \
+    sw_vas = (
+        g.sw_pre_vas + g.sw_rf_vas * (sw_rf - g.sw_pre_rf) + prep * g.sw_prep_vas * pos(g.sw_prep_knee - s["phi_k"])
+    )
+    sw_bfsh = (
+        g.sw_pre_bfsh
+        + clear * knee_clr
+        + hold_k * g.sw_bfsh_dknee * pos(s["dphi_k"])
         + g.sw_ham_bfsh * pos(sw_ham - g.sw_ham_thr)
+    )
 
     out[..., HFL] = st * (st_hfl + swin * hip_hfl) + sw * sw_hfl
     out[..., GLU] = st * (st_glu + swin * hip_glu) + sw * sw_glu
