@@ -4,9 +4,11 @@
 observations. Prints, for each method, the seconds of the mismatch-GP update (adjusted DoG), of
 the hyperparameter fit started from the defaults ("cold", the reference's protocol) and from the
 previous trial's fit ("warm", ``warm_start=true``), and of the acquisition (every repetition a
-whole iteration, from the state after the previous trial); for RBF kernels on x
-also the acquisition through the kernel's own call, side by side. Ends with the peak memory of the
-process (goals: <= 3 s per iteration, <= 4 GB).
+whole iteration, from the state after the previous trial). Side by side: for models the lean
+marginal likelihood of ``dogbo.gp.fit`` computes, the same cold fit through GPyTorch's own loss
+(wall and CPU seconds: CPU time of one torch thread hardly depends on what else runs on the
+cores); for RBF kernels on x the acquisition through the kernel's own call. Ends with the peak
+memory of the process (goals: <= 3 s per iteration, <= 4 GB).
 
     python scripts/bench_bo.py [--runs 50] [--grid 200000] [--dim 50] [--n 20] [--methods se dog adjusted_dog]
 """
@@ -84,9 +86,9 @@ def main() -> None:
             t0 = time.perf_counter()
             method.observe(X[:, -1], TrialResult(cost=c[:, -1], walked=c[:, -1] < 50, phi_hw=phi_hw[:, -1]))
             t_obs = time.perf_counter() - t0
-            fits = {}
+            fits, cpu = {}, {}
             for start in ("cold", "warm"):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", InputDataWarning)
                     model = method.model(X, Y)
@@ -94,10 +96,7 @@ def main() -> None:
                     method.warm_start(model)
                 base.fit(model)
                 model.eval()
-                fits[start] = time.perf_counter() - t0
-                fitted = [p.detach().clone() for p in model.parameters()]
-                if start == "cold":
-                    cold_values = fitted
+                fits[start], cpu[start] = time.perf_counter() - t0, time.process_time() - c0
             # the models of a method may share modules (adjusted DoG's kernel holds the mismatch
             # GP): the comparisons below refit those, so the warm fit is put back before the
             # acquisition
@@ -108,22 +107,13 @@ def main() -> None:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", InputDataWarning)
                     ref = method.model(X, Y)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 gpfit.fit(ref, lean=False)
-                t_ref = time.perf_counter() - t0
-                # and through autograd instead of the closed-form gradient: the same numbers
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", InputDataWarning)
-                    auto = method.model(X, Y)
-                t0 = time.perf_counter()
-                gpfit.fit(auto, lean=True, closed_form=False)
-                t_auto = time.perf_counter() - t0
-                same = all(torch.equal(p, q) for p, q in zip(auto.parameters(), cold_values))
+                t_ref, c_ref = time.perf_counter() - t0, time.process_time() - c0
                 ours, theirs = mll_per_member(model), mll_per_member(ref)
                 gap = ours - theirs
-                gp_line = (f"\n  {'':12s}   gradient through autograd: fit cold {t_auto:5.2f} s ({t_auto / fits['cold']:3.1f}x), "
-                           f"same fitted values: {same}"
-                           f"\n  {'':12s}   GPyTorch's loss: fit cold {t_ref:5.2f} s ({t_ref / fits['cold']:3.1f}x); "
+                gp_line = (f"\n  {'':12s}   GPyTorch's loss: fit cold {t_ref:5.2f} s ({t_ref / fits['cold']:3.1f}x), "
+                           f"CPU {c_ref:5.2f} s against {cpu['cold']:5.2f} s ({c_ref / cpu['cold']:3.1f}x); "
                            f"fitted MLL per point, lean minus GPyTorch's: median {gap.median():+.1e}, "
                            f"range [{gap.min():+.1e}, {gap.max():+.1e}]; worst member {ours.min():.2f} lean, "
                            f"{theirs.min():.2f} GPyTorch's")

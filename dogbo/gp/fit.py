@@ -5,35 +5,33 @@ L-BFGS-B options, per-member batched optimiser and retries. What changes, for a 
 recognises, is how each loss evaluation is computed. GPyTorch evaluates the exact marginal
 likelihood through lazy kernel tensors, linear operators and a ``MultivariateNormal``; for the
 small, many-member GPs of a lockstep BO setting (``R`` runs of ``n ≈ 20`` points) that machinery,
-not the arithmetic, is the cost: about 5 ms per evaluation and several hundred evaluations per
-fit. :class:`ExactRBFLoss` computes the same function,
+not the arithmetic, is the cost, and a fit takes several hundred evaluations. :class:`ExactRBFLoss`
+computes the same function,
 
     −(log N(y; μ, s·exp(−½ D(x/ℓ)) + Σ) + Σ log p(θ)) / n      (one value per batch member)
 
 with a handful of dense tensor operations (``D`` the squared distances, computed as GPyTorch's
 ``sq_dist`` does, ``Σ`` the likelihood's noise, the priors exactly as
-``ExactMarginalLogLikelihood`` adds them), and hands it to BoTorch through its
-``compute_custom_loss`` hook. Values agree with GPyTorch's to rounding (tested), so the fitted
-hyperparameters are the ones BoTorch's own path finds.
+``ExactMarginalLogLikelihood`` adds them) and the gradient of the Gaussian log likelihood in closed
+form (:class:`_RBFLogLikelihood`), and hands it to BoTorch through its ``compute_custom_loss``
+hook. Values agree with GPyTorch's to rounding (tested), so the fitted hyperparameters are the
+ones BoTorch's own path finds. What each piece buys is measured in docs/kernels.md ("Fitting").
 
 Recognised: a ``SingleTaskGP``-like ``ExactGP`` with one batched input tensor
 (``batch_shape x n x d``), no input transform, a ``RBFKernel`` or ``ScaleKernel(RBFKernel)`` on all
 columns -- or a :class:`~dogbo.gp.kernels.DoGKernel` whose only trainable parameters are its base
 ``RBFKernel``'s (its features of the training inputs are then fixed during the fit) -- any mean
 module, and a ``GaussianLikelihood`` or ``FixedNoiseGaussianLikelihood`` (without learned extra
-noise). Anything else is fitted through GPyTorch's own loss.
+noise); see :func:`~dogbo.gp.numerics.scaled_rbf`. Anything else is fitted through GPyTorch's own
+loss.
 
 Batched models are optimised by :func:`fit_lbfgsb_per_member`: BoTorch's own per-member batched
 L-BFGS-B, with a closure that evaluates only the members still running and gives a member whose
-factorisation fails NaN on its own (BoTorch's closure gives every member NaN then). For the usual
-parameters (RBF lengthscales, outputscale, noise and constant mean under softplus constraints,
-log-normal priors) that closure skips autograd: :class:`_ClosedFormLoss` runs the operations
-autograd would run backwards, on tensors of the same shapes, so the gradients are the same bits.
+factorisation fails NaN on its own (BoTorch's closure gives every member NaN then).
 """
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
 import warnings
@@ -49,9 +47,7 @@ from botorch.optim.fit import fit_gpytorch_mll_scipy
 from botorch.optim.utils import get_parameters_and_bounds
 from botorch.optim.utils.numpy_utils import get_per_element_bounds
 from gpytorch.kernels import RBFKernel, ScaleKernel
-from gpytorch.constraints import GreaterThan, Positive
 from gpytorch.likelihoods import FixedNoiseGaussianLikelihood, GaussianLikelihood
-from gpytorch.means import ConstantMean
 from gpytorch.mlls import ExactMarginalLogLikelihood
 from gpytorch.priors import LogNormalPrior
 
@@ -243,153 +239,6 @@ def _rbf_log_likelihood_grads(saved, grad, want_ls=True, want_scale=True, want_n
     return g_ls, g_scale, g_noise, g_mean
 
 
-def _constraint_backward(constraint):
-    """``(transform, backward)`` of a parameter constraint: ``raw -> value`` and
-    ``(grad, raw) -> grad of raw``, the operations autograd runs (so gradients agree bit for bit);
-    None unless it is one of GPyTorch's softplus ``GreaterThan`` / ``Positive`` (or absent)."""
-    identity = (lambda raw: raw, lambda grad, raw: grad)
-    if constraint is None:
-        return identity
-    if type(constraint) not in (GreaterThan, Positive):
-        return None
-    if not constraint.enforced:
-        return identity
-    t = constraint._transform
-    if not (isinstance(t, torch.nn.Softplus) and t.beta == 1 and t.threshold == 20):
-        return None
-    return constraint.transform, lambda grad, raw: torch.ops.aten.softplus_backward(grad, raw, 1, 20)
-
-
-def _log_normal_prior_backward(prior, value: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
-    """d/d value of :func:`_log_prior` for a log-normal prior, times ``grad``: the operations
-    autograd runs backwards through it, in its order."""
-    log_x = value.log()
-    g_sq = -grad / (2.0 * prior.scale.square())  # through − (log x − μ)² / 2σ²
-    g_log = -grad + g_sq * (2.0 * (log_x - prior.loc))  # − log x, and the square
-    return g_log.div(value)
-
-
-class _ClosedFormLoss:
-    """:class:`ExactRBFLoss` and its gradient with respect to the raw parameters, in closed form,
-    for members of a batched model: no autograd graph.
-
-    For the small GPs of a lockstep setting the autograd engine and the gradient bookkeeping cost
-    more than the algebra. This runs the operations autograd would run backwards (torch's own
-    ``softplus_backward``, the log-normal prior's backward in autograd's order, the sums over
-    expanded dimensions) on tensors of the same shapes, so value and gradient are the same bits
-    (tested), 1.2-1.5x faster per evaluation. Built by :meth:`of` for models whose trainable
-    parameters are the RBF lengthscales, an outputscale, a homoskedastic noise and a constant
-    mean, under softplus (or unenforced) constraints, with log-normal priors; None otherwise.
-    """
-
-    def __init__(self, loss: ExactRBFLoss, layout: dict, order: list, priors: list):
-        self.loss = loss
-        self.layout = layout  # role -> (raw parameter, its value (a callable), backward)
-        self.order = order  # roles in the order of the optimiser's state columns
-        self.priors = priors  # (role, LogNormalPrior), in the order the loss adds them
-        # what no hyperparameter changes, per member (flattened batch): inputs (or their fixed
-        # features), targets, and the mean and noise unless they are trained
-        model = loss.model
-        with torch.no_grad():
-            X = model.train_inputs[0]
-            n = X.shape[-2]
-            mean = None if "constant" in layout else model.mean_module(X)
-            noise = None if "noise" in layout else loss._noise(n)
-            if loss.features is not None:
-                X = loss.features.features(X)
-            d = X.shape[-1]
-            batch = torch.broadcast_shapes(X.shape[:-2], loss.rbf.batch_shape)
-            self.batch, self.n, self.d = batch, n, d
-
-            def flat(t: torch.Tensor | None, *shape: int) -> torch.Tensor | None:
-                return None if t is None else t.expand(*batch, *shape).reshape(-1, *shape)
-
-            self.X, self.y = flat(X, n, d), flat(model.train_targets, n)
-            self.mean, self.noise = flat(mean, n), flat(noise, n)
-
-    @classmethod
-    def of(cls, loss: ExactRBFLoss, parameters: dict) -> "_ClosedFormLoss | None":
-        model, rbf, scale = loss.model, loss.rbf, loss.scale
-        lik, mean = model.likelihood, model.mean_module
-        # role -> (module, raw parameter name, value, prior attribute)
-        known = {"lengthscale": (rbf, "raw_lengthscale", lambda: rbf.lengthscale, "lengthscale_prior")}
-        if scale is not None:
-            known["outputscale"] = (scale, "raw_outputscale", lambda: scale.outputscale, "outputscale_prior")
-        if type(lik) is GaussianLikelihood:
-            known["noise"] = (lik.noise_covar, "raw_noise", lambda: lik.noise, "noise_prior")
-        if type(mean) is ConstantMean:
-            known["constant"] = (mean, "raw_constant", lambda: mean.constant, "mean_prior")
-        by_id = {id(getattr(module, raw)): role for role, (module, raw, _, _) in known.items()}
-        layout, order = {}, []
-        for p in parameters.values():
-            role = by_id.get(id(p))
-            if role is None:
-                return None
-            module, raw, value, _ = known[role]
-            backward = _constraint_backward(getattr(module, raw + "_constraint", None))
-            if backward is None:
-                return None
-            layout[role] = (p, value, backward[1])
-            order.append(role)
-        if "lengthscale" not in layout:
-            return None
-        priors = []
-        for module, prior, _ in loss._priors:
-            role = next((r for r, (owner, _, _, attr) in known.items()
-                         if owner is module and getattr(owner, attr, None) is prior), None)
-            if role not in layout or type(prior) is not LogNormalPrior:
-                return None  # e.g. a prior on a fixed parameter: left to the general path
-            priors.append((role, prior))
-        return cls(loss, layout, order, priors)
-
-    def __call__(self, index: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-        """Loss values (``k``) and gradients with respect to the raw parameters (``k x P``, in
-        the layout's order) of the members ``index`` (into the flattened batch), at the values
-        the parameters hold. Every step is the operation autograd would run, on tensors of the
-        same shapes, so values and gradients equal the autograd path's bit for bit (tested)."""
-        batch, n, d = self.batch, self.n, self.d
-        with torch.no_grad():
-            nbatch, k = batch.numel(), len(index)
-
-            def members(t: torch.Tensor, *shape: int) -> torch.Tensor:  # batch x shape -> k x shape
-                return t.expand(*batch, *shape).reshape(-1, *shape)[index]
-
-            def spread(g: torch.Tensor, *shape: int) -> torch.Tensor:  # k x shape -> nbatch x shape
-                full = g.new_zeros(nbatch, *shape)
-                full[index] = g
-                return full
-
-            values = {role: value() for role, (_, value, _) in self.layout.items()}
-            ls = values["lengthscale"].expand(*batch, 1, d)
-            scale = members(values["outputscale"]) if "outputscale" in values else self.y.new_ones(k)
-            noise = members(values["noise"], n) if self.noise is None else self.noise[index]
-            mean = members(values["constant"].unsqueeze(-1), n) if self.mean is None else self.mean[index]
-            ll, saved = _rbf_log_likelihood(self.X[index], members(ls, 1, d), scale, noise, mean, self.y[index])
-            for role, prior in self.priors:  # as ExactRBFLoss adds them: the same value
-                term = _log_prior(prior, values[role])
-                ll = ll + term.reshape(*batch, -1).sum(-1).reshape(-1)[index]
-            value = -ll / n
-            # backwards from value.sum(), as autograd runs it: d value / d ll = −(1/n)
-            g = torch.full_like(ll, -(1.0 / n))
-            g_ls, g_scale, g_noise, g_mean = _rbf_log_likelihood_grads(saved, g)
-            # each through the broadcasts of the forward (sums, where a value was expanded)
-            grads = {"lengthscale": lambda: spread(g_ls, 1, d).reshape(ls.shape),
-                     "outputscale": lambda: spread(g_scale).reshape(batch),
-                     "noise": lambda: spread(g_noise, n).reshape(*batch, n),
-                     "constant": lambda: spread(g_mean, n).reshape(*batch, n).sum_to_size(*batch, 1).squeeze(-1)}
-            out = {}
-            for role, (raw, _, backward) in self.layout.items():
-                out[role] = backward(grads[role]().sum_to_size(values[role].shape), raw)
-            g_term = spread(g).reshape(batch)
-            for role, prior in self.priors:  # the prior's own copy of the value: a second path to raw
-                v = values[role]
-                g_v = g_term.reshape(*batch, 1).expand(*batch, v.numel() // nbatch).reshape(v.shape)
-                raw, _, backward = self.layout[role]
-                out[role] = out[role] + backward(_log_normal_prior_backward(prior, v, g_v), raw)
-            grad = torch.cat([out[role].reshape(nbatch, -1)[index] for role in self.order], dim=1)
-            return value.cpu().double().numpy(), grad.cpu().double().numpy()
-
-
 class _MemberClosure:
     """Loss and gradient of the active members of a batched model, for BoTorch's batched L-BFGS-B.
 
@@ -399,12 +248,11 @@ class _MemberClosure:
     only. Members are computed independently either way, so the iterates are the same.
     """
 
-    def __init__(self, loss: ExactRBFLoss, parameters: dict, nbatch: int, closed_form: bool = True):
+    def __init__(self, loss: ExactRBFLoss, parameters: dict, nbatch: int):
         self.loss = loss
         self.parameters = parameters
         self.nbatch = nbatch
         self.sizes = {name: p.numel() // nbatch for name, p in parameters.items()}
-        self.closed_form = _ClosedFormLoss.of(loss, parameters) if closed_form else None
 
     @property
     def state(self) -> np.ndarray:
@@ -435,10 +283,6 @@ class _MemberClosure:
             batch_indices = np.arange(self.nbatch)
         index = torch.as_tensor(np.asarray(batch_indices), dtype=torch.long)
         self._write(state, index)
-        if self.closed_form is not None:
-            values, grads = self.closed_form(index)
-            grads[~np.isfinite(values)] = 0.0
-            return values, grads
         for p in self.parameters.values():
             p.grad = None
         try:
@@ -474,15 +318,10 @@ def _per_member_parameters(mll) -> tuple[dict, dict, torch.Size] | None:
     return params, bounds, batch
 
 
-def fit_lbfgsb_per_member(
-    mll, closure=None, options: dict | None = None, closed_form: bool = True, **_: object
-) -> OptimizationResult:
+def fit_lbfgsb_per_member(mll, closure=None, options: dict | None = None, **_: object) -> OptimizationResult:
     """An optimizer for ``fit_gpytorch_mll``: BoTorch's batched per-member L-BFGS-B
     (``fmin_l_bfgs_b_batched``, the same as its default for batched models, with the same
-    bounds and options) whose closure evaluates only the members still running. With
-    ``closed_form`` (default) the loss and its gradient come in closed form where the model
-    allows (:class:`_ClosedFormLoss`; identical to the autograd path's, 1.2-1.5x faster),
-    else through autograd.
+    bounds and options) whose closure evaluates only the members still running.
 
     Used by :func:`fit` for batched models :class:`ExactRBFLoss` computes; any other model (or a
     given ``closure``) goes to BoTorch's ``fit_gpytorch_mll_scipy`` unchanged.
@@ -493,7 +332,7 @@ def fit_lbfgsb_per_member(
         return fit_gpytorch_mll_scipy(mll, closure=closure, options=options)
     params, bounds, batch = found
     nbatch = batch.numel()
-    member = _MemberClosure(loss, params, nbatch, closed_form=closed_form)
+    member = _MemberClosure(loss, params, nbatch)
     kwargs = {}
     for key, value in (options or {}).items():
         key = "pgtol" if key == "gtol" else key
@@ -517,14 +356,13 @@ def fit_lbfgsb_per_member(
     )
 
 
-def fit(model, *, lean: bool = True, closed_form: bool = True) -> bool:
+def fit(model, *, lean: bool = True) -> bool:
     """Fit ``model``'s hyperparameters with ``fit_gpytorch_mll``; False if BoTorch gives up.
 
     With ``lean`` (default) a recognised RBF model's loss is :class:`ExactRBFLoss`, and a batched
     one is optimised by :func:`fit_lbfgsb_per_member`; the optimiser, bounds, options and retries
-    are BoTorch's; ``closed_form=False`` takes its gradients through autograd instead of in closed
-    form (the same numbers, slower: for side-by-side benchmarks). A failed fit leaves the values
-    where BoTorch left them and logs a warning.
+    are BoTorch's (``lean=False``: GPyTorch's own loss, for side-by-side checks). A failed fit
+    leaves the values where BoTorch left them and logs a warning.
     """
     mll = ExactMarginalLogLikelihood(model.likelihood, model)
     kwargs = {}
@@ -532,8 +370,7 @@ def fit(model, *, lean: bool = True, closed_form: bool = True) -> bool:
         loss = ExactRBFLoss.of(model)
         if loss is not None:
             mll.compute_custom_loss = loss  # BoTorch's hook: used by every loss closure it builds
-            kwargs["optimizer"] = (fit_lbfgsb_per_member if closed_form
-                                   else functools.partial(fit_lbfgsb_per_member, closed_form=False))
+            kwargs["optimizer"] = fit_lbfgsb_per_member
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", OptimizationWarning)
         warnings.simplefilter("ignore", InputDataWarning)

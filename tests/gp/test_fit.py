@@ -158,37 +158,7 @@ def test_per_member_optimizer_gives_botorchs_iterates(name, monkeypatch):
         torch.testing.assert_close(fitted["per_member"][n], value, rtol=1e-9, atol=1e-11, msg=n)
 
 
-def _shared_lengthscale(X, Y):  # one lengthscale for every column, no prior on it
-    b = X.shape[:-2]
-    return SingleTaskGP(X, Y, covar_module=ScaleKernel(RBFKernel(batch_shape=b), batch_shape=b), outcome_transform=None)
-
-
-@pytest.mark.parametrize("name", [*_models(), "shared_lengthscale"])
-def test_closed_form_gradient_is_autograds_bit_for_bit(name):
-    """The member closure's closed-form loss and gradient run autograd's operations on tensors
-    of the same shapes: the values and gradients it hands L-BFGS-B are identical, so the fits are."""
-    X, Y, g = _data(batch=(5,))
-    build = _shared_lengthscale if name == "shared_lengthscale" else _models()[name]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", InputDataWarning)
-        model = build(X, Y)
-    _perturb(model, g)
-    mll = ExactMarginalLogLikelihood(model.likelihood, model)
-    loss = gpfit.ExactRBFLoss.of(model)
-    params, _, batch = gpfit._per_member_parameters(mll)
-    closed = gpfit._MemberClosure(loss, params, batch.numel())
-    general = gpfit._MemberClosure(loss, params, batch.numel(), closed_form=False)
-    assert closed.closed_form is not None
-    model.train()
-    state = general.state
-    for index in (np.arange(batch.numel()), np.array([0, 2, 3])):
-        v_ref, g_ref = general(state[index], index)
-        v, grads = closed(state[index], index)
-        assert np.array_equal(v, v_ref) and np.array_equal(grads, g_ref)
-        assert np.abs(grads).max() > 0
-
-
-def test_closed_form_leaves_other_priors_and_constraints_to_autograd():
+def test_models_with_other_priors_and_constraints_are_fitted():
     from gpytorch.constraints import Interval
     from gpytorch.priors import GammaPrior
 
@@ -198,10 +168,7 @@ def test_closed_form_leaves_other_priors_and_constraints_to_autograd():
     interval = SingleTaskGP(X, Y, covar_module=RBFKernel(ard_num_dims=4, batch_shape=X.shape[:-2],
                                                          lengthscale_constraint=Interval(0.01, 10.0)), outcome_transform=None)
     for model in (gamma, interval):
-        mll = ExactMarginalLogLikelihood(model.likelihood, model)
-        params, _, batch = gpfit._per_member_parameters(mll)
-        member = gpfit._MemberClosure(gpfit.ExactRBFLoss.of(model), params, batch.numel())
-        assert member.closed_form is None
+        assert gpfit.ExactRBFLoss.of(model) is not None
         assert gpfit.fit(model)
 
 
