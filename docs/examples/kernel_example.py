@@ -1,4 +1,8 @@
-"""DoGKernel in a plain BoTorch loop on a Branin-like problem (python docs/examples/kernel_example.py)."""
+"""DoGKernel in a plain BoTorch loop on a Branin-like problem (python docs/examples/kernel_example.py).
+
+Its output is quoted in docs/kernels.md; tests/gp/test_kernel_example.py checks that the quote is
+what it prints.
+"""
 import math, warnings
 import torch
 from botorch.acquisition import LogExpectedImprovement
@@ -7,8 +11,7 @@ from botorch.models import SingleTaskGP
 from botorch.optim import optimize_acqf_discrete
 from gpytorch.kernels import ScaleKernel
 from gpytorch.mlls import ExactMarginalLogLikelihood
-from dogbo.gp.features import FeatureTable
-from dogbo.gp.kernels import DoGKernel
+from dogbo import DoGKernel, FeatureTable
 
 def phi(X):  # the user's "cheap simulation": two smooth features of x in [0, 1]^2
     x1, x2 = 15 * X[..., 0] - 5, 15 * X[..., 1]
@@ -23,6 +26,7 @@ warnings.filterwarnings("ignore", message=".*not p.d.*")
 g = torch.linspace(0, 1, 60, dtype=torch.float64)
 grid = torch.cartesian_prod(g, g)  # 3600 candidates; phi is precomputed on them
 table = FeatureTable(grid, phi(grid))
+optimum = f(grid).max()
 for name, make in [("DoG", lambda: ScaleKernel(DoGKernel(table))), ("SE on x", lambda: None)]:
     idx = torch.randperm(len(grid))[:2].tolist()
     for trial in range(12):
@@ -34,5 +38,8 @@ for name, make in [("DoG", lambda: ScaleKernel(DoGKernel(table))), ("SE on x", l
         x_new, _ = optimize_acqf_discrete(LogExpectedImprovement(model, best_f=Y.max()), 1, grid[left])
         idx.append(int(table.index(x_new)[0]))
     best = f(grid[idx]).cummax(0).values
-    print(f"{name:8s} best after 2/5/8/11/14 trials:", " ".join(f"{best[i]:8.3f}" for i in (1, 4, 7, 10, 13)))
-print(f"grid optimum: {f(grid).max():.3f}")
+    found = (best == optimum).nonzero()
+    when = f"at trial {int(found[0]) + 1}" if len(found) else f"not in {len(idx)} trials"
+    print(f"{name:8s} best after 2/5/8/11/14 trials:", " ".join(f"{best[i]:8.3f}" for i in (1, 4, 7, 10, 13)),
+          f"  optimum {when}")
+print(f"grid optimum: {optimum:.3f}")
