@@ -118,6 +118,16 @@ mean = gp.posterior(grid[12:20]).mean
 assert mean.shape == (8, 1) and torch.isfinite(mean).all()
 print("core install: DoGKernel fits a SingleTaskGP without mujoco, hydra or pandas")
 EOF
+# the apps and the simulator name the extra they need
+if "$TMP/venv/bin/dogbo-run" --help > "$TMP/noextra.log" 2>&1; then
+    echo "dogbo-run ran without its extra" >&2; exit 1
+fi
+grep -q "pip install 'dogbo\[all\]'" "$TMP/noextra.log" \
+    || { cat "$TMP/noextra.log" >&2; echo "dogbo-run without the all extra does not name it" >&2; exit 1; }
+sim_out="$(env -u PYTHONPATH "$VPY" -c "import dogbo.sim" 2>&1 || true)"
+grep -q "pip install 'dogbo\[sim\]'" <<< "$sim_out" \
+    || { echo "$sim_out" >&2; echo "import dogbo.sim without the sim extra does not name it" >&2; exit 1; }
+echo "without extras: dogbo-run and dogbo.sim name the extra to install"
 
 step "install the wheel with the all extra"
 "$VPY" -m pip install --quiet "$WHEEL[all]"
