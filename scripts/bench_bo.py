@@ -25,11 +25,11 @@ from botorch.exceptions.warnings import InputDataWarning
 from botorch.optim.closures import get_loss_closure
 from gpytorch.mlls import ExactMarginalLogLikelihood
 
-from dogbo.gp import fit as gpfit
 from dogbo.bo import acquisition
 from dogbo.bo import methods as registry
 from dogbo.bo.methods import base
 from dogbo.bo.methods.base import SettingData, TrialResult, cost_to_y
+from dogbo.gp import fit as gpfit
 
 
 def mll_per_member(model) -> torch.Tensor:
@@ -68,9 +68,14 @@ def main() -> None:
     Y = cost_to_y(c).unsqueeze(-1)
     available = torch.ones(args.runs, args.grid, dtype=torch.bool)
     available[torch.arange(args.runs)[:, None], idx] = False
-    print(f"{args.runs} runs x {args.n} observations, grid {args.grid} x {args.dim}, torch threads: {args.torch_threads} (fits), {args.acq_threads} (acquisition)")
+    print(
+        f"{args.runs} runs x {args.n} observations, grid {args.grid} x {args.dim}, "
+        f"torch threads: {args.torch_threads} (fits), {args.acq_threads} (acquisition)"
+    )
     for name in args.methods:
-        phi_hw = phi[idx].unsqueeze(-1) * 6 * (1 + 0.1 * torch.randn(args.runs, args.n, 1, generator=g, dtype=torch.float64))
+        phi_hw = (
+            phi[idx].unsqueeze(-1) * 6 * (1 + 0.1 * torch.randn(args.runs, args.n, 1, generator=g, dtype=torch.float64))
+        )
         for rep in range(args.repeat):
             # every repetition is a whole iteration: the method as it was after the previous
             # trial (not timed), then the iteration's own observation (which refits the mismatch GP)
@@ -112,20 +117,24 @@ def main() -> None:
                 t_ref, c_ref = time.perf_counter() - t0, time.process_time() - c0
                 ours, theirs = mll_per_member(model), mll_per_member(ref)
                 gap = ours - theirs
-                gp_line = (f"\n  {'':12s}   GPyTorch's loss: fit cold {t_ref:5.2f} s ({t_ref / fits['cold']:3.1f}x), "
-                           f"CPU {c_ref:5.2f} s against {cpu['cold']:5.2f} s ({c_ref / cpu['cold']:3.1f}x); "
-                           f"fitted MLL per point, lean minus GPyTorch's: median {gap.median():+.1e}, "
-                           f"range [{gap.min():+.1e}, {gap.max():+.1e}]; worst member {ours.min():.2f} lean, "
-                           f"{theirs.min():.2f} GPyTorch's")
+                gp_line = (
+                    f"\n  {'':12s}   GPyTorch's loss: fit cold {t_ref:5.2f} s ({t_ref / fits['cold']:3.1f}x), "
+                    f"CPU {c_ref:5.2f} s against {cpu['cold']:5.2f} s ({c_ref / cpu['cold']:3.1f}x); "
+                    f"fitted MLL per point, lean minus GPyTorch's: median {gap.median():+.1e}, "
+                    f"range [{gap.min():+.1e}, {gap.max():+.1e}]; worst member {ours.min():.2f} lean, "
+                    f"{theirs.min():.2f} GPyTorch's"
+                )
             model.load_state_dict(fitted_state)
             t1 = time.perf_counter()
             best = Y.squeeze(-1).max(-1).values
             with base.torch_threads(args.acq_threads):
                 pick, _ = acquisition.maximize_discrete_log_ei(model, grid, available, best)
             t_acq = time.perf_counter() - t1
-            line = (f"  {name:12s} run {rep + 1}: observe {t_obs:5.2f} s, fit cold {fits['cold']:5.2f} s / "
-                    f"warm {fits['warm']:5.2f} s, acquisition {t_acq:5.2f} s; iteration cold "
-                    f"{t_obs + fits['cold'] + t_acq:5.2f} s / warm {t_obs + fits['warm'] + t_acq:5.2f} s")
+            line = (
+                f"  {name:12s} run {rep + 1}: observe {t_obs:5.2f} s, fit cold {fits['cold']:5.2f} s / "
+                f"warm {fits['warm']:5.2f} s, acquisition {t_acq:5.2f} s; iteration cold "
+                f"{t_obs + fits['cold'] + t_acq:5.2f} s / warm {t_obs + fits['warm'] + t_acq:5.2f} s"
+            )
             line += gp_line
             if acquisition.SharedRBF.of(model.covar_module, X) is not None:
                 # the same acquisition through the kernel's own call, side by side
@@ -133,8 +142,10 @@ def main() -> None:
                 with base.torch_threads(args.acq_threads):
                     pick_slow, _ = acquisition.maximize_discrete_log_ei(model, grid, available, best, fast_rbf=False)
                 t3 = time.perf_counter() - t2
-                line += (f"\n  {'':12s}   generic kernel path: acquisition {t3:5.2f} s ({t3 / t_acq:3.1f}x), "
-                         f"same argmax: {bool(torch.equal(pick, pick_slow))}")
+                line += (
+                    f"\n  {'':12s}   generic kernel path: acquisition {t3:5.2f} s ({t3 / t_acq:3.1f}x), "
+                    f"same argmax: {bool(torch.equal(pick, pick_slow))}"
+                )
             print(line, flush=True)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     print(f"peak memory (process RSS): {peak:.2f} GB (goal <= 4 GB); goal <= 3 s per iteration")

@@ -63,7 +63,7 @@ def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAUL
     mean = torch.empty(R, N, dtype=train_y.dtype)
     variance = torch.empty(R, N, dtype=train_y.dtype)
     for start in range(0, N, chunk):
-        xc = X[..., start:start + chunk, :]
+        xc = X[..., start : start + chunk, :]
         stop = start + xc.shape[-2]
         if fast is not None:
             if features is None:
@@ -73,13 +73,13 @@ def marginal_posterior(model: SingleTaskGP, X: torch.Tensor, chunk: int = DEFAUL
                 k = fast(fc[0]) if fc.shape[0] == 1 else fast.per_run(fc)
             out = torch.bmm(A, k)  # R x (n+1) x c
             mean[:, start:stop] = mean_module(xc) + out[:, 0]
-            variance[:, start:stop] = (fast.diag() - out[:, 1:].square_().sum(1)).clamp_min_(MIN_STD ** 2)
+            variance[:, start:stop] = (fast.diag() - out[:, 1:].square_().sum(1)).clamp_min_(MIN_STD**2)
             continue
         kxs = kernel(xc, train_x).to_dense()  # R x c x n
         kdiag = kernel(xc, xc, diag=True)
         mean[:, start:stop] = mean_module(xc) + (kxs @ alpha).squeeze(-1)
         v = kxs @ Linv_t  # R x c x n, rows of (L⁻¹ k)ᵀ
-        variance[:, start:stop] = (kdiag - v.square_().sum(-1)).clamp_min_(MIN_STD ** 2)
+        variance[:, start:stop] = (kdiag - v.square_().sum(-1)).clamp_min_(MIN_STD**2)
     return mean, variance
 
 
@@ -94,8 +94,10 @@ def stable_cholesky(K: torch.Tensor) -> torch.Tensor:
     except numerics.FactorizationError as err:
         raise ValueError(f"posterior covariance of runs {err.members} is {err.reason}{err.detail}") from None
     if jittered is not None:
-        log.warning("acquisition: runs %s needed diagonal jitter to factorise their posterior covariance",
-                    torch.nonzero(jittered.reshape(-1)).reshape(-1).tolist())
+        log.warning(
+            "acquisition: runs %s needed diagonal jitter to factorise their posterior covariance",
+            torch.nonzero(jittered.reshape(-1)).reshape(-1).tolist(),
+        )
     return L
 
 
@@ -162,7 +164,7 @@ def maximize_discrete_log_ei(
     keep = (mean - best).clamp_min_(0.0).add_(sigma * _PHI0) >= ei_p * (1.0 - _BOUND_SLACK)
     keep &= available
     for j in range(2):
-        keep &= ~((mean <= m_p[:, j:j + 1]) & (sigma <= s_p[:, j:j + 1]))
+        keep &= ~((mean <= m_p[:, j : j + 1]) & (sigma <= s_p[:, j : j + 1]))
     keep[rows, a] = True
     keep[rows, b] = True
     r_idx, c_idx = keep.nonzero(as_tuple=True)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import pandas as pd
@@ -104,8 +104,9 @@ def run_setting(
         raise ValueError(f"{cfg.ntrials} trials need as many grid points; the grid has {N}")
     seeds = run_seeds(cfg)
     ninit = cfg.ninit if method.random_init else 0
-    options = ProposeOptions(refit_gate=cfg.refit_gate, chunk=cfg.chunk, acq_threads=cfg.acq_threads,
-                              warm_start=cfg.warm_start)
+    options = ProposeOptions(
+        refit_gate=cfg.refit_gate, chunk=cfg.chunk, acq_threads=cfg.acq_threads, warm_start=cfg.warm_start
+    )
     available = torch.ones(R, N, dtype=torch.bool)
     active = torch.ones(R, dtype=torch.bool)
     rows = torch.arange(R)
@@ -144,13 +145,19 @@ def run_setting(
         y_hist.append(cost_to_y(result.cost.to(torch.float64)))
         cost_hist.append(result.cost.to(torch.float64))
         traces = method.trace()
-        records.append(_rows(cfg, trial, seeds, idx, x_new, result, data, traces, fitted, t_fit, t_acq,
-                             t_eval, active))
+        records.append(_rows(cfg, trial, seeds, idx, x_new, result, data, traces, fitted, t_fit, t_acq, t_eval, active))
         if progress is not None:
             best_cost = torch.stack(cost_hist, -1).min(-1).values
-            progress(trial, {"walked": float((best_cost < WALK_COST).double().mean()),
-                             "fit_s": t_fit, "acq_s": t_acq, "eval_s": t_eval,
-                             "active": int(active.sum())})
+            progress(
+                trial,
+                {
+                    "walked": float((best_cost < WALK_COST).double().mean()),
+                    "fit_s": t_fit,
+                    "acq_s": t_acq,
+                    "eval_s": t_eval,
+                    "active": int(active.sum()),
+                },
+            )
     df = pd.concat(records, ignore_index=True)
     df["best_cost"] = df.groupby("run")["cost"].cummin()
     df["best_cost"] = df.groupby("run")["best_cost"].ffill()
@@ -162,14 +169,17 @@ def _scatter(part: TrialResult, active: torch.Tensor, last: TrialResult | None) 
     """The outcome of the active runs as an ``R``-row result; stopped runs repeat their last one."""
     if bool(active.all()):
         return part
+
     def fill(new, old):
         if new is None:
             return None
         out = old.clone().to(new.dtype)
         out[active] = new
         return out
-    return TrialResult(cost=fill(part.cost, last.cost), walked=fill(part.walked, last.walked),
-                       phi_hw=fill(part.phi_hw, last.phi_hw))
+
+    return TrialResult(
+        cost=fill(part.cost, last.cost), walked=fill(part.walked, last.walked), phi_hw=fill(part.phi_hw, last.phi_hw)
+    )
 
 
 def _check_result(result: TrialResult, R: int) -> None:
@@ -179,8 +189,7 @@ def _check_result(result: TrialResult, R: int) -> None:
         raise ValueError("evaluate returned a non-finite cost")
 
 
-def _rows(cfg, trial, seeds, idx, x_new, result, data, traces, fitted, t_fit, t_acq, t_eval,
-          active) -> pd.DataFrame:
+def _rows(cfg, trial, seeds, idx, x_new, result, data, traces, fitted, t_fit, t_acq, t_eval, active) -> pd.DataFrame:
     R = len(seeds)
     gone = ~active.numpy()
 
@@ -190,10 +199,18 @@ def _rows(cfg, trial, seeds, idx, x_new, result, data, traces, fitted, t_fit, t_
         return v
 
     out = {
-        "method": cfg.method, "run": np.arange(R), "seed": seeds, "trial": trial + 1,
-        "grid_index": np.where(gone, -1, idx.numpy()), "cost": col(result.cost),
-        "walked": result.walked.numpy().astype(bool) & ~gone, "stopped": gone, "fitted": fitted,
-        "fit_s": t_fit, "acq_s": t_acq, "eval_s": t_eval,
+        "method": cfg.method,
+        "run": np.arange(R),
+        "seed": seeds,
+        "trial": trial + 1,
+        "grid_index": np.where(gone, -1, idx.numpy()),
+        "cost": col(result.cost),
+        "walked": result.walked.numpy().astype(bool) & ~gone,
+        "stopped": gone,
+        "fitted": fitted,
+        "fit_s": t_fit,
+        "acq_s": t_acq,
+        "eval_s": t_eval,
     }
     for j in range(x_new.shape[-1]):
         out[f"x_{j}"] = col(x_new[:, j])
@@ -215,9 +232,20 @@ def _stopped_rows(cfg, trial, seeds, data, active) -> pd.DataFrame:
     """Rows of a trial at which every run has stopped."""
     R = len(seeds)
     nan = np.full(R, np.nan)
-    out = {"method": cfg.method, "run": np.arange(R), "seed": seeds, "trial": trial + 1,
-           "grid_index": np.full(R, -1), "cost": nan, "walked": np.zeros(R, bool),
-           "stopped": np.ones(R, bool), "fitted": False, "fit_s": 0.0, "acq_s": 0.0, "eval_s": 0.0}
+    out = {
+        "method": cfg.method,
+        "run": np.arange(R),
+        "seed": seeds,
+        "trial": trial + 1,
+        "grid_index": np.full(R, -1),
+        "cost": nan,
+        "walked": np.zeros(R, bool),
+        "stopped": np.ones(R, bool),
+        "fitted": False,
+        "fit_s": 0.0,
+        "acq_s": 0.0,
+        "eval_s": 0.0,
+    }
     for j in range(data.grid.shape[-1]):
         out[f"x_{j}"] = nan
     return pd.DataFrame(out)

@@ -12,7 +12,7 @@ This module imports only torch (and :mod:`dogbo.gp.compat`).
 
 from __future__ import annotations
 
-from typing import Callable, List, Optional, Tuple
+from collections.abc import Callable
 
 import torch
 from torch import Tensor
@@ -39,10 +39,10 @@ class SharedState:
         self.feature_map = feature_map
         self.generation = 0
 
-    def __deepcopy__(self, memo: dict) -> "SharedState":
+    def __deepcopy__(self, memo: dict) -> SharedState:
         return self
 
-    def __copy__(self) -> "SharedState":
+    def __copy__(self) -> SharedState:
         return self
 
     def bump(self) -> None:
@@ -66,14 +66,14 @@ class FeatureCache:
 
     def __init__(self, size: int = CACHE_SIZE):
         self.size = size
-        self._entries: List[Tuple[Tensor, int, Tensor]] = []  # (x, version of x, phi), newest last
-        self._stamp: Optional[tuple] = None
+        self._entries: list[tuple[Tensor, int, Tensor]] = []  # (x, version of x, phi), newest last
+        self._stamp: tuple | None = None
         self._stamp_refs: tuple = ()
         self.hits = 0
         self.prefix_hits = 0
         self.misses = 0
 
-    def __deepcopy__(self, memo: dict) -> "FeatureCache":
+    def __deepcopy__(self, memo: dict) -> FeatureCache:
         return FeatureCache(self.size)
 
     def __getstate__(self) -> dict:  # never pickle cached tensors

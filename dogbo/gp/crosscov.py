@@ -34,15 +34,13 @@ class SharedRBF:
         self.R, self.n = R, n
         self.zw = (train * w.unsqueeze(-2)).reshape(R * n, d).contiguous()  # Rn x d
         self.half_w = (-0.5 * w).contiguous()  # R x d
-        scale = (torch.ones(R, dtype=train.dtype) if outputscale is None
-                 else outputscale.detach().reshape(-1).expand(R))
+        scale = torch.ones(R, dtype=train.dtype) if outputscale is None else outputscale.detach().reshape(-1).expand(R)
         self.log_scale = scale.log().reshape(R, 1, 1)  # the largest value of log k
-        self.bias = (scale.log().unsqueeze(-1)
-                     - 0.5 * (train.square() * w.unsqueeze(-2)).sum(-1)).reshape(R * n, 1)
+        self.bias = (scale.log().unsqueeze(-1) - 0.5 * (train.square() * w.unsqueeze(-2)).sum(-1)).reshape(R * n, 1)
         self.scale = scale
 
     @classmethod
-    def of(cls, kernel, train: torch.Tensor) -> "SharedRBF | None":
+    def of(cls, kernel, train: torch.Tensor) -> SharedRBF | None:
         """The fast form of ``kernel`` if it is RBF or Scale(RBF) on every input column (see
         :func:`~dogbo.gp.numerics.scaled_rbf`) and ``train`` is ``R x n x d``, else None."""
         found = scaled_rbf(kernel)

@@ -18,7 +18,8 @@ This module imports only torch and numpy (and :mod:`dogbo.gp.compat`).
 
 from __future__ import annotations
 
-from typing import Any, Callable, Dict, Optional, Protocol, Tuple, runtime_checkable
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -46,7 +47,7 @@ class FeatureMap(Protocol):
 class _FunctionFeatureMap:
     """A user function wrapped as a :class:`FeatureMap` (see :func:`as_feature_map`)."""
 
-    def __init__(self, fn: Callable[[Tensor], Tensor], num_features: int, name: Optional[str] = None):
+    def __init__(self, fn: Callable[[Tensor], Tensor], num_features: int, name: str | None = None):
         if not callable(fn):
             raise TypeError(f"fn must be callable, got {type(fn).__name__}")
         self.fn = fn
@@ -73,7 +74,7 @@ class _FunctionFeatureMap:
 
 
 def as_feature_map(
-    fn: Callable[[Tensor], Tensor], num_features: Optional[int] = None, *, input_dim: Optional[int] = None
+    fn: Callable[[Tensor], Tensor], num_features: int | None = None, *, input_dim: int | None = None
 ) -> FeatureMap:
     """Wrap ``fn: ... x n x d -> ... x n x m`` as a :class:`FeatureMap`.
 
@@ -101,9 +102,7 @@ def as_feature_map(
     return _FunctionFeatureMap(fn, num_features)
 
 
-def to_feature_map(
-    feature_map: Any, num_features: Optional[int] = None, input_dim: Optional[int] = None
-) -> FeatureMap:
+def to_feature_map(feature_map: Any, num_features: int | None = None, input_dim: int | None = None) -> FeatureMap:
     """``feature_map`` as a :class:`FeatureMap`: returned as it is if it has an integer attribute
     ``num_features`` (e.g. a :class:`FeatureTable`), else wrapped by :func:`as_feature_map`.
 
@@ -142,7 +141,7 @@ def apply_feature_map(feature_map: FeatureMap, x: Tensor) -> Tensor:
     return phi.to(dtype=x.dtype, device=x.device)
 
 
-def _probe_num_features(fn: Callable[[Tensor], Tensor], input_dim: Optional[int]) -> int:
+def _probe_num_features(fn: Callable[[Tensor], Tensor], input_dim: int | None) -> int:
     name = getattr(fn, "__name__", type(fn).__name__)
     if input_dim is None:
         raise ValueError(
@@ -253,11 +252,9 @@ class _KeyIndex:
                     f"{what} has duplicate rows: {int(dup.sum())} distinct rows occur more than once "
                     f"({int((counts[dup] - 1).sum())} surplus rows); e.g. {uniq[dup][0].tolist()}"
                 )
-        raise ValueError(
-            f"could not find collision-free row keys for the {what} after {_MAX_HASH_ATTEMPTS} attempts"
-        )
+        raise ValueError(f"could not find collision-free row keys for the {what} after {_MAX_HASH_ATTEMPTS} attempts")
 
-    def lookup(self, queries: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    def lookup(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Candidate row index of each query row (``n x d``) and whether it matches exactly."""
         n, d = queries.shape
         cand = np.empty(n, dtype=np.int64)
@@ -312,9 +309,7 @@ class FeatureTable:
         if values.shape[1] == 0:
             raise ValueError("values must have at least one column")
         if grid.shape[0] != values.shape[0]:
-            raise ValueError(
-                f"grid has {grid.shape[0]} rows but values has {values.shape[0]}; they must match"
-            )
+            raise ValueError(f"grid has {grid.shape[0]} rows but values has {values.shape[0]}; they must match")
         if not (grid.is_floating_point() or grid.dtype in (torch.int32, torch.int64)):
             raise TypeError(f"grid must be real-valued, got dtype {grid.dtype}")
         grid = grid.to(torch.float64).contiguous()
@@ -333,7 +328,7 @@ class FeatureTable:
         self._values_version = tensor_version(self._values)
         self._values_np = self._values.numpy()
         # one key index per query precision; float64 built now (also detects duplicate rows)
-        self._indices: Dict[torch.dtype, _KeyIndex] = {torch.float64: _KeyIndex(self._grid.numpy())}
+        self._indices: dict[torch.dtype, _KeyIndex] = {torch.float64: _KeyIndex(self._grid.numpy())}
 
     # -- properties ---------------------------------------------------------------------------
     @property
@@ -369,7 +364,7 @@ class FeatureTable:
         if tensor_version(self._values) != self._values_version:
             raise RuntimeError("FeatureTable.values was modified in place; build a new FeatureTable")
 
-    def _index_for(self, dtype: torch.dtype) -> Tuple[_KeyIndex, torch.dtype]:
+    def _index_for(self, dtype: torch.dtype) -> tuple[_KeyIndex, torch.dtype]:
         """Key index for queries of ``dtype`` and the dtype the comparison runs in."""
         self._check_unmodified()
         if not dtype.is_floating_point or dtype == torch.float64:
@@ -380,7 +375,7 @@ class FeatureTable:
             self._indices[dtype] = _KeyIndex(rounded, what=f"grid rounded to {dtype}")
         return self._indices[dtype], torch.float32
 
-    def _grid_rows(self, X: Tensor) -> Optional[int]:
+    def _grid_rows(self, X: Tensor) -> int | None:
         """First grid row if ``X`` is a view of consecutive rows of the stored grid itself (as the
         acquisition's blocks of the candidate grid are), else None: its index is then a range."""
         g = self._grid
@@ -398,7 +393,7 @@ class FeatureTable:
             return None
         return offset // d
 
-    def _lookup(self, X: Tensor) -> Tuple[np.ndarray, np.ndarray]:
+    def _lookup(self, X: Tensor) -> tuple[np.ndarray, np.ndarray]:
         if not torch.is_tensor(X):
             raise TypeError(f"X must be a tensor, got {type(X).__name__}")
         if X.dim() < 2 or X.shape[-1] != self.dim:
@@ -441,14 +436,14 @@ class FeatureTable:
         return self.lookup_values(idx, dtype=X.dtype if X.is_floating_point() else None, device=X.device)
 
     def lookup_values(
-        self, idx: Tensor, dtype: Optional[torch.dtype] = None, device: Optional[torch.device] = None
+        self, idx: Tensor, dtype: torch.dtype | None = None, device: torch.device | None = None
     ) -> Tensor:
         """``values[idx]`` for an index tensor from :meth:`index` (``... -> ... x m``)."""
         self._check_unmodified()
         out = torch.from_numpy(self._values_np[idx.cpu().numpy()])
         return out.to(dtype=dtype or self._values.dtype, device=device or self._values.device)
 
-    def subset(self, rows: Any) -> "FeatureTable":
+    def subset(self, rows: Any) -> FeatureTable:
         """A new table with the selected rows (index tensor/list, slice or boolean mask)."""
         if isinstance(rows, (list, tuple, np.ndarray)):
             rows = torch.as_tensor(np.asarray(rows))

@@ -78,7 +78,7 @@ class ExactRBFLoss:
         self._priors = [(module, prior, closure) for _, module, prior, closure, _ in model.named_priors()]
 
     @classmethod
-    def of(cls, model) -> "ExactRBFLoss | None":
+    def of(cls, model) -> ExactRBFLoss | None:
         """The lean loss of ``model``, or None if it is not a model this loss computes exactly."""
         kernel = getattr(model, "covar_module", None)
         lik = getattr(model, "likelihood", None)
@@ -137,7 +137,7 @@ class ExactRBFLoss:
         mean = mean.expand(*batch, n)
         y = y.expand(*batch, n)
         if index is not None:  # only these members: flatten the batch and select
-            X, ls, noise, mean, y = (t.reshape(-1, *t.shape[len(batch):])[index] for t in (X, ls, noise, mean, y))
+            X, ls, noise, mean, y = (t.reshape(-1, *t.shape[len(batch) :])[index] for t in (X, ls, noise, mean, y))
             scale = scale.reshape(-1)[index]
         ll = _RBFLogLikelihood.apply(X, ls, scale, noise, mean, y)
         # the priors, as ExactMarginalLogLikelihood adds them: summed per batch member
@@ -187,7 +187,9 @@ class _RBFLogLikelihood(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad):
         need = ctx.needs_input_grad
-        g_ls, g_scale, g_noise, g_mean = _rbf_log_likelihood_grads(ctx.saved_tensors, grad, need[1], need[2], need[3], need[4])
+        g_ls, g_scale, g_noise, g_mean = _rbf_log_likelihood_grads(
+            ctx.saved_tensors, grad, need[1], need[2], need[3], need[4]
+        )
         return None, g_ls, g_scale, g_noise, g_mean, None
 
 
@@ -209,8 +211,7 @@ def _rbf_log_likelihood(x, ls, scale, noise, mean, y):
         K_inv = K_inv.masked_fill(failed[..., None, None], 0.0)
         r = r.masked_fill(failed[..., None, None], 0.0)
     alpha = K_inv @ r  # B x n x 1
-    ll = (-0.5 * (r * alpha).sum((-2, -1)) - L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-          - 0.5 * n * _LOG_2PI)
+    ll = -0.5 * (r * alpha).sum((-2, -1)) - L.diagonal(dim1=-2, dim2=-1).log().sum(-1) - 0.5 * n * _LOG_2PI
     if failed is not None:
         ll = ll.masked_fill(failed, float("nan"))
     return ll, (u, ls, scale, k, K_inv, alpha)
@@ -228,8 +229,7 @@ def _rbf_log_likelihood_grads(saved, grad, want_ls=True, want_scale=True, want_n
         M = W * k * scale[..., None, None]
         m = M.sum(-1, keepdim=True)  # B x n x 1
         # ½ Σ_ik 2 W_ik sk_ik (u_ij − u_kj)² / ℓ_j  (the ½ is in W)
-        g_ls = 2.0 * ((u.square() * m).sum(-2, keepdim=True)
-                      - (u * (M @ u)).sum(-2, keepdim=True)) / ls
+        g_ls = 2.0 * ((u.square() * m).sum(-2, keepdim=True) - (u * (M @ u)).sum(-2, keepdim=True)) / ls
     if want_scale:
         g_scale = (W * k).sum((-2, -1))
     if want_noise:
@@ -270,7 +270,7 @@ class _MemberClosure:
             col = 0
             for name, p in self.parameters.items():
                 size = self.sizes[name]
-                vals = torch.as_tensor(state[:, col:col + size], dtype=p.dtype, device=p.device)
+                vals = torch.as_tensor(state[:, col : col + size], dtype=p.dtype, device=p.device)
                 view = p.view(self.nbatch, size)
                 if index is None:
                     view.copy_(vals)
@@ -293,8 +293,11 @@ class _MemberClosure:
             value, _ = handle_numerical_errors(err, x=state.ravel())
             return np.full(len(index), float(value)), np.zeros_like(state)
         grads = [
-            (p.grad.reshape(self.nbatch, -1)[index] if p.grad is not None
-             else torch.zeros(len(index), self.sizes[name], dtype=p.dtype))
+            (
+                p.grad.reshape(self.nbatch, -1)[index]
+                if p.grad is not None
+                else torch.zeros(len(index), self.sizes[name], dtype=p.dtype)
+            )
             for name, p in self.parameters.items()
         ]
         values = values.detach().cpu().double().numpy()
@@ -313,7 +316,7 @@ def _per_member_parameters(mll) -> tuple[dict, dict, torch.Size] | None:
         return None
     params, bounds = get_parameters_and_bounds(mll)
     params = {name: p for name, p in params.items() if p.requires_grad}
-    if not params or any(p.shape[:len(batch)] != batch or not p.is_contiguous() for p in params.values()):
+    if not params or any(p.shape[: len(batch)] != batch or not p.is_contiguous() for p in params.values()):
         return None
     return params, bounds, batch
 
@@ -340,8 +343,11 @@ def fit_lbfgsb_per_member(mll, closure=None, options: dict | None = None, **_: o
             raise ValueError(f"unknown L-BFGS-B option {key!r}; allowed: {sorted(_LBFGSB_OPTIONS | {'gtol'})}")
         kwargs[key] = value
     xs, fs, results = fmin_l_bfgs_b_batched(
-        func=member, x0=member.state, bounds=get_per_element_bounds(params, bounds, batch),
-        pass_batch_indices=True, **kwargs,
+        func=member,
+        x0=member.state,
+        bounds=get_per_element_bounds(params, bounds, batch),
+        pass_batch_indices=True,
+        **kwargs,
     )
     member.state = xs
     if all(r.get("success", False) for r in results):
@@ -351,7 +357,9 @@ def fit_lbfgsb_per_member(mll, closure=None, options: dict | None = None, **_: o
     else:
         status = OptimizationStatus.FAILURE
     return OptimizationResult(
-        fval=float(np.sum(fs)), step=max(r.get("nit", 0) for r in results), status=status,
+        fval=float(np.sum(fs)),
+        step=max(r.get("nit", 0) for r in results),
+        status=status,
         message=f"Batched L-BFGS-B: {sum(r.get('success', False) for r in results)}/{len(results)} members converged.",
     )
 

@@ -29,7 +29,8 @@ from __future__ import annotations
 
 import contextlib
 import math
-from typing import Any, Callable, Iterator, Optional, Sequence, Tuple, Union
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 
 import torch
 from botorch.models import SingleTaskGP
@@ -50,10 +51,10 @@ __all__ = ["DoGKernel", "AdjustedDoGKernel", "MIN_LENGTHSCALE"]
 MIN_LENGTHSCALE = 1e-4
 _VARIANTS = ("concat", "difference")
 
-FeatureMapLike = Union[FeatureMap, Callable[[Tensor], Tensor]]
+FeatureMapLike = FeatureMap | Callable[[Tensor], Tensor]
 
 
-def _column_scales(feature_map: FeatureMap) -> Optional[Tensor]:
+def _column_scales(feature_map: FeatureMap) -> Tensor | None:
     """Per-column std of a FeatureTable's values (a sensible initial lengthscale), else None."""
     if not isinstance(feature_map, FeatureTable):
         return None
@@ -67,20 +68,21 @@ def _column_scales(feature_map: FeatureMap) -> Optional[Tensor]:
     return std.clamp(min=1e-3 * top)
 
 
-def _default_base_kernel(num_dims: int, batch_shape: torch.Size, init: Optional[Tensor]) -> RBFKernel:
+def _default_base_kernel(num_dims: int, batch_shape: torch.Size, init: Tensor | None) -> RBFKernel:
     if init is None:
         return RBFKernel(ard_num_dims=num_dims, batch_shape=batch_shape)
     # lengthscales stay above MIN_LENGTHSCALE of the column's spread: GPyTorch forms squared
     # distances as |a|² + |b|² − 2ab after centring, which for features far larger than the
     # lengthscale loses every digit
     bound = (MIN_LENGTHSCALE * init).to(torch.get_default_dtype())
-    base = RBFKernel(ard_num_dims=num_dims, batch_shape=batch_shape,
-                     lengthscale_constraint=GreaterThan(bound.reshape(1, num_dims)))
+    base = RBFKernel(
+        ard_num_dims=num_dims, batch_shape=batch_shape, lengthscale_constraint=GreaterThan(bound.reshape(1, num_dims))
+    )
     base.lengthscale = init.to(base.raw_lengthscale).expand(*batch_shape, 1, num_dims)
     return base
 
 
-def _probe_width(input_dim: Optional[int], active_dims: Optional[Sequence[int]]) -> Optional[int]:
+def _probe_width(input_dim: int | None, active_dims: Sequence[int] | None) -> int | None:
     if input_dim is not None:
         return input_dim
     return None if active_dims is None else len(torch.as_tensor(active_dims).reshape(-1))
@@ -148,12 +150,12 @@ class DoGKernel(Kernel):
     def __init__(
         self,
         feature_map: FeatureMapLike,
-        base_kernel: Optional[Kernel] = None,
+        base_kernel: Kernel | None = None,
         *,
-        num_features: Optional[int] = None,
-        input_dim: Optional[int] = None,
-        batch_shape: Optional[torch.Size] = None,
-        active_dims: Optional[Sequence[int]] = None,
+        num_features: int | None = None,
+        input_dim: int | None = None,
+        batch_shape: torch.Size | None = None,
+        active_dims: Sequence[int] | None = None,
         last_dim_is_batch: bool = False,
     ):
         if last_dim_is_batch:
@@ -183,10 +185,10 @@ class DoGKernel(Kernel):
         """Columns the base kernel sees, for a feature map of ``num_features`` columns."""
         return num_features
 
-    def _initial_lengthscale(self, feature_map: FeatureMap) -> Optional[Tensor]:
+    def _initial_lengthscale(self, feature_map: FeatureMap) -> Tensor | None:
         return _column_scales(feature_map)
 
-    def _cache_stamp(self) -> Tuple[tuple, tuple]:
+    def _cache_stamp(self) -> tuple[tuple, tuple]:
         return (self._state.generation,), ()
 
     def _compute_features(self, x: Tensor) -> Tensor:
@@ -280,11 +282,15 @@ class DoGKernel(Kernel):
             raise NotImplementedError(f"{type(self).__name__} does not support last_dim_is_batch")
         for name, x in (("x1", x1), ("x2", x2)):
             if not torch.is_tensor(x) or x.dim() < 2:
-                raise ValueError(f"{name} must be batch_shape x n x d, got "
-                                 f"{tuple(x.shape) if torch.is_tensor(x) else type(x).__name__}")
+                raise ValueError(
+                    f"{name} must be batch_shape x n x d, got "
+                    f"{tuple(x.shape) if torch.is_tensor(x) else type(x).__name__}"
+                )
         if x1.shape[-1] != x2.shape[-1]:
-            raise ValueError(f"x1 and x2 must have the same number of columns d (batch_shape x n x d); "
-                             f"got {tuple(x1.shape)} and {tuple(x2.shape)}")
+            raise ValueError(
+                f"x1 and x2 must have the same number of columns d (batch_shape x n x d); "
+                f"got {tuple(x1.shape)} and {tuple(x2.shape)}"
+            )
         f1 = self.features(x1)
         f2 = f1 if x2 is x1 else self.features(x2)
         ad = self.base_kernel.active_dims
@@ -294,7 +300,7 @@ class DoGKernel(Kernel):
 
     # -- GPyTorch copies ----------------------------------------------------------------------
     @contextlib.contextmanager
-    def _without_active_dims(self) -> Iterator[Optional[Tensor]]:
+    def _without_active_dims(self) -> Iterator[Tensor | None]:
         # Kernel.__getitem__/expand_batch index/expand *every* buffer of this module with the
         # batch index, including ``active_dims`` (a column list, not batched): hide it meanwhile.
         ad = self.active_dims
@@ -304,14 +310,14 @@ class DoGKernel(Kernel):
         finally:
             self.active_dims = ad
 
-    def __getitem__(self, index: Any) -> "DoGKernel":
+    def __getitem__(self, index: Any) -> DoGKernel:
         with self._without_active_dims() as ad:
             new = super().__getitem__(index)
         if new is not self:
             new.active_dims = None if ad is None else ad.clone()
         return new
 
-    def expand_batch(self, *sizes: Any) -> "DoGKernel":
+    def expand_batch(self, *sizes: Any) -> DoGKernel:
         with self._without_active_dims() as ad:
             new = super().expand_batch(*sizes)
         if new is not self:
@@ -370,8 +376,8 @@ class AdjustedDoGKernel(DoGKernel):
             ``k < 2`` or if that std is 0).  It is a data-driven plug-in, not a hyperparameter
             trained by any marginal likelihood.
         variant: ``"concat"`` or ``"difference"``.
-        batch_shape: ``torch.Size([])`` or ``torch.Size([b])`` (one mismatch GP per member; more
-            batch dimensions raise ``NotImplementedError``).
+        batch_shape: ``torch.Size([])`` (also None, the default) or ``torch.Size([b])`` (one
+            mismatch GP per member; more batch dimensions raise ``NotImplementedError``).
         mismatch_noise: ``None`` (noise of g inferred by the fit) or a fixed observation-noise
             variance of d (in units of d).
         mismatch_mean: ``"constant"`` (default, the reference protocol: g has a constant mean,
@@ -406,29 +412,36 @@ class AdjustedDoGKernel(DoGKernel):
     def __init__(
         self,
         feature_map: FeatureMapLike,
-        base_kernel: Optional[Kernel] = None,
+        base_kernel: Kernel | None = None,
         episode_ratio: float = 5.0 / 30.0,
         scale: float = 10.0,
         learn_scale: bool = False,
         variant: str = "concat",
-        batch_shape: torch.Size = torch.Size([]),
-        mismatch_noise: Optional[float] = None,
+        batch_shape: torch.Size | None = None,
+        mismatch_noise: float | None = None,
         mismatch_mean: str = "constant",
         mismatch_space: str = "x",
         *,
-        num_features: Optional[int] = None,
-        input_dim: Optional[int] = None,
-        active_dims: Optional[Sequence[int]] = None,
+        num_features: int | None = None,
+        input_dim: int | None = None,
+        active_dims: Sequence[int] | None = None,
         last_dim_is_batch: bool = False,
     ):
         if variant not in _VARIANTS:
             raise ValueError(f"variant must be one of {_VARIANTS}, got {variant!r}")
-        batch_shape = torch.Size(batch_shape)
+        batch_shape = torch.Size() if batch_shape is None else torch.Size(batch_shape)
         feature_map = to_feature_map(feature_map, num_features, _probe_width(input_dim, active_dims))
         # validates the mismatch options before anything is built
-        mismatch = MismatchGP(feature_map, batch_shape=batch_shape, episode_ratio=episode_ratio, scale=scale,
-                              learn_scale=learn_scale, noise=mismatch_noise, prior_mean=mismatch_mean,
-                              space=mismatch_space)
+        mismatch = MismatchGP(
+            feature_map,
+            batch_shape=batch_shape,
+            episode_ratio=episode_ratio,
+            scale=scale,
+            learn_scale=learn_scale,
+            noise=mismatch_noise,
+            prior_mean=mismatch_mean,
+            space=mismatch_space,
+        )
         if base_kernel is not None and base_kernel.batch_shape != batch_shape:
             raise ValueError(
                 f"base_kernel.batch_shape {tuple(base_kernel.batch_shape)} differs from batch_shape "
@@ -436,8 +449,13 @@ class AdjustedDoGKernel(DoGKernel):
             )
         # read by the hooks DoGKernel.__init__ calls (plain attributes, set before Module.__init__)
         self._variant, self._scale0 = variant, float(scale)
-        super().__init__(feature_map, base_kernel=base_kernel, batch_shape=batch_shape, active_dims=active_dims,
-                         last_dim_is_batch=last_dim_is_batch)
+        super().__init__(
+            feature_map,
+            base_kernel=base_kernel,
+            batch_shape=batch_shape,
+            active_dims=active_dims,
+            last_dim_is_batch=last_dim_is_batch,
+        )
         self._state: MismatchGP = mismatch  # the shared state of this kernel and its copies
         # Maps each kernel batch position to its mismatch-GP member.  A buffer on purpose:
         # GPyTorch's __getitem__/expand_batch index/expand it together with the base kernel's
@@ -448,7 +466,7 @@ class AdjustedDoGKernel(DoGKernel):
     def _base_num_dims(self, num_features: int) -> int:
         return 2 * num_features if self._variant == "concat" else num_features
 
-    def _initial_lengthscale(self, feature_map: FeatureMap) -> Optional[Tensor]:
+    def _initial_lengthscale(self, feature_map: FeatureMap) -> Tensor | None:
         sc = _column_scales(feature_map)
         if sc is None or self._variant == "difference":
             return sc
@@ -456,7 +474,7 @@ class AdjustedDoGKernel(DoGKernel):
         # units, so one lengthscale means the same change of DoG in both columns
         return torch.cat([sc, sc / self._scale0])
 
-    def _cache_stamp(self) -> Tuple[tuple, tuple]:
+    def _cache_stamp(self) -> tuple[tuple, tuple]:
         ids = self._batch_ids
         return (self._state.generation, id(ids), tensor_version(ids)), (ids,)
 
@@ -525,13 +543,13 @@ class AdjustedDoGKernel(DoGKernel):
         return self._state.num_observations
 
     @property
-    def mismatch_model(self) -> Optional[SingleTaskGP]:
+    def mismatch_model(self) -> SingleTaskGP | None:
         """The fitted mismatch GP g: ``None`` before any observation, and with one observation
         under ``mismatch_mean="constant"`` (ḡ is then that observation's d)."""
         return self._state.model
 
     @property
-    def mismatch_targets(self) -> Optional[Tensor]:
+    def mismatch_targets(self) -> Tensor | None:
         """d = (φ_sim(X) − c φ_hw) / s, ``batch_shape x k x m`` float64 (``None`` before data)."""
         return self._state.targets
 
@@ -542,7 +560,7 @@ class AdjustedDoGKernel(DoGKernel):
         return st.scale_B.reshape(st.batch_shape + torch.Size([1, 1]))
 
     @property
-    def mismatch_inputs(self) -> Optional[Tensor]:
+    def mismatch_inputs(self) -> Tensor | None:
         """Hardware inputs seen so far, ``batch_shape x k x d``."""
         return self._state.X
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Optional, Tuple
 
 import gpytorch
 import torch
@@ -56,7 +55,7 @@ class MismatchGP(SharedState):
 
     Args:
         feature_map: :math:`\phi_{sim}`, ``... x n x d -> ... x n x m``.
-        batch_shape: ``()`` or ``(b,)``: one GP per batch member (one batched ``SingleTaskGP``).
+        batch_shape: ``()`` (None) or ``(b,)``: one GP per batch member (one batched ``SingleTaskGP``).
         episode_ratio: ``c``.
         scale: ``s`` (used while a member has fewer than 2 observations with ``learn_scale``).
         learn_scale: set ``s`` per member to the sample std of its raw differences
@@ -76,19 +75,17 @@ class MismatchGP(SharedState):
     def __init__(
         self,
         feature_map: FeatureMap,
-        batch_shape: torch.Size = torch.Size(),
+        batch_shape: torch.Size | None = None,
         episode_ratio: float = 5.0 / 30.0,
         scale: float = 10.0,
         learn_scale: bool = False,
-        noise: Optional[float] = None,
+        noise: float | None = None,
         prior_mean: str = "constant",
         space: str = "x",
     ):
-        batch_shape = torch.Size(batch_shape)
+        batch_shape = torch.Size() if batch_shape is None else torch.Size(batch_shape)
         if len(batch_shape) > 1:
-            raise NotImplementedError(
-                f"the mismatch GP supports batch_shape () or (b,), got {tuple(batch_shape)}"
-            )
+            raise NotImplementedError(f"the mismatch GP supports batch_shape () or (b,), got {tuple(batch_shape)}")
         if prior_mean not in PRIOR_MEANS:
             raise ValueError(f"mismatch_mean must be one of {PRIOR_MEANS}, got {prior_mean!r}")
         if space not in SPACES:
@@ -108,8 +105,8 @@ class MismatchGP(SharedState):
         self.noise = None if noise is None else float(noise)
         self.prior_mean = prior_mean
         self.space = space
-        self.X: Optional[Tensor] = None  # *bs x k x d (as given)
-        self.phi_hw: Optional[Tensor] = None  # *bs x k x m (float64)
+        self.X: Tensor | None = None  # *bs x k x d (as given)
+        self.phi_hw: Tensor | None = None  # *bs x k x m (float64)
         self._reset_fit()
 
     # -- bookkeeping ---------------------------------------------------------------------------
@@ -124,15 +121,15 @@ class MismatchGP(SharedState):
         return 0 if self.X is None else int(self.X.shape[-2])
 
     def _reset_fit(self) -> None:
-        self.model: Optional[SingleTaskGP] = None
-        self.targets: Optional[Tensor] = None  # d, *bs x k x m
+        self.model: SingleTaskGP | None = None
+        self.targets: Tensor | None = None  # d, *bs x k x m
         self.scale_B = torch.full((self.B, 1, 1), self.scale0, dtype=torch.float64)  # s per member
-        self.const_B: Optional[Tensor] = None  # B x 1 x m, used with exactly one observation
-        self._gbar_grid: Optional[Tensor] = None  # B x N x m, for a FeatureTable (see gbar_grid)
+        self.const_B: Tensor | None = None  # B x 1 x m, used with exactly one observation
+        self._gbar_grid: Tensor | None = None  # B x N x m, for a FeatureTable (see gbar_grid)
         self._grid_pending = False
-        self._pred: Optional[dict] = None
-        self._rms: Optional[Tensor] = None  # *bs x 1 x m, the scale of d (prior_mean "zero")
-        self._phi_range: Optional[Tuple[Tensor, Tensor]] = None  # lo, span of φ (space "phi")
+        self._pred: dict | None = None
+        self._rms: Tensor | None = None  # *bs x 1 x m, the scale of d (prior_mean "zero")
+        self._phi_range: tuple[Tensor, Tensor] | None = None  # lo, span of φ (space "phi")
 
     def set_feature_map(self, feature_map: FeatureMap) -> None:
         """Use another φ_sim: the stored hardware inputs must be valid for it; ``d`` and ``g`` are
@@ -143,7 +140,7 @@ class MismatchGP(SharedState):
         self.refit()
 
     @property
-    def gbar_grid(self) -> Optional[Tensor]:
+    def gbar_grid(self) -> Tensor | None:
         """ḡ on every row of a FeatureTable map, ``B x N x m`` (None for other maps or < 2 points).
 
         Computed on first use after a refit, not in the refit: the first large request is the
@@ -227,7 +224,7 @@ class MismatchGP(SharedState):
         self._pred = self._prediction_pieces(self.model)
         self._grid_pending = isinstance(self.feature_map, FeatureTable)  # see gbar_grid
 
-    def inputs(self, x: Tensor, phi: Optional[Tensor] = None) -> Tensor:
+    def inputs(self, x: Tensor, phi: Tensor | None = None) -> Tensor:
         r"""The GP's inputs for rows ``x`` (``... x d``): ``x`` itself, or for ``space="phi"``
         :math:`\phi_{sim}(x)` scaled to [0, 1] per column (``... x m``). ``phi``: φ_sim(x) if known."""
         if self.space == "x":
@@ -258,11 +255,13 @@ class MismatchGP(SharedState):
                     train_X,
                     d / rms,
                     train_Yvar=None if yvar is None else yvar / rms.square(),
-                    mean_module=ZeroMean(batch_shape=self.batch_shape + (torch.Size([self.m]) if self.m > 1 else torch.Size())),
+                    mean_module=ZeroMean(
+                        batch_shape=self.batch_shape + (torch.Size([self.m]) if self.m > 1 else torch.Size())
+                    ),
                     outcome_transform=None,
                 )
         if not gpfit.fit(model):  # keep the initial hyperparameters
-            warnings.warn("mismatch GP fit failed, using initial hyperparameters", RuntimeWarning)
+            warnings.warn("mismatch GP fit failed, using initial hyperparameters", RuntimeWarning, stacklevel=2)
         model.eval()
         for p in model.parameters():
             p.requires_grad_(False)
@@ -293,7 +292,7 @@ class MismatchGP(SharedState):
         }
 
     # -- posterior means -----------------------------------------------------------------------
-    def shared_mean(self, rows: Tensor) -> Optional[Tensor]:
+    def shared_mean(self, rows: Tensor) -> Tensor | None:
         r"""Posterior mean of :math:`g` (units of d) on GP input rows ``N x d'`` shared by all
         members (see :meth:`inputs`): ``B x N x m``, through one
         :class:`~dogbo.gp.crosscov.SharedRBF` for every member; None unless g's kernel is an RBF."""
@@ -306,13 +305,16 @@ class MismatchGP(SharedState):
             return None
         B, m, N = self.B, self.m, rows.shape[0]
         out = numerics.chunked_posterior_mean(
-            fast, rows.to(torch.float64), pr["alpha"].reshape(-1, k), pr["mu"].reshape(-1),
+            fast,
+            rows.to(torch.float64),
+            pr["alpha"].reshape(-1, k),
+            pr["mu"].reshape(-1),
             chunk_rows=MEAN_CHUNK_ROWS,
         )  # M x N, M = B (x m)
         mean = out.reshape(B, m, N).transpose(-1, -2) if m > 1 else out.reshape(B, N, 1)
         return pr["ymean"].reshape(B, 1, m) + pr["ystd"].reshape(B, 1, m) * mean
 
-    def mean(self, xr: Tensor, ids: Optional[Tensor]) -> Tensor:
+    def mean(self, xr: Tensor, ids: Tensor | None) -> Tensor:
         r"""Posterior mean of :math:`g` (units of d) at rows that may differ per position:
         ``P x R x d -> P x R x m`` (float64), through g's own kernel.
 
@@ -333,9 +335,11 @@ class MismatchGP(SharedState):
         xr = self.inputs(xr.to(dtype=torch.float64, device=train.device))
 
         if m == 1:  # k(train, block) as a view of GPyTorch's k(block, train): P x k x c
+
             def cross(xc: Tensor) -> Tensor:
                 return covar.forward(xc, train).transpose(-1, -2)
         else:  # one GP per column: P x m x k x c
+
             def cross(xc: Tensor) -> Tensor:
                 return covar.forward(xc.unsqueeze(-3), train).transpose(-1, -2)
 
@@ -348,11 +352,9 @@ class MismatchGP(SharedState):
         kbs = batch_ids.shape[:-2]
         if len(self.batch_shape) == 0:
             return True  # one member: broadcasting serves every position
-        return kbs == self.batch_shape and torch.equal(
-            batch_ids.reshape(-1).cpu(), torch.arange(self.B)
-        )
+        return kbs == self.batch_shape and torch.equal(batch_ids.reshape(-1).cpu(), torch.arange(self.B))
 
-    def gbar(self, x: Tensor, batch_ids: Tensor, idx: Optional[Tensor] = None) -> Tensor:
+    def gbar(self, x: Tensor, batch_ids: Tensor, idx: Tensor | None = None) -> Tensor:
         r""":math:`\bar g(x)` per batch position: ``... x n x d -> broadcast(..., kbs) x n x m``.
 
         ``batch_ids`` is the kernel's ``kbs x 1 x 1`` member map; ``idx`` are table row indices
@@ -369,8 +371,9 @@ class MismatchGP(SharedState):
         if self.const_B is not None:  # one observation, constant mean: ḡ is its d
             c = self.const_B.to(x.device)[ids].reshape(*kbs, 1, m)
             return c.expand(*full, n, m)
-        if idx is not None and (self._gbar_grid is not None
-                                or (self._grid_pending and idx.shape[-1] >= GRID_LAZY_ROWS)):
+        if idx is not None and (
+            self._gbar_grid is not None or (self._grid_pending and idx.shape[-1] >= GRID_LAZY_ROWS)
+        ):
             # numpy gather (no torch thread-pool overhead); broadcast(kbs x 1, ... x n) x m
             sel = self.gbar_grid.numpy()[ids.cpu().numpy().reshape(*kbs, 1), idx.cpu().numpy()]
             return torch.from_numpy(sel).to(x.device)

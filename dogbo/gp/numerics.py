@@ -18,7 +18,8 @@ This module imports only torch, GPyTorch and linear_operator.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import torch
 from gpytorch.kernels import Kernel, RBFKernel, ScaleKernel
@@ -136,7 +137,8 @@ def psd_cholesky(K: Tensor, *, isolate: bool = False) -> CholeskyFactor:
         if not isolate:
             top = lo_settings.cholesky_jitter.value(K.dtype) * 10 ** (lo_settings.cholesky_max_tries.value() - 1)
             raise FactorizationError(
-                torch.nonzero(failed).reshape(-1).tolist(), "not positive definite",
+                torch.nonzero(failed).reshape(-1).tolist(),
+                "not positive definite",
                 f" even with jitter of {top:.0e} on the diagonal (linear_operator.settings.cholesky_jitter, "
                 "cholesky_max_tries)",
             )
@@ -171,8 +173,11 @@ class ScaledRBF(NamedTuple):
 def is_feature_kernel(kernel: object) -> bool:
     """A kernel on features of its inputs: it has ``features(x)`` and a ``base_kernel`` acting on
     them (:class:`~dogbo.gp.kernels.DoGKernel` and its subclasses)."""
-    return isinstance(kernel, Kernel) and callable(getattr(kernel, "features", None)) and isinstance(
-        getattr(kernel, "base_kernel", None), Kernel)
+    return (
+        isinstance(kernel, Kernel)
+        and callable(getattr(kernel, "features", None))
+        and isinstance(getattr(kernel, "base_kernel", None), Kernel)
+    )
 
 
 def scaled_rbf(kernel: Kernel, *, features: bool = False) -> ScaledRBF | None:
@@ -241,11 +246,11 @@ def chunked_posterior_mean(
     out = None
     with torch.no_grad():
         for start in range(0, N, chunk):
-            K = cross_covariance(rows[..., start:start + chunk, :])  # batch x n x c
+            K = cross_covariance(rows[..., start : start + chunk, :])  # batch x n x c
             block = c0 + (K.transpose(-1, -2) @ a).squeeze(-1)  # batch x c
             if out is None:
                 out = block.new_empty(*block.shape[:-1], N)
-            out[..., start:start + block.shape[-1]] = block
+            out[..., start : start + block.shape[-1]] = block
     if out is None:
         return alpha.new_zeros(*batch, 0)
     return out

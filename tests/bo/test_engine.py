@@ -48,8 +48,9 @@ def test_bo_beats_random_on_toy():
     cfg = engine.EngineConfig(method="se", nruns=R, ntrials=12, seed=0)
     df = engine.run_setting(cfg, data, evaluate)
     final = df[df.trial == 12].best_cost.mean()
-    rand = np.mean([np.sort(data.cost_sim.numpy()[np.random.default_rng(s).choice(N, 12, replace=False)])[0]
-                    for s in range(200)])
+    rand = np.mean(
+        [np.sort(data.cost_sim.numpy()[np.random.default_rng(s).choice(N, 12, replace=False)])[0] for s in range(200)]
+    )
     assert final < rand
 
 
@@ -86,8 +87,11 @@ def test_errors():
         methods.get("bo")
     assert methods.get("ite").name == "ite"
     with pytest.raises(ValueError, match="3 trials need as many grid points; the grid has 2"):
-        engine.run_setting(engine.EngineConfig(method="se", nruns=R, ntrials=3),
-                           SettingData(grid=data.grid[:2], phi_sim=None, cost_sim=None, nruns=R), evaluate)
+        engine.run_setting(
+            engine.EngineConfig(method="se", nruns=R, ntrials=3),
+            SettingData(grid=data.grid[:2], phi_sim=None, cost_sim=None, nruns=R),
+            evaluate,
+        )
     bad = SettingData(grid=data.grid.float(), phi_sim=data.phi_sim, cost_sim=data.cost_sim, nruns=R)
     with pytest.raises(ValueError, match="float64"):
         engine.run_setting(engine.EngineConfig(method="se", nruns=R, ntrials=3), bad, evaluate)
@@ -95,8 +99,11 @@ def test_errors():
     with pytest.raises(ValueError, match="non-empty"):
         engine.run_setting(engine.EngineConfig(method="se", nruns=R, ntrials=3), empty, evaluate)
     with pytest.raises(ValueError, match="needs a simulated feature map"):
-        engine.run_setting(engine.EngineConfig(method="dog", nruns=R, ntrials=3),
-                           SettingData(grid=data.grid, phi_sim=None, cost_sim=None, nruns=R), evaluate)
+        engine.run_setting(
+            engine.EngineConfig(method="dog", nruns=R, ntrials=3),
+            SettingData(grid=data.grid, phi_sim=None, cost_sim=None, nruns=R),
+            evaluate,
+        )
     with pytest.raises(ValueError, match="ninit"):
         engine.EngineConfig(method="se", ntrials=1, ninit=2)
 
@@ -135,8 +142,9 @@ def test_a_run_whose_covariance_is_not_definite_gets_jitter_and_the_others_are_u
     torch.testing.assert_close(L[1] @ L[1].T, K[1], rtol=0, atol=1e-6)
     cand = torch.rand(40, D, generator=g, dtype=torch.float64)
     with caplog.at_level("WARNING", logger="dogbo.acquisition"):
-        index, value = acquisition.maximize_discrete_log_ei(model, cand, torch.ones(3, 40, dtype=torch.bool),
-                                                            Y.squeeze(-1).max(-1).values)
+        index, value = acquisition.maximize_discrete_log_ei(
+            model, cand, torch.ones(3, 40, dtype=torch.bool), Y.squeeze(-1).max(-1).values
+        )
     assert "runs [1] needed diagonal jitter" in caplog.text and torch.isfinite(value).all()
     with pytest.raises(ValueError, match=r"runs \[0, 1\] is not finite"):
         acquisition.stable_cholesky(torch.full((2, 3, 3), float("nan"), dtype=torch.float64))
@@ -193,7 +201,7 @@ def test_warm_start_begins_each_fit_at_the_last_fitted_hyperparameters():
     se = methods.get("se")(data)
     g = torch.Generator().manual_seed(5)
     X = data.grid[torch.randint(0, N, (R, 6), generator=g)]
-    Y = (torch.sin(4 * X).sum(-1, keepdim=True))
+    Y = torch.sin(4 * X).sum(-1, keepdim=True)
     available = torch.ones(R, N, dtype=torch.bool)
     costs = torch.zeros(R, 6, dtype=torch.float64)
     se.propose(X[:, :5], Y[:, :5], costs[:, :5], available, engine.ProposeOptions(warm_start=True))
@@ -209,7 +217,10 @@ def test_warm_start_begins_each_fit_at_the_last_fitted_hyperparameters():
 
 
 def test_setting_key_of_older_settings_is_kept():
-    import dataclasses, hashlib, json
+    import dataclasses
+    import hashlib
+    import json
+
     from dogbo import experiment
 
     s = experiment.Setting(method="se", perturbation=0.6, runs=10, trials=15)
@@ -242,8 +253,10 @@ def test_feature_kernel_fast_path_equals_the_kernel(name):
     X, res = _random_trials(data, evaluate, n=6, seed=5)
     if hasattr(method, "kernel"):  # give the mismatch GP hardware data, so ḡ differs per run
         for j in range(X.shape[1]):
-            method.observe(X[:, j], TrialResult(cost=res.cost[:, j], walked=res.walked[:, j],
-                                                phi_hw=res.phi_hw[:, j] * (1 + 0.2 * j)))
+            method.observe(
+                X[:, j],
+                TrialResult(cost=res.cost[:, j], walked=res.walked[:, j], phi_hw=res.phi_hw[:, j] * (1 + 0.2 * j)),
+            )
     Y = ((50 - res.cost) / 25).unsqueeze(-1)
     model = method.model(X, Y)
     fast, _ = acquisition._fast_cross_covariance(model.covar_module, X)

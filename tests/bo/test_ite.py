@@ -38,7 +38,7 @@ def behaviour_map(shift=0.0):
 
 def matern52(a, b, ls):
     r = torch.cdist(a, b) / ls
-    return (1 + math.sqrt(5) * r + 5 / 3 * r ** 2) * torch.exp(-math.sqrt(5) * r)
+    return (1 + math.sqrt(5) * r + 5 / 3 * r**2) * torch.exp(-math.sqrt(5) * r)
 
 
 def test_first_trial_is_the_best_cell_and_no_cell_is_tried_twice():
@@ -58,7 +58,9 @@ def test_posterior_is_cullys_closed_form():
     g = torch.Generator().manual_seed(3)
     idx = torch.randint(0, M, (R, 6), generator=g)
     X = data.grid[idx]
-    y = cost_to_y(evaluate(X.reshape(-1, D), None).cost).reshape(R, 6) + 0.1 * torch.randn(R, 6, generator=g, dtype=torch.float64)
+    y = cost_to_y(evaluate(X.reshape(-1, D), None).cost).reshape(R, 6) + 0.1 * torch.randn(
+        R, 6, generator=g, dtype=torch.float64
+    )
     available = torch.ones(R, M, dtype=torch.bool)
     prop = ite.propose(X, y.unsqueeze(-1), None, available, ProposeOptions())
     prior = cost_to_y(data.cost_sim)
@@ -88,12 +90,13 @@ def test_stopping_rule_stops_runs_and_keeps_their_best():
     stopped = df[df.stopped]
     assert stopped.cost.isna().all() and (stopped.grid_index == -1).all() and stopped.x_0.isna().all()
     assert stopped.best_cost.notna().all()
-    for run, part in df.groupby("run"):
+    for _, part in df.groupby("run"):
         flags = part.sort_values("trial").stopped.to_numpy()
         assert np.all(np.diff(flags.astype(int)) >= 0)  # once stopped, stopped for good
         assert part.best_cost.is_monotonic_decreasing
-    assert seen == [int((~df[df.trial == t].stopped).sum()) for t in sorted(df.trial.unique())
-                    if (~df[df.trial == t].stopped).any()]  # only running runs reach the hardware
+    assert seen == [
+        int((~df[df.trial == t].stopped).sum()) for t in sorted(df.trial.unique()) if (~df[df.trial == t].stopped).any()
+    ]  # only running runs reach the hardware
     same = engine.run_setting(cfg, data, evaluate)
     timing = ["fit_s", "acq_s", "eval_s"]
     assert df.drop(columns=timing).equals(same.drop(columns=timing))
@@ -107,8 +110,11 @@ def test_bad_maps_and_options_are_refused():
     with pytest.raises(ValueError, match="normalised to \\[0, 1\\]"):
         ite(SettingData(grid=data.grid, phi_sim=None, cost_sim=data.cost_sim, nruns=R, descriptor=data.descriptor * 3))
     with pytest.raises(ValueError, match="at least 2 filled cells"):
-        ite(SettingData(grid=data.grid[:1], phi_sim=None, cost_sim=data.cost_sim[:1], nruns=R,
-                        descriptor=data.descriptor[:1]))
+        ite(
+            SettingData(
+                grid=data.grid[:1], phi_sim=None, cost_sim=data.cost_sim[:1], nruns=R, descriptor=data.descriptor[:1]
+            )
+        )
     with pytest.raises(ValueError, match="lengthscale must be a finite positive"):
         ite(data, lengthscale=0)
     with pytest.raises(ValueError, match="stop_ratio must lie in"):

@@ -10,7 +10,6 @@ import torch
 
 from dogbo.gp.features import FeatureMap, FeatureTable, as_feature_map
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
@@ -48,8 +47,13 @@ def test_views_of_the_grid_take_the_range_shortcut_and_agree_with_the_search(mon
     t = FeatureTable(base[5:35], base[5:35].sum(-1, keepdim=True))  # the table's grid is a view too
     g = t.grid
     views = [g[7:19], g.unsqueeze(0)[:, 3:4], g[29:30], g, g.unsqueeze(0).expand(1, -1, -1)[:, 10:]]
-    expected = [torch.arange(7, 19), torch.arange(3, 4).unsqueeze(0), torch.tensor([29]),
-                torch.arange(30), torch.arange(10, 30).unsqueeze(0)]
+    expected = [
+        torch.arange(7, 19),
+        torch.arange(3, 4).unsqueeze(0),
+        torch.tensor([29]),
+        torch.arange(30),
+        torch.arange(10, 30).unsqueeze(0),
+    ]
     for v, e in zip(views, expected):
         assert t._grid_rows(v) is not None
         assert torch.equal(t.index(v), e)

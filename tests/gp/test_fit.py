@@ -26,29 +26,41 @@ from dogbo.gp.features import as_feature_map
 def _data(batch=(6,), n=12, d=4, m=1, seed=0):
     g = torch.Generator().manual_seed(seed)
     X = torch.rand(*batch, n, d, generator=g, dtype=torch.float64)
-    Y = torch.sin(4 * X[..., :1]) + 0.5 * X[..., 1:2] ** 2 + 0.05 * torch.randn(*batch, n, m, generator=g, dtype=torch.float64)
+    Y = (
+        torch.sin(4 * X[..., :1])
+        + 0.5 * X[..., 1:2] ** 2
+        + 0.05 * torch.randn(*batch, n, m, generator=g, dtype=torch.float64)
+    )
     return X, Y, g
 
 
 def _models():
     """Models of every recognised shape: name -> builder(X, Y)."""
+
     def se(X, Y):
         return SingleTaskGP(X, Y, outcome_transform=None)
 
     def scaled(X, Y):
         b = X.shape[:-2]
-        return SingleTaskGP(X, Y, covar_module=ScaleKernel(RBFKernel(ard_num_dims=X.shape[-1], batch_shape=b), batch_shape=b),
-                            mean_module=ZeroMean(), outcome_transform=None)
+        return SingleTaskGP(
+            X,
+            Y,
+            covar_module=ScaleKernel(RBFKernel(ard_num_dims=X.shape[-1], batch_shape=b), batch_shape=b),
+            mean_module=ZeroMean(),
+            outcome_transform=None,
+        )
 
     def fixed_noise_two_outputs(X, Y):  # the mismatch GP's shape: Standardize, known noise, m = 2
         Y2 = torch.cat([Y, Y.square()], dim=-1)
-        return SingleTaskGP(X, Y2, train_Yvar=torch.full_like(Y2, 1e-3),
-                            outcome_transform=Standardize(m=2, batch_shape=X.shape[:-2]))
+        return SingleTaskGP(
+            X, Y2, train_Yvar=torch.full_like(Y2, 1e-3), outcome_transform=Standardize(m=2, batch_shape=X.shape[:-2])
+        )
 
     def dog(X, Y):  # an RBF on fixed features of x
         b = X.shape[:-2]
-        return SingleTaskGP(X, Y, covar_module=ScaleKernel(DoGKernel(_PHI, batch_shape=b), batch_shape=b),
-                            outcome_transform=None)
+        return SingleTaskGP(
+            X, Y, covar_module=ScaleKernel(DoGKernel(_PHI, batch_shape=b), batch_shape=b), outcome_transform=None
+        )
 
     def adjusted_dog(X, Y):  # features [φ, ḡ], ḡ the mean of a per-member mismatch GP
         b = X.shape[:-2]
@@ -56,8 +68,13 @@ def _models():
         kernel.update_mismatch(X[..., :6, :], 3 * _PHI(X[..., :6, :]) + 0.2)
         return SingleTaskGP(X, Y, covar_module=ScaleKernel(kernel, batch_shape=b), outcome_transform=None)
 
-    return {"se": se, "scaled_zero_mean": scaled, "fixed_noise_two_outputs": fixed_noise_two_outputs,
-            "dog": dog, "adjusted_dog": adjusted_dog}
+    return {
+        "se": se,
+        "scaled_zero_mean": scaled,
+        "fixed_noise_two_outputs": fixed_noise_two_outputs,
+        "dog": dog,
+        "adjusted_dog": adjusted_dog,
+    }
 
 
 _PHI = as_feature_map(lambda x: torch.stack([torch.sin(3 * x[..., 0]) + x[..., 1], x[..., 2].square()], -1), 2)
@@ -109,8 +126,9 @@ def test_fit_through_the_lean_loss_finds_botorchs_optimum(seed):
     for lean in (True, False):
         model = SingleTaskGP(X, Y, outcome_transform=None)
         assert gpfit.fit(model, lean=lean)
-        assert not torch.allclose(model.covar_module.lengthscale,
-                                  SingleTaskGP(X, Y, outcome_transform=None).covar_module.lengthscale)  # it moved
+        assert not torch.allclose(
+            model.covar_module.lengthscale, SingleTaskGP(X, Y, outcome_transform=None).covar_module.lengthscale
+        )  # it moved
         mll = ExactMarginalLogLikelihood(model.likelihood, model)
         model.train()
         model.zero_grad()
@@ -163,10 +181,18 @@ def test_models_with_other_priors_and_constraints_are_fitted():
     from gpytorch.priors import GammaPrior
 
     X, Y, _ = _data(batch=(4,))
-    gamma = SingleTaskGP(X, Y, covar_module=RBFKernel(ard_num_dims=4, batch_shape=X.shape[:-2],
-                                                      lengthscale_prior=GammaPrior(3.0, 6.0)), outcome_transform=None)
-    interval = SingleTaskGP(X, Y, covar_module=RBFKernel(ard_num_dims=4, batch_shape=X.shape[:-2],
-                                                         lengthscale_constraint=Interval(0.01, 10.0)), outcome_transform=None)
+    gamma = SingleTaskGP(
+        X,
+        Y,
+        covar_module=RBFKernel(ard_num_dims=4, batch_shape=X.shape[:-2], lengthscale_prior=GammaPrior(3.0, 6.0)),
+        outcome_transform=None,
+    )
+    interval = SingleTaskGP(
+        X,
+        Y,
+        covar_module=RBFKernel(ard_num_dims=4, batch_shape=X.shape[:-2], lengthscale_constraint=Interval(0.01, 10.0)),
+        outcome_transform=None,
+    )
     for model in (gamma, interval):
         assert gpfit.ExactRBFLoss.of(model) is not None
         assert gpfit.fit(model)
@@ -192,7 +218,9 @@ def test_dog_kernel_with_a_trained_feature_map_uses_gpytorchs_loss():
 
 def test_models_outside_the_family_use_gpytorchs_loss():
     X, Y, _ = _data()
-    matern = SingleTaskGP(X, Y, covar_module=MaternKernel(ard_num_dims=4, batch_shape=X.shape[:-2]), outcome_transform=None)
+    matern = SingleTaskGP(
+        X, Y, covar_module=MaternKernel(ard_num_dims=4, batch_shape=X.shape[:-2]), outcome_transform=None
+    )
     assert gpfit.ExactRBFLoss.of(matern) is None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", InputDataWarning)

@@ -44,9 +44,9 @@ class TestDoGKernel(BaseKernelTestCase, unittest.TestCase):
 class TestAdjustedDoGKernel(BaseKernelTestCase, unittest.TestCase):
     seed = 0
 
-    def create_kernel_no_ard(self, batch_shape=torch.Size([]), **kwargs):
-        kernel = AdjustedDoGKernel(features, num_features=3, batch_shape=batch_shape, mismatch_space="phi",
-                                   **kwargs)
+    def create_kernel_no_ard(self, batch_shape=None, **kwargs):
+        batch_shape = torch.Size() if batch_shape is None else batch_shape
+        kernel = AdjustedDoGKernel(features, num_features=3, batch_shape=batch_shape, mismatch_space="phi", **kwargs)
         g = torch.Generator().manual_seed(1)
         X = torch.rand(*batch_shape, 6, 2, generator=g, dtype=torch.float64)  # hardware trials
         kernel.update_mismatch(X, 6.0 * features(X) + torch.cos(3.0 * X[..., :1]))

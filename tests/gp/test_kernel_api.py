@@ -34,8 +34,11 @@ def rows(n: int, d: int = 3, seed: int = 0) -> torch.Tensor:
 
 @pytest.mark.parametrize("how", ["input_dim", "active_dims", "num_features"])
 def test_a_plain_function_is_a_feature_map(how):
-    kwargs = {"input_dim": {"input_dim": 3}, "active_dims": {"active_dims": (0, 1, 2)},
-              "num_features": {"num_features": 2}}[how]
+    kwargs = {
+        "input_dim": {"input_dim": 3},
+        "active_dims": {"active_dims": (0, 1, 2)},
+        "num_features": {"num_features": 2},
+    }[how]
     k = DoGKernel(phi, **kwargs).to(DT)
     assert k.num_features == 2 and k.feature_map.num_features == 2
     x = rows(7)
@@ -90,8 +93,11 @@ def test_a_function_of_the_wrong_width_or_with_nan_features_is_named():
 
     k = DoGKernel(holes, num_features=2)
     x = rows(20)
-    with pytest.raises(ValueError, match=r"non-finite features \(NaN or inf\) for \d+ of 20 input rows; "
-                                         r"features must be finite. First such input row"):
+    with pytest.raises(
+        ValueError,
+        match=r"non-finite features \(NaN or inf\) for \d+ of 20 input rows; "
+        r"features must be finite. First such input row",
+    ):
         k(x).to_dense()
 
 

@@ -29,8 +29,9 @@ def quoted_output() -> list[str]:
 
 def test_the_doc_quotes_what_the_example_prints():
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
-    res = subprocess.run([sys.executable, str(EXAMPLE)], cwd=REPO, env=env, capture_output=True, text=True,
-                         timeout=300)  # ~9 s of CPU; the timeout only guards a hang on a busy machine
+    res = subprocess.run(
+        [sys.executable, str(EXAMPLE)], cwd=REPO, env=env, capture_output=True, text=True, timeout=300
+    )  # ~9 s of CPU; the timeout only guards a hang on a busy machine
     assert res.returncode == 0, res.stderr[-3000:]
     printed = [line.rstrip() for line in res.stdout.strip().splitlines()]
     assert printed == quoted_output(), "docs/kernels.md quotes another output:\n" + res.stdout

@@ -96,14 +96,17 @@ def test_default_base_kernel_lengthscale_starts_at_column_std(table, fmap):
     k = DoGKernel(table, batch_shape=torch.Size([2]))
     assert isinstance(k.base_kernel, RBFKernel) and k.base_kernel.ard_num_dims == M
     assert k.base_kernel.lengthscale.shape == (2, 1, M)
-    torch.testing.assert_close(k.base_kernel.lengthscale[0, 0].detach().double(), table.values.std(0), rtol=1e-6, atol=0)
+    torch.testing.assert_close(
+        k.base_kernel.lengthscale[0, 0].detach().double(), table.values.std(0), rtol=1e-6, atol=0
+    )
     # a plain function gives no column scales: GPyTorch's default initial lengthscale
     assert torch.allclose(DoGKernel(fmap).base_kernel.lengthscale, RBFKernel().lengthscale)
     # adjusted ("concat"): the ḡ columns (units of d = Δφ / s) start at the φ columns' std / s
     adj = AdjustedDoGKernel(table, scale=4.0)
     std = table.values.std(0)
-    torch.testing.assert_close(adj.base_kernel.lengthscale[0].detach().double(), torch.cat([std, std / 4.0]),
-                               rtol=1e-6, atol=0)
+    torch.testing.assert_close(
+        adj.base_kernel.lengthscale[0].detach().double(), torch.cat([std, std / 4.0]), rtol=1e-6, atol=0
+    )
     diff = AdjustedDoGKernel(table, scale=4.0, variant="difference")  # φ_sim − s·ḡ is in φ's units
     torch.testing.assert_close(diff.base_kernel.lengthscale[0].detach().double(), std, rtol=1e-6, atol=0)
 
@@ -345,7 +348,9 @@ def test_zero_mean_mismatch_gp_interpolates_and_tends_to_zero_far_away(table, ba
             torch.testing.assert_close(k.mismatch_mean(x), k.mismatch_model.posterior(x).mean * rms)
     d_mean = k.mismatch_targets.reshape(B, 8, M).mean(-2, keepdim=True)
     assert limits["zero"].abs().max() < 1e-6
-    torch.testing.assert_close(limits["constant"], d_mean.expand(B, 4, M), rtol=0.05, atol=0.05)  # a constant mean tends to the mean d
+    torch.testing.assert_close(
+        limits["constant"], d_mean.expand(B, 4, M), rtol=0.05, atol=0.05
+    )  # a constant mean tends to the mean d
 
 
 def test_zero_mean_mismatch_gp_is_fitted_from_one_observation(table):
@@ -674,8 +679,11 @@ def test_table_lengthscale_floor_keeps_the_covariance_exact():
     g = torch.Generator().manual_seed(0)
     n = 40
     grid = torch.rand(n, 3, generator=g, dtype=torch.float64)
-    dog = torch.where(torch.rand(n, generator=g) < 0.4, torch.zeros(n, dtype=torch.float64),
-                      80 + 30 * torch.rand(n, generator=g, dtype=torch.float64))
+    dog = torch.where(
+        torch.rand(n, generator=g) < 0.4,
+        torch.zeros(n, dtype=torch.float64),
+        80 + 30 * torch.rand(n, generator=g, dtype=torch.float64),
+    )
     other = torch.rand(n, generator=g, dtype=torch.float64) * 3
     table = FeatureTable(grid, torch.stack([dog, other], -1))
     k = DoGKernel(table).double()

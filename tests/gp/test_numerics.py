@@ -64,8 +64,11 @@ def test_cholesky_batch_shapes_and_settings():
         L, failed, jittered = numerics.psd_cholesky(K)
         assert L.shape == K.shape and jittered.shape == (2, 3) and jittered.sum() == 1 and jittered[1, 2]
         with lo_settings.cholesky_max_tries(1):  # only the smallest jitter: it fails, named
-            with pytest.raises(numerics.FactorizationError, match=r"matrices \[5\] of the batch are not "
-                                                                  r"positive definite") as err:
+            with pytest.raises(
+                numerics.FactorizationError,
+                match=r"matrices \[5\] of the batch are not "
+                r"positive definite",
+            ) as err:
                 numerics.psd_cholesky(K)
     assert err.value.members == [5] and err.value.reason == "not positive definite"
     assert isinstance(err.value, ValueError)
@@ -81,8 +84,11 @@ def test_cholesky_isolates_failing_members_when_asked():
         numerics.psd_cholesky(K)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NumericalWarning)
-        with pytest.raises(numerics.FactorizationError, match=r"\[1\] of the batch are not positive definite "
-                                                              r"even with jitter"):
+        with pytest.raises(
+            numerics.FactorizationError,
+            match=r"\[1\] of the batch are not positive definite "
+            r"even with jitter",
+        ):
             numerics.psd_cholesky(K[1:])  # member 1 of the slice is K[2]
         L, failed, jittered = numerics.psd_cholesky(K, isolate=True)
     assert failed.tolist() == [True, False, True, False] and jittered is None
@@ -135,11 +141,17 @@ def test_scaled_rbf_rejects_everything_else():
     class MyRBF(RBFKernel):
         pass
 
-    for kernel in (MaternKernel(), ScaleKernel(MaternKernel()), MyRBF(), RBFKernel(active_dims=[0, 1]),
-                   ScaleKernel(RBFKernel(), active_dims=[0]), ScaleKernel(ScaleKernel(RBFKernel())),
-                   DoGKernel(lambda X: X, input_dim=2, base_kernel=MaternKernel()),
-                   DoGKernel(lambda X: X, input_dim=2, active_dims=[0, 1]),
-                   RBFKernel() + RBFKernel()):
+    for kernel in (
+        MaternKernel(),
+        ScaleKernel(MaternKernel()),
+        MyRBF(),
+        RBFKernel(active_dims=[0, 1]),
+        ScaleKernel(RBFKernel(), active_dims=[0]),
+        ScaleKernel(ScaleKernel(RBFKernel())),
+        DoGKernel(lambda X: X, input_dim=2, base_kernel=MaternKernel()),
+        DoGKernel(lambda X: X, input_dim=2, active_dims=[0, 1]),
+        RBFKernel() + RBFKernel(),
+    ):
         assert numerics.scaled_rbf(kernel, features=True) is None, kernel
 
 
@@ -159,14 +171,12 @@ def test_chunked_posterior_mean_equals_botorchs_posterior_mean(chunk):
     const = model.mean_module.constant.detach()  # 4
     kernel = model.covar_module
 
-    mean = numerics.chunked_posterior_mean(lambda xc: kernel(X, xc).to_dense(), rows, alpha, const,
-                                           chunk_rows=chunk)
+    mean = numerics.chunked_posterior_mean(lambda xc: kernel(X, xc).to_dense(), rows, alpha, const, chunk_rows=chunk)
     expected = model.posterior(rows.unsqueeze(-2).unsqueeze(-3).expand(50, 4, 1, 2)).mean.squeeze(-1).squeeze(-1).T
     torch.testing.assert_close(mean, expected, rtol=1e-9, atol=1e-10)
     assert mean.shape == (4, 50) and not mean.requires_grad
     # GPyTorch's layout (rows x train) through a transposed view gives the same numbers
-    view = numerics.chunked_posterior_mean(lambda xc: kernel(xc, X).to_dense().mT, rows, alpha, const,
-                                           chunk_rows=chunk)
+    view = numerics.chunked_posterior_mean(lambda xc: kernel(xc, X).to_dense().mT, rows, alpha, const, chunk_rows=chunk)
     torch.testing.assert_close(view, mean, rtol=1e-12, atol=1e-12)
 
 
@@ -177,16 +187,19 @@ def test_chunked_posterior_mean_splits_rows_and_respects_the_element_budget(monk
         sizes.append(xc.shape[-2])
         return torch.ones(3, 5, xc.shape[-2], dtype=DT)
 
-    out = numerics.chunked_posterior_mean(cross, torch.zeros(23, 2, dtype=DT), torch.ones(3, 5, dtype=DT),
-                                          torch.zeros(3, dtype=DT), chunk_rows=10)
+    out = numerics.chunked_posterior_mean(
+        cross, torch.zeros(23, 2, dtype=DT), torch.ones(3, 5, dtype=DT), torch.zeros(3, dtype=DT), chunk_rows=10
+    )
     assert sizes == [10, 10, 3] and torch.equal(out, torch.full((3, 23), 5.0, dtype=DT))
     sizes.clear()
     monkeypatch.setattr(numerics, "CHUNK_ELEMENTS", 3 * 5 * 4)  # 4 rows of a 3 x 5 x rows block
-    numerics.chunked_posterior_mean(cross, torch.zeros(9, 2, dtype=DT), torch.ones(3, 5, dtype=DT),
-                                    torch.zeros(3, dtype=DT))
+    numerics.chunked_posterior_mean(
+        cross, torch.zeros(9, 2, dtype=DT), torch.ones(3, 5, dtype=DT), torch.zeros(3, dtype=DT)
+    )
     assert sizes == [4, 4, 1]
-    empty = numerics.chunked_posterior_mean(cross, torch.zeros(0, 2, dtype=DT), torch.ones(3, 5, dtype=DT),
-                                            torch.zeros(3, dtype=DT))
+    empty = numerics.chunked_posterior_mean(
+        cross, torch.zeros(0, 2, dtype=DT), torch.ones(3, 5, dtype=DT), torch.zeros(3, dtype=DT)
+    )
     assert empty.shape == (3, 0)
 
 
@@ -202,9 +215,12 @@ def test_compat_names_still_exist_in_the_installed_libraries():
     assert torch.isfinite(compat.log_ei_helper(z)).all()  # stable in the far tail
     value, grad = compat.handle_numerical_errors(NanError("NaN in the covariance"), np.zeros(3))
     assert np.isnan(value).all() and grad.shape == (3,)
-    value, _ = compat.handle_numerical_errors(RuntimeError("linalg.cholesky: The factorization could not be "
-                                                           "completed because the input is not positive-definite"),
-                                              np.zeros(3))
+    value, _ = compat.handle_numerical_errors(
+        RuntimeError(
+            "linalg.cholesky: The factorization could not be completed because the input is not positive-definite"
+        ),
+        np.zeros(3),
+    )
     assert np.isnan(value).all()
     for error in (NotPSDError("not p.d. after jitter"), RuntimeError("something else")):
         with pytest.raises(RuntimeError, match=str(error)):

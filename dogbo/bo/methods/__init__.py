@@ -40,8 +40,7 @@ def create(name: str, data: SettingData, options: dict | None = None) -> Method:
         allowed = [n for n in params if n not in ("self", "data")]
         unknown = sorted(set(options) - set(allowed))
         if unknown:
-            raise ValueError(f"method {name!r} has no option(s) {unknown}; allowed: "
-                             f"{', '.join(allowed) or 'none'}")
+            raise ValueError(f"method {name!r} has no option(s) {unknown}; allowed: {', '.join(allowed) or 'none'}")
     return cls(data, **options)
 
 

@@ -24,14 +24,27 @@ class AdjustedDoG(Method):
     uses_refit_gate = True
     needs_features = True
 
-    def __init__(self, data, episode_ratio: float = 5.0 / 30.0, scale: float = 10.0, learn_scale: bool = False,
-                 mismatch_mean: str = "constant", mismatch_space: str = "x"):
+    def __init__(
+        self,
+        data,
+        episode_ratio: float = 5.0 / 30.0,
+        scale: float = 10.0,
+        learn_scale: bool = False,
+        mismatch_mean: str = "constant",
+        mismatch_space: str = "x",
+    ):
         super().__init__(data)
         self.table = FeatureTable(data.grid, data.phi_sim)
-        self.kernel = AdjustedDoGKernel(self.table, episode_ratio=episode_ratio, scale=scale,
-                                        learn_scale=learn_scale, variant=self.variant,
-                                        batch_shape=(data.nruns,), mismatch_mean=mismatch_mean,
-                                        mismatch_space=mismatch_space)
+        self.kernel = AdjustedDoGKernel(
+            self.table,
+            episode_ratio=episode_ratio,
+            scale=scale,
+            learn_scale=learn_scale,
+            variant=self.variant,
+            batch_shape=(data.nruns,),
+            mismatch_mean=mismatch_mean,
+            mismatch_space=mismatch_space,
+        )
         self._last_x = None
         # the kernel persists across trials (it holds the mismatch GP); its base kernel's
         # hyperparameters must not: every model starts from the same defaults, as for `dog`

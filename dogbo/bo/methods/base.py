@@ -24,8 +24,8 @@ import torch
 from botorch.exceptions.warnings import InputDataWarning
 from botorch.models import SingleTaskGP
 
-from dogbo.gp import fit as gpfit
 from dogbo.bo import acquisition
+from dogbo.gp import fit as gpfit
 
 log = logging.getLogger("dogbo.bo")
 
@@ -153,8 +153,14 @@ class Method:
         """A batched GP on ``R x n x d`` inputs and ``R x n x 1`` scaled outcomes (not fitted)."""
         raise NotImplementedError
 
-    def propose(self, X: torch.Tensor | None, Y: torch.Tensor | None, costs: torch.Tensor | None,
-                available: torch.Tensor, options: ProposeOptions) -> Proposal:
+    def propose(
+        self,
+        X: torch.Tensor | None,
+        Y: torch.Tensor | None,
+        costs: torch.Tensor | None,
+        available: torch.Tensor,
+        options: ProposeOptions,
+    ) -> Proposal:
         """Pick every run's next grid point.
 
         Args:
@@ -189,8 +195,7 @@ class Method:
         t1 = time.perf_counter()
         best = Y.squeeze(-1).max(-1).values
         with torch_threads(options.acq_threads):
-            idx, _ = acquisition.maximize_discrete_log_ei(model, self.data.grid, available, best,
-                                                          chunk=options.chunk)
+            idx, _ = acquisition.maximize_discrete_log_ei(model, self.data.grid, available, best, chunk=options.chunk)
         return Proposal(index=idx, fitted=fitted.numpy(), fit_s=t1 - t0, acq_s=time.perf_counter() - t1)
 
     def warm_start(self, model) -> None:

@@ -18,8 +18,9 @@ class TableMean(Mean):
     member. The table is looked up exactly (grid rows only), like the DoG features.
     """
 
-    def __init__(self, table: FeatureTable, batch_shape: torch.Size = torch.Size()):
+    def __init__(self, table: FeatureTable, batch_shape: torch.Size | None = None):
         super().__init__()
+        batch_shape = torch.Size() if batch_shape is None else torch.Size(batch_shape)
         self._table = [table]  # a list: not a submodule or buffer, so batching never copies it
         self.register_parameter("offset", torch.nn.Parameter(torch.zeros(*batch_shape, 1)))
         self.register_parameter("gain", torch.nn.Parameter(torch.ones(*batch_shape, 1)))

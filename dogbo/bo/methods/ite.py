@@ -37,8 +37,9 @@ from dogbo.gp.kernels import DoGKernel
 def _positive(name: str, value: float, allow_zero: bool = False) -> float:
     value = float(value)
     if not math.isfinite(value) or not (value >= 0 if allow_zero else value > 0):
-        raise ValueError(f"ite option {name} must be a finite {'non-negative' if allow_zero else 'positive'} "
-                         f"number; got {value!r}")
+        raise ValueError(
+            f"ite option {name} must be a finite {'non-negative' if allow_zero else 'positive'} number; got {value!r}"
+        )
     return value
 
 
@@ -49,8 +50,16 @@ class IntelligentTrialAndError(Method):
     needs_descriptor = True
     random_init = False
 
-    def __init__(self, data, kappa: float = 0.05, lengthscale: float = 0.4, noise: float = 1e-3,
-                 variance: float = 1.0, stop_rule: bool = False, stop_ratio: float = 0.9):
+    def __init__(
+        self,
+        data,
+        kappa: float = 0.05,
+        lengthscale: float = 0.4,
+        noise: float = 1e-3,
+        variance: float = 1.0,
+        stop_rule: bool = False,
+        stop_ratio: float = 0.9,
+    ):
         super().__init__(data)
         self.kappa = _positive("kappa", kappa, allow_zero=True)
         self.noise = _positive("noise", noise)
@@ -62,8 +71,9 @@ class IntelligentTrialAndError(Method):
         self.stop_rule = bool(stop_rule)
         desc = data.descriptor
         if desc.ndim != 2 or desc.shape[0] != data.grid.shape[0]:
-            raise ValueError(f"descriptors must be N x k with N = {data.grid.shape[0]} grid rows; "
-                             f"got {tuple(desc.shape)}")
+            raise ValueError(
+                f"descriptors must be N x k with N = {data.grid.shape[0]} grid rows; got {tuple(desc.shape)}"
+            )
         if data.grid.shape[0] < 2:
             raise ValueError(f"a behaviour map needs at least 2 filled cells; got {data.grid.shape[0]}")
         if not torch.isfinite(desc).all() or desc.min() < 0 or desc.max() > 1:
@@ -80,8 +90,13 @@ class IntelligentTrialAndError(Method):
         matern.lengthscale = self.lengthscale
         base = ScaleKernel(matern)
         base.outputscale = self.variance
-        model = SingleTaskGP(X, Y, covar_module=DoGKernel(self.descriptors, base_kernel=base),
-                             mean_module=TableMean(self.prior_table), outcome_transform=None)
+        model = SingleTaskGP(
+            X,
+            Y,
+            covar_module=DoGKernel(self.descriptors, base_kernel=base),
+            mean_module=TableMean(self.prior_table),
+            outcome_transform=None,
+        )
         model.likelihood.noise = self.noise
         model.requires_grad_(False)
         return model
@@ -107,8 +122,7 @@ class IntelligentTrialAndError(Method):
             best_pred = mean.max(-1).values
             stop = (best_pred > 0) & (best_seen >= self.stop_ratio * best_pred)
         rows = torch.arange(R)
-        self._trace = {"ucb": ucb[rows, idx], "prior_cost": self.data.cost_sim[idx],
-                       "desc": self.data.descriptor[idx]}
+        self._trace = {"ucb": ucb[rows, idx], "prior_cost": self.data.cost_sim[idx], "desc": self.data.descriptor[idx]}
         return Proposal(index=idx, fitted=False, stop=stop, fit_s=t1 - t0, acq_s=time.perf_counter() - t1)
 
     def trace(self):

@@ -25,8 +25,14 @@ class RandomSearch(Method):
         # the engine seeds torch with the setting's seed just before it creates the method
         self._stream = int(torch.randint(0, 2**31 - 1, (1,)))
 
-    def propose(self, X: torch.Tensor | None, Y: torch.Tensor | None, costs: torch.Tensor | None,
-                available: torch.Tensor, options: ProposeOptions) -> Proposal:
+    def propose(
+        self,
+        X: torch.Tensor | None,
+        Y: torch.Tensor | None,
+        costs: torch.Tensor | None,
+        available: torch.Tensor,
+        options: ProposeOptions,
+    ) -> Proposal:
         ntried = 0 if X is None else X.shape[-2]
         idx = torch.empty(available.shape[0], dtype=torch.long)
         for run, free in enumerate(available.numpy()):
