@@ -22,7 +22,7 @@ Design notes (details in ``docs/kernels.md``):
 * Features are cached per kernel object (:class:`~dogbo.gp.cache.FeatureCache`); the cache is
   dropped whenever the shared state changes and is never copied.
 
-This module imports only torch, gpytorch and the GP layer's helpers.
+This module imports only torch, gpytorch, botorch and the GP layer's own modules.
 """
 
 from __future__ import annotations
