@@ -99,7 +99,7 @@ def blocks(doc: Path) -> list[tuple[str, str, int]]:
 
 def commands(text: str) -> list[str]:
     """The shell commands of a bash block: continuations joined, comments dropped."""
-    joined = re.sub(r"\\\n\s*", " ", text)
+    joined = re.sub(r"\s*\\\n\s*", " ", text)
     out = []
     for line in joined.splitlines():
         line = re.sub(r"(^|\s)#.*$", "", line).strip()
