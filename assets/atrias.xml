@@ -37,7 +37,7 @@
       <geom type="cylinder" size="0.06 0.02" euler="1.5708 0 0" mass="0.01" rgba="0.2 0.2 0.25 1"/>
     </default>
     <default class="motor">
-      <motor ctrlrange="-699 699" forcerange="-699 699" nsample="8" delay="0.002"/>
+      <motor ctrlrange="-699 699" forcerange="-699 699" nsample="8" delay="0.001"/>
     </default>
     <default class="spring">
       <tendon/>
@@ -67,12 +67,11 @@
       <body name="boom_tube">
         <joint name="boom_pitch" type="hinge" axis="1 0 0" range="-0.6 0.6" damping="0"/>
         <geom name="tube" type="capsule" fromto="0 0 0 0 -1.8161 0" size="0.025" mass="4.49" rgba="0.35 0.35 0.4 1"/>
-        <geom name="counterweight" type="box" size="0.08 0.08 0.08" pos="0 0.17 0" mass="24.05" rgba="0.25 0.25 0.25 1"/>
         <body name="torso" pos="0 -1.8161 0">
           <joint name="torso_pitch" type="hinge" axis="0 1 0" damping="0"/>
-          <inertial pos="0 0 0.15" mass="21.9" diaginertia="1.5 1.5 2.2"/>
+          <inertial pos="0 0 0.471" mass="21.9" diaginertia="1.5 1.5 2.2"/>
           <geom name="torso" type="box" size="0.12 0.1 0.25" pos="0 0 0.2" mass="0" rgba="0.75 0.45 0.2 1"/>
-          <site name="imu" pos="0 0 0.15"/>
+          <site name="imu" pos="0 0 0.471"/>
           <body name="hip_left" pos="0 -0.18 0">
             <inertial pos="0 0 0" mass="17.98" diaginertia="0.2 0.2 0.2"/>
             <geom name="hip_left" type="cylinder" size="0.11 0.06" euler="1.5708 0 0" mass="0" rgba="0.3 0.3 0.35 1"/>
@@ -124,16 +123,16 @@
 
   <tendon>
     <!-- series-elastic springs: rotor angle minus the absolute angle of the segment it drives -->
-    <fixed name="spring_a_left" stiffness="3500" springlength="0">
+    <fixed name="spring_a_left" stiffness="3500" damping="0.78" springlength="0">
       <joint joint="rotor_a_left" coef="1"/><joint joint="thigh_left" coef="-1"/>
     </fixed>
-    <fixed name="spring_b_left" stiffness="3500" springlength="0">
+    <fixed name="spring_b_left" stiffness="3500" damping="0.78" springlength="0">
       <joint joint="rotor_b_left" coef="1"/><joint joint="thigh_left" coef="-1"/><joint joint="knee_left" coef="-1"/>
     </fixed>
-    <fixed name="spring_a_right" stiffness="3500" springlength="0">
+    <fixed name="spring_a_right" stiffness="3500" damping="0.78" springlength="0">
       <joint joint="rotor_a_right" coef="1"/><joint joint="thigh_right" coef="-1"/>
     </fixed>
-    <fixed name="spring_b_right" stiffness="3500" springlength="0">
+    <fixed name="spring_b_right" stiffness="3500" damping="0.78" springlength="0">
       <joint joint="rotor_b_right" coef="1"/><joint joint="thigh_right" coef="-1"/><joint joint="knee_right" coef="-1"/>
     </fixed>
   </tendon>

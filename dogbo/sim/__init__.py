@@ -10,7 +10,7 @@ episodes), ``controllers`` (5-D/9-D reactive, 50-D VNMC), ``gait`` (DoG, cost, o
 #: start state, perturbations, the DoG or the cost that changes a simulated number: maps are keyed
 #: by it (:mod:`dogbo.maps.store`), so a bump makes every stored map stale instead of silently
 #: reused. A controller's own module declares its own ``VERSION``.
-SIMULATOR_VERSION = 1
+SIMULATOR_VERSION = 2
 
 try:  # the simulator is an extra of the package: say which one when it is missing
     import mujoco  # noqa: F401

@@ -34,7 +34,7 @@ PIVOT_HEIGHT_M = 0.93
 GEAR_COULOMB_NM = 0.20  # per motor, after the gearbox
 GEAR_BREAKAWAY_NM = 0.25
 GEAR_VISCOUS_NMS = 0.001
-ACTUATOR_DELAY_S = 0.002
+ACTUATOR_DELAY_S = 0.001
 # Motor electrics (SPEC §9): a torque-speed envelope no torque loop can cancel.
 MOTOR_KT = 0.121  # N m / A (= back-EMF constant, V s / rad)
 MOTOR_R_OHM = 0.052
@@ -88,7 +88,7 @@ def build_spec(level: str = "hardware") -> mujoco.MjSpec:
     # no boom: delete the boom's joints and geoms; the torso gets a planar root instead
     for name in ("boom_yaw", "boom_pitch"):
         spec.delete(spec.joint(name))
-    for name in ("yaw_shaft", "tube", "counterweight"):
+    for name in ("yaw_shaft", "tube"):
         spec.delete(spec.geom(name))
     torso = spec.body("torso")
     first = torso.first_joint()

@@ -32,7 +32,7 @@ FALL_PITCH_RAD = np.deg2rad(60.0)
 FALL_COM_HEIGHT_M = 0.7
 FALL_COM_HEIGHT_AFTER_S = 0.5
 FALL_SPEED_MPS = 2.0
-FALL_AIRBORNE_S = 1.0
+FLIGHT_STOP_AFTER_S = 1.0  # from then on, any tick with neither foot on the ground ends the episode
 JOINT_LIMIT_MARGIN_RAD = 0.01
 DIVERGED_SPEED = 1e3  # rad/s or m/s in any joint: a numerical blow-up, not a fall
 CONTACT_HEIGHT_M = 0.0  # foot bottom at or below the ground surface: in contact
@@ -127,7 +127,7 @@ FALL_REASONS = ("", "diverged", "pitch", "com_height", "speed", "airborne")  # c
 _JOINT_LIMIT_CODE = len(FALL_REASONS)  # + index of the joint
 
 
-def _fall_reasons(t: float, st, q, com_z, com_vx, airborne_s, limits: _JointLimits) -> np.ndarray:
+def _fall_reasons(t: float, st, q, com_z, com_vx, airborne: np.ndarray, limits: _JointLimits) -> np.ndarray:
     """Why each simulation fell at time ``t`` (SPEC §4) as a code, 0 if it did not; (nsim,) int.
 
     Codes index :data:`FALL_REASONS`; ``_JOINT_LIMIT_CODE + j`` is joint ``limits.names[j]``.
@@ -137,7 +137,7 @@ def _fall_reasons(t: float, st, q, com_z, com_vx, airborne_s, limits: _JointLimi
         (np.abs(st.pitch) > FALL_PITCH_RAD, 2),
         ((com_z < FALL_COM_HEIGHT_M) & (t > FALL_COM_HEIGHT_AFTER_S), 3),
         (np.abs(com_vx) > FALL_SPEED_MPS, 4),
-        (airborne_s > FALL_AIRBORNE_S, 5),
+        (airborne & (t > FLIGHT_STOP_AFTER_S), 5),
     )
     for mask, c in checks:
         code[(code == 0) & mask] = c
@@ -223,7 +223,6 @@ def simulate(
     fell = np.zeros(nsim, bool)
     diverged = np.zeros(nsim, bool)
     reason = np.zeros(nsim, np.int64)  # FALL_REASONS codes
-    last_contact = np.zeros(nsim)
     rotor_idx = np.concatenate([robot.rotor_a, robot.rotor_b])
     act_idx = np.concatenate([robot.act_a, robot.act_b])
     limits = _JointLimits.of(m)
@@ -263,14 +262,13 @@ def simulate(
                 sig[name][sel, r] = value
             foot_z[sel, r] = fz
             n_valid[sel] = r + 1
-        last_contact[sel] = np.where((fz <= CONTACT_HEIGHT_M).any(1), t, last_contact[sel])
         # non-finite or physically impossible speeds: the integrator blew up
         bad = ~np.isfinite(q).all(1) | ~(np.abs(v) < DIVERGED_SPEED).all(1)
         if t > 0:
             if bad.any():
                 drop(bad, 1, diverging=True)
-                q, com_z, com_vx = q[~bad], com_z[~bad], com_vx[~bad]
-            why = _fall_reasons(t, st, q, com_z, com_vx, t - last_contact[sel], limits)
+                q, com_z, com_vx, fz = q[~bad], com_z[~bad], com_vx[~bad], fz[~bad]
+            why = _fall_reasons(t, st, q, com_z, com_vx, ~(fz <= CONTACT_HEIGHT_M).any(1), limits)
             fallen = why != 0
             if fallen.any():
                 drop(fallen, why, diverging=False)
