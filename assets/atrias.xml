@@ -69,9 +69,9 @@
         <geom name="tube" type="capsule" fromto="0 0 0 0 -1.8161 0" size="0.025" mass="4.49" rgba="0.35 0.35 0.4 1"/>
         <body name="torso" pos="0 -1.8161 0">
           <joint name="torso_pitch" type="hinge" axis="0 1 0" damping="0"/>
-          <inertial pos="0 0 0.471" mass="21.9" diaginertia="1.5 1.5 2.2"/>
+          <inertial pos="0 0 0.58" mass="21.9" diaginertia="1.5 1.5 2.2"/>
           <geom name="torso" type="box" size="0.12 0.1 0.25" pos="0 0 0.2" mass="0" rgba="0.75 0.45 0.2 1"/>
-          <site name="imu" pos="0 0 0.471"/>
+          <site name="imu" pos="0 0 0.58"/>
           <body name="hip_left" pos="0 -0.18 0">
             <inertial pos="0 0 0" mass="17.98" diaginertia="0.2 0.2 0.2"/>
             <geom name="hip_left" type="cylinder" size="0.11 0.06" euler="1.5708 0 0" mass="0" rgba="0.3 0.3 0.35 1"/>
@@ -86,7 +86,7 @@
                 <inertial pos="0 0 -0.27" mass="1.19" diaginertia="0.03 0.03 0.001"/>
                 <geom name="shin_left" type="capsule" fromto="0 0 0 0 0 -0.5" size="0.018" mass="0"/>
                 <geom name="foot_left" type="sphere" size="0.02" pos="0 0 -0.5" mass="0" rgba="0.1 0.1 0.1 1"/>
-                <site name="foot_left" pos="0 0 -0.5"/>
+                <site name="foot_left" pos="0 0 -0.5" size="0.03"/>
               </body>
             </body>
           </body>
@@ -104,7 +104,7 @@
                 <inertial pos="0 0 -0.27" mass="1.19" diaginertia="0.03 0.03 0.001"/>
                 <geom name="shin_right" type="capsule" fromto="0 0 0 0 0 -0.5" size="0.018" mass="0" rgba="0.45 0.5 0.6 1"/>
                 <geom name="foot_right" type="sphere" size="0.02" pos="0 0 -0.5" mass="0" rgba="0.1 0.1 0.1 1"/>
-                <site name="foot_right" pos="0 0 -0.5"/>
+                <site name="foot_right" pos="0 0 -0.5" size="0.03"/>
               </body>
             </body>
           </body>
@@ -149,5 +149,8 @@
     <subtreelinvel name="com_vel" body="torso"/>
     <framepos name="foot_left" objtype="site" objname="foot_left"/>
     <framepos name="foot_right" objtype="site" objname="foot_right"/>
+    <!-- normal ground force on each foot (N): the flight stop reads it -->
+    <touch name="grf_left" site="foot_left"/>
+    <touch name="grf_right" site="foot_right"/>
   </sensor>
 </mujoco>

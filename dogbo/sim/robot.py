@@ -80,9 +80,6 @@ def build_spec(level: str = "hardware") -> mujoco.MjSpec:
             joint = spec.joint(f"rotor_{motor}_{side}")
             joint.frictionloss = 0.0
             joint.damping[0] = 0.0
-            act = spec.actuator(f"motor_{motor}_{side}")
-            act.delay = 0.0
-            act.nsample = 0
     if level == "simple_gears":
         return spec
     # no boom: delete the boom's joints and geoms; the torso gets a planar root instead

@@ -33,6 +33,7 @@ FALL_COM_HEIGHT_M = 0.7
 FALL_COM_HEIGHT_AFTER_S = 0.5
 FALL_SPEED_MPS = 2.0
 FLIGHT_STOP_AFTER_S = 1.0  # from then on, any tick with neither foot on the ground ends the episode
+FLIGHT_FORCE_N = 0.5  # total normal ground force below which the robot is in flight
 JOINT_LIMIT_MARGIN_RAD = 0.01
 DIVERGED_SPEED = 1e3  # rad/s or m/s in any joint: a numerical blow-up, not a fall
 CONTACT_HEIGHT_M = 0.0  # foot bottom at or below the ground surface: in contact
@@ -120,7 +121,8 @@ def _gait_sample(robot: Robot, q: np.ndarray, sensordata: np.ndarray, sd: dict[s
         com_x, com_vx = com[:, 0], comv[:, 0]
     # foot bottom height: foot-sphere centre minus its radius
     fz = np.stack([sensordata[:, sd["foot_left"]][:, 2], sensordata[:, sd["foot_right"]][:, 2]], 1)
-    return com_x, com[:, 2], com_vx, fz - legs.FOOT_RADIUS_M
+    grf = sensordata[:, sd["grf_left"]][:, 0] + sensordata[:, sd["grf_right"]][:, 0]
+    return com_x, com[:, 2], com_vx, fz - legs.FOOT_RADIUS_M, grf
 
 
 FALL_REASONS = ("", "diverged", "pitch", "com_height", "speed", "airborne")  # codes 0..5
@@ -253,7 +255,7 @@ def simulate(
         q, v = qpos[sel], qvel[sel]
         st = robot.planar(q, v)
         # --- logging and fall checks, on the state reached by the last step
-        com_x, com_z, com_vx, fz = _gait_sample(robot, q, sensordata[sel], sd)
+        com_x, com_z, com_vx, fz, grf = _gait_sample(robot, q, sensordata[sel], sd)
         if qpos_log is not None and k % keep_qpos_every == 0:
             qpos_log[sel, k // keep_qpos_every] = q
         if k % record_every == 0:
@@ -267,8 +269,8 @@ def simulate(
         if t > 0:
             if bad.any():
                 drop(bad, 1, diverging=True)
-                q, com_z, com_vx, fz = q[~bad], com_z[~bad], com_vx[~bad], fz[~bad]
-            why = _fall_reasons(t, st, q, com_z, com_vx, ~(fz <= CONTACT_HEIGHT_M).any(1), limits)
+                q, com_z, com_vx, grf = q[~bad], com_z[~bad], com_vx[~bad], grf[~bad]
+            why = _fall_reasons(t, st, q, com_z, com_vx, grf < FLIGHT_FORCE_N, limits)
             fallen = why != 0
             if fallen.any():
                 drop(fallen, why, diverging=False)

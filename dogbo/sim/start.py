@@ -1,8 +1,10 @@
 """The start state s0 every reactive episode begins from, the same on every level.
 
 As in the reference's model (docs/reference_robot.md, section 1): the robot at rest, torso
-upright, both legs vertical, the left leg 0.86 m long with its foot on the ground, the right one
-0.70 m long (its foot in the air), springs unloaded (motor angles equal to the link angles).
+upright, both legs vertical, the CoM at the reference's 0.94 m (hip 0.76 m), the right leg 0.70 m
+long with its foot in the air, springs unloaded (motor angles equal to the link angles). The
+reference's left leg is 0.86 m long, which at that height would start 10 cm inside the ground;
+here it is 0.74 m long, so its foot just touches the ground.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import numpy as np
 from dogbo.sim.controllers import legs
 from dogbo.sim.robot import BOOM_RADIUS_M, PIVOT_HEIGHT_M, Robot
 
-START_LEG_LENGTH_M = (0.86, 0.70)  # left, right: hip to foot centre
+START_LEG_LENGTH_M = (0.74, 0.70)  # left, right: hip to foot centre
 START_HIP_HEIGHT_M = START_LEG_LENGTH_M[0] + legs.FOOT_RADIUS_M  # the left foot touches the ground
 START_SPEED_MPS = 0.0
 

@@ -18,8 +18,7 @@ simulation:
   over ``T_step``; cubic in height to a 0.15 m apex at ``T/2``, then down to 5 cm below the ground;
   the first swing starts from 0.2 m and lasts ``T_step/2``. Tracked by a PD on the motor (gear)
   angles, 2500 N m/rad and 145 N m s/rad, with the reflected rotor inertia times the target's
-  angular acceleration as feed-forward (its horizontal part with the reference's sign), sent
-  directly as motor torque.
+  angular acceleration (from its horizontal part) as feed-forward, sent directly as motor torque.
 * **Stance**: ``F_z = max(0.2 m g, m g + kpz (z_des - z) - kdz ż)``;
   ``F_x = -kpt (θ - θ_des) - kdt θ̇ + F_z,meas x / z`` clipped to ±0.5 ``F_z,meas`` (the stance
   leg's estimated vertical force); spring torques ``-Jᵀ F`` through the series-elastic torque loop
@@ -236,15 +235,15 @@ def _tick(
         qa = phi - half - p
         qb = phi + half - p
         # target rates from the foot's target velocity (z against the moving hip); feed-forward
-        # from its horizontal acceleration with the reference's sign, no vertical part
+        # from its horizontal acceleration, no vertical part
         vx, vz = xtd, ztd - hip_zd[i]
         sa, ca, sb, cb = math.sin(qa + p), math.cos(qa + p), math.sin(qb + p), math.cos(qb + p)
         den = lseg * math.sin(qa - qb)
         if abs(den) > 0.02:
             qad = (vx * sb + vz * cb) / den
             qbd = -(vx * sa + vz * ca) / den
-            qadd = (-xtdd * sb) / den
-            qbdd = -(-xtdd * sa) / den
+            qadd = (xtdd * sb) / den
+            qbdd = -(xtdd * sa) / den
         else:
             qad = qbd = qadd = qbdd = 0.0
         lo, hi = BAR_A_LIMITS
