@@ -47,7 +47,7 @@ def test_spring_torque_is_3500_per_rad():
     assert d.qfrc_passive[r.thigh[0]] == pytest.approx(35.0)
 
 
-def test_gear_friction_and_delay_only_on_hardware():
+def test_gear_friction_only_on_hardware():
     hw, sg = R.build_robot("hardware"), R.build_robot("simple_gears")
     dof = hw.model.joint("rotor_a_left").dofadr[0]
     assert hw.model.dof_frictionloss[dof] == pytest.approx(R.GEAR_BREAKAWAY_NM * R.GEAR_RATIO)
@@ -55,7 +55,8 @@ def test_gear_friction_and_delay_only_on_hardware():
     assert np.allclose(hw.model.actuator_delay, R.ACTUATOR_DELAY_S)
     assert hw.motor_envelope and hw.breakaway_nm == pytest.approx(2.5)
     assert sg.model.dof_frictionloss[dof] == 0 and sg.model.dof_damping[dof] == 0
-    assert np.all(sg.model.actuator_delay == 0)
+    # the 1 ms command delay is the controller's, not the gear's: every level has it
+    assert np.allclose(sg.model.actuator_delay, R.ACTUATOR_DELAY_S)
     assert not sg.motor_envelope and sg.breakaway_nm == 0
 
 
@@ -64,9 +65,9 @@ def test_no_boom_has_planar_root_and_no_boom_mass():
     names = [nb.model.joint(i).name for i in range(nb.model.njnt)]
     assert names[:3] == ["root_x", "root_z", "torso_pitch"]
     assert "boom_yaw" not in names
-    assert hw.model.body("boom_tube").subtreemass[0] > nb.model.body("boom_tube").subtreemass[0] + 28
+    assert hw.model.body("boom_tube").subtreemass[0] == pytest.approx(nb.model.body("boom_tube").subtreemass[0] + 4.49)
     with pytest.raises(KeyError):
-        nb.model.geom("counterweight")
+        nb.model.geom("tube")
 
 
 def test_ground_friction_and_compliance():

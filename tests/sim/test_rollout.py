@@ -1,5 +1,6 @@
 import dataclasses
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -16,7 +17,7 @@ def test_nominal_walks_short(level):
     r = R.simulate(level, "5d", NOMINAL[None], duration_s=3.0)
     o = r.outcome
     assert o.status[0] == "walked", r.fall_reason
-    assert 0.8 < o.mean_speed[0] < 1.3
+    assert 0.5 < o.mean_speed[0] < 1.3  # from rest: the first second is the start-up
     assert o.n_steps[0] >= 6
     assert o.dog[0] > 10
 
@@ -27,7 +28,8 @@ def test_nominal_walks_30s(level):
     r = R.simulate(level, "5d", NOMINAL[None], duration_s=R.HARDWARE_EPISODE_S)
     o = r.outcome
     assert o.status[0] == "walked", r.fall_reason
-    assert 0.9 < o.mean_speed[0] < 1.2
+    after_start = r.signals.com_vx[0, int(5.0 / r.signals.dt) :]
+    assert 0.9 < np.mean(after_start) < 1.1
     assert o.cost[0] < 50
 
 
@@ -102,14 +104,22 @@ def test_bad_input():
         R.simulate("hardware", "5d", NOMINAL[None], duration_s=-1)
 
 
-def test_initial_state_is_fixed_and_preloaded():
-    robot = R.get_robot("hardware")
+@pytest.mark.parametrize("level", LEVELS)
+def test_initial_state_at_rest_as_the_reference(level):
+    robot = R.get_robot(level)
     q1, v1 = R.initial_state(robot)
     q2, v2 = R.initial_state(robot)
     assert np.array_equal(q1, q2) and np.array_equal(v1, v2)
+    assert not v1.any()  # at rest
     st = robot.planar(q1[None], v1[None])
     assert st.z[0] == pytest.approx(start.START_HIP_HEIGHT_M)
-    assert st.xd[0] == pytest.approx(start.START_SPEED_MPS)
-    # stance springs preloaded (right leg), swing springs relaxed (left leg)
-    assert abs(q1[robot.rotor_a[1]] - q1[robot.thigh[1]]) > 1e-3
-    assert q1[robot.rotor_a[0]] == pytest.approx(q1[robot.thigh[0]])
+    assert st.pitch[0] == 0
+    # springs unloaded: motor angles equal the link angles they drive
+    assert np.allclose(st.rotor_a, st.thigh) and np.allclose(st.rotor_b, st.thigh + st.knee)
+    # legs vertical, left foot on the ground, right foot in the air; CoM at the reference's 0.94 m
+    d = mujoco.MjData(robot.model)
+    d.qpos[:] = q1
+    mujoco.mj_forward(robot.model, d)
+    feet = [d.site(f"foot_{s}").xpos for s in ("left", "right")]
+    assert abs(feet[0][2] - 0.02) < 0.02 and feet[1][2] > 0.05
+    assert d.subtree_com[robot.model.body("torso").id][2] == pytest.approx(0.94, abs=0.01)
