@@ -64,6 +64,10 @@ def _kappa(a: np.ndarray, b: np.ndarray) -> float:
     return float((agree - chance) / (1 - chance)) if chance < 1 else float("nan")
 
 
+def _bin_shares(walk: np.ndarray, bins: np.ndarray) -> list[float]:
+    return [round(float(walk[bins == i].mean()), 3) if (bins == i).any() else float("nan") for i in range(1, N_BINS + 1)]
+
+
 def compare_landscape(level: str = "hardware", n: int = 2000, seed: int = 0, nthread: int = 2) -> dict:
     """Simulate ``n`` reference grid points on ``level`` and compare the landscapes.
 
@@ -100,19 +104,19 @@ def compare_landscape(level: str = "hardware", n: int = 2000, seed: int = 0, nth
         col = names.index(name)
         b = np.clip(np.digitize(u[:, col], edges), 1, N_BINS)
         key = name.removesuffix("_s")
-        share = lambda walk: [round(float(walk[b == i].mean()), 3) if (b == i).any() else float("nan") for i in range(1, N_BINS + 1)]  # noqa: E731
-        out[f"{key}_bins_ref"] = share(rw)
-        out[f"{key}_bins_ours"] = share(ow)
+        out[f"{key}_bins_ref"] = _bin_shares(rw, b)
+        out[f"{key}_bins_ours"] = _bin_shares(ow, b)
     return out
 
 
 def format_table(result: dict) -> str:
     """The comparison as a Markdown table, reference beside dogbo."""
     pct = lambda v: " / ".join(f"{100 * x:.0f}" for x in v)  # noqa: E731
+    r = result
     rows = [
-        ("share with DoG > 10", f"{100 * result['walk_frac_ref']:.1f} %", f"{100 * result['walk_frac_ours']:.1f} %"),
-        ("walking share by sixths of T_step (0.1 → 0.7 s), %", pct(result["t_step_bins_ref"]), pct(result["t_step_bins_ours"])),
-        ("walking share by sixths of k_placement (0 → 1), %", pct(result["k_placement_bins_ref"]), pct(result["k_placement_bins_ours"])),
+        ("share with DoG > 10", f"{100 * r['walk_frac_ref']:.1f} %", f"{100 * r['walk_frac_ours']:.1f} %"),
+        ("walking share by sixths of T_step (0.1 → 0.7 s), %", pct(r["t_step_bins_ref"]), pct(r["t_step_bins_ours"])),
+        ("walking share by sixths of k_placement (0 → 1), %", pct(r["k_placement_bins_ref"]), pct(r["k_placement_bins_ours"])),
         ("agreement of the walking labels (Cohen's κ)", "–", f"{result['cohen_kappa']:.2f}"),
         ("AUROC of dogbo's DoG for the reference's walkers", "–", f"{result['auroc_ours_for_ref_walkers']:.3f}"),
         ("Spearman of the two DoG maps", "–", f"{result['spearman']:.2f}"),

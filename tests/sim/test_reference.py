@@ -43,7 +43,8 @@ def test_compare_landscape_refuses_bad_input():
 
 def test_landscape_script_writes_json(tmp_path, monkeypatch, capsys):
     out = tmp_path / "l.json"
-    monkeypatch.setattr(sys, "argv", [str(SCRIPT), "--n", "8", "--level", "no_boom", "--nthread", "1", "--out", str(out)])
+    argv = [str(SCRIPT), "--n", "8", "--level", "no_boom", "--nthread", "1", "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", argv)
     runpy.run_path(str(SCRIPT), run_name="__main__")
     data = json.loads(out.read_text())
     assert data["n"] == 8 and data["level"] == "no_boom"
