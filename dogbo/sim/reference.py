@@ -65,7 +65,8 @@ def _kappa(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _bin_shares(walk: np.ndarray, bins: np.ndarray) -> list[float]:
-    return [round(float(walk[bins == i].mean()), 3) if (bins == i).any() else float("nan") for i in range(1, N_BINS + 1)]
+    nan = float("nan")
+    return [round(float(walk[bins == i].mean()), 3) if (bins == i).any() else nan for i in range(1, N_BINS + 1)]
 
 
 def compare_landscape(level: str = "hardware", n: int = 2000, seed: int = 0, nthread: int = 2) -> dict:
@@ -116,7 +117,7 @@ def format_table(result: dict) -> str:
     rows = [
         ("share with DoG > 10", f"{100 * r['walk_frac_ref']:.1f} %", f"{100 * r['walk_frac_ours']:.1f} %"),
         ("walking share by sixths of T_step (0.1 → 0.7 s), %", pct(r["t_step_bins_ref"]), pct(r["t_step_bins_ours"])),
-        ("walking share by sixths of k_placement (0 → 1), %", pct(r["k_placement_bins_ref"]), pct(r["k_placement_bins_ours"])),
+        ("walking share by sixths of k_placement, %", pct(r["k_placement_bins_ref"]), pct(r["k_placement_bins_ours"])),
         ("agreement of the walking labels (Cohen's κ)", "–", f"{result['cohen_kappa']:.2f}"),
         ("AUROC of dogbo's DoG for the reference's walkers", "–", f"{result['auroc_ours_for_ref_walkers']:.3f}"),
         ("Spearman of the two DoG maps", "–", f"{result['spearman']:.2f}"),
