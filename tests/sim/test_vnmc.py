@@ -67,6 +67,20 @@ def test_tendon_closed_form():
     assert np.allclose(mu.tendon_force(mu.tendon_length(f, l_slack, f_max), l_slack, f_max), f)
 
 
+def test_knee_moment_arm_never_changes_sign():
+    """Beyond ±90° of its maximum a knee muscle's arm is 0 and its MTU length constant."""
+    p = mu.leg_muscles(62.58)
+    phi = np.linspace(0.2, np.pi, 400)
+    assert np.all(mu.knee_moment_arm(phi) >= 0.0)
+    l_mtu = mu.mtu_length(np.full_like(phi, np.pi), phi, p)
+    for name in ("HAM", "RF", "VAS", "BFSH"):
+        m = mu.MUSCLES.index(name)
+        # an extensor shortens (a flexor lengthens) as the knee extends, at every angle
+        assert np.all(np.diff(l_mtu[:, m]) * mu.KNEE_SIGN[m] <= 1e-12)
+        _, tau_k = mu.joint_torques(np.eye(6)[m] * np.ones((len(phi), 1)), phi)
+        assert np.all(tau_k * mu.KNEE_SIGN[m] >= 0.0)  # never a torque of the other sign
+
+
 def test_activation_step_response():
     dt, a = 0.001, np.zeros(1)
     out = []
@@ -142,12 +156,17 @@ def test_virtual_leg_torques_virtual_work():
 
 
 def test_handover_cached_and_used():
+    from dogbo.sim.controllers import reactive
+    from dogbo.sim.controllers.vnmc import handover
+
     robot = R.get_robot("no_boom")
     ctrl = registry.make("50d", robot, np.ones((1, 50)))
     q, v = ctrl.start_state()
     q2, _ = registry.make("50d", robot, np.ones((1, 50))).start_state()
     assert np.array_equal(q, q2)
-    assert 2.5 < ctrl._handover.t_s < 4.5
+    # 10 counted steps, none before the reactive controller's first toggle, then the fixed delay
+    t_min = reactive.NO_TOGGLE_S + handover.HANDOVER_AFTER_TOUCHDOWN_S
+    assert t_min <= ctrl._handover.t_s < handover.MAX_HANDOVER_S
     assert ctrl._handover.stance.sum() == 1
     r = R.simulate(robot, "50d", np.ones((1, 50)), duration_s=0.01, keep_qpos_every=1, nthread=1)
     assert np.array_equal(r.qpos[0, 0], q)

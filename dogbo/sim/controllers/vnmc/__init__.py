@@ -15,7 +15,7 @@ from dogbo.sim.controllers.vnmc.params import SPACE
 
 SPACES = {"50d": SPACE}
 #: bump when a change of this subpackage changes a simulated number (it keys the 50d maps)
-VERSION = 1
+VERSION = 2
 
 
 def Controller(robot, params: np.ndarray):

@@ -2,10 +2,14 @@
 
 As in the reference, every 50-D episode starts where the nominal 5-D reactive controller is after
 10 steps from s0: the robot is simulated once per fidelity level (one episode, MuJoCo directly)
-until ``HANDOVER_AFTER_TOUCHDOWN_S`` after its 10th touchdown, early in single stance. The
+until ``HANDOVER_AFTER_TOUCHDOWN_S`` after its 10th counted touchdown (the controller's step
+count, as the reference's StepCount), early in single stance. The
 muscles start in a state matched to that moment: the stance leg's spring torques are turned into
 virtual hip and knee torques and carried by GLU or HFL (hip) and VAS or BFSH (knee) with their
-tendons stretched to those forces; every other muscle is isometric at a small activation.
+tendons stretched to those forces (a knee muscle whose moment arm is zero at that knee angle,
+see ``muscle.knee_arm_angle``, carries none); every other muscle is isometric at a small
+activation. On the current robot the handover comes at t ≈ 2.4-2.6 s in a crouched gait (hip at
+0.76-0.78 m, stance leg 0.73-0.76 m, swing leg 0.57-0.59 m, virtual swing knee ≈ 74°).
 """
 
 from __future__ import annotations
@@ -54,10 +58,10 @@ def _reactive_until_handover(robot: Robot) -> tuple[float, np.ndarray, np.ndarra
     ctrl = reactive.ReactiveController(robot, reactive.SPACES["5d"].full(reactive.SPACES["5d"].nominal_free()))
     rotor = np.concatenate([robot.rotor_a, robot.rotor_b])
     act = np.concatenate([robot.act_a, robot.act_b])
-    prev, count, t_td = int(ctrl.stance[0]), 0, 0.0
     for k in range(int(MAX_HANDOVER_S / robot.dt)):
         t = k * robot.dt
         st = robot.planar(d.qpos[None].copy(), d.qvel[None].copy())
+        count, t_td = int(ctrl.step_count[0]), float(ctrl.t_last_step[0])
         if count >= HANDOVER_STEPS and t - t_td >= HANDOVER_AFTER_TOUCHDOWN_S - 1e-9:
             return t, d.qpos.copy(), d.qvel.copy(), int(ctrl.stance[0])
         u = ctrl.control(st)[0].copy()
@@ -68,8 +72,6 @@ def _reactive_until_handover(robot: Robot) -> tuple[float, np.ndarray, np.ndarra
             d.qfrc_applied[:] = 0.0
             d.qfrc_applied[rotor] = actuation.breakaway_torque(robot, w)
         mujoco.mj_step(m, d)
-        if int(ctrl.stance[0]) != prev:
-            prev, count, t_td = int(ctrl.stance[0]), count + 1, t + robot.dt
     raise RuntimeError(f"the reactive controller did not take {HANDOVER_STEPS} steps on {robot.level}")
 
 
@@ -89,11 +91,14 @@ def muscle_state(
     act = np.full((2, 6), REST_ACTIVATION)
     l_ce = mu.isometric_ce_length(act, l_mtu, p)
     force = mu.tendon_force(l_mtu - l_ce, p.l_slack, p.f_max)
-    r_k = mu.KNEE_ARM * np.cos(phi_k[:, None] - mu.KNEE_MAX)
+    r_k = mu.knee_moment_arm(phi_k)
     for leg in np.flatnonzero(stance):
         hip_m = 1 if tau_h[leg] > 0 else 0  # GLU extends, HFL flexes
         knee_m = 4 if tau_k[leg] > 0 else 5  # VAS extends, BFSH flexes
-        for m_i, need in ((hip_m, abs(tau_h[leg]) / mu.HIP_ARM[hip_m]), (knee_m, abs(tau_k[leg]) / r_k[leg, knee_m])):
+        pairs = [(hip_m, abs(tau_h[leg]) / mu.HIP_ARM[hip_m])]
+        if r_k[leg, knee_m] > 0.0:  # a knee muscle beyond its moment-arm range carries nothing
+            pairs.append((knee_m, abs(tau_k[leg]) / r_k[leg, knee_m]))
+        for m_i, need in pairs:
             f = min(need, 0.9 * p.f_max[m_i])
             l_se = mu.tendon_length(f, p.l_slack[m_i], p.f_max[m_i])
             lc = max(l_mtu[leg, m_i] - l_se, 0.3 * p.l_opt[m_i])

@@ -16,6 +16,12 @@ velocities in m/s; the last axis of every state array runs over the muscles of :
 * PE: ``F_max ((l_ce - l_opt) / (l_opt w))^2`` above ``l_opt``; BE:
   ``F_max ((l_ce - l_opt (1 - w)) / (l_opt w / 2))^2`` below ``l_opt (1 - w)``.
 
+* Knee moment arm ``r0 cos(φ - φ_max)`` within ±90° of ``φ_max`` and 0 beyond
+  (:func:`knee_arm_angle`; the MTU length integrates the same arm, so it stays constant there).
+  Unclipped, the cosine changes sign: at a virtual knee below 75° (an ATRIAS leg shorter than
+  0.59 m, e.g. the swing leg at the handover) VAS and RF would flex the knee and, below 90°, BFSH
+  and HAM extend it, and the swing knee's reflexes would drive it into its mechanical stop.
+
 The CE length is the state: the force balance ``F_se = F_ce + F_pe - F_be`` gives ``f_v`` and,
 inverted, the CE velocity. The CE length is advanced by a semi-implicit Euler step: the explicit
 velocity divided by ``1 + dt·λ``, ``λ`` the secant stiffness of the CE-tendon ODE towards force
@@ -190,6 +196,21 @@ _KNEE = slice(2, 6)  # HAM, RF, VAS, BFSH span the knee
 _HIP_DL = -(HIP_SIGN * HIP_RHO * HIP_ARM)[_HIP]  # MTU length change per rad of hip angle
 _KNEE_DL = -(KNEE_SIGN * KNEE_RHO * KNEE_ARM)[_KNEE]
 _KNEE_SIN_REF = np.sin(KNEE_REF - KNEE_MAX)[_KNEE]
+#: beyond this from the angle of maximal moment arm a knee muscle's moment arm stays 0
+KNEE_ARM_RANGE = 0.5 * np.pi
+
+
+def knee_arm_angle(phi_knee: np.ndarray, phi_max: np.ndarray) -> np.ndarray:
+    """``phi_knee - phi_max`` clipped to ±``KNEE_ARM_RANGE``: the moment arm ``r0 cos`` of it
+    never changes sign (an extensor never flexes the knee), and the length ``∫ r`` stays monotone."""
+    return np.clip(phi_knee - phi_max, -KNEE_ARM_RANGE, KNEE_ARM_RANGE)
+
+
+def knee_moment_arm(phi_knee: np.ndarray) -> np.ndarray:
+    """Knee moment arms ``(..., 6)`` (m, ≥ 0) at virtual knee angles ``(...)``."""
+    return KNEE_ARM * np.cos(knee_arm_angle(np.asarray(phi_knee)[..., None], KNEE_MAX))
+
+
 _HIP_TAU = (HIP_SIGN * HIP_ARM)[_HIP]
 _KNEE_TAU = (KNEE_SIGN * KNEE_ARM)[_KNEE]
 
@@ -203,12 +224,12 @@ def mtu_length(phi_hip: np.ndarray, phi_knee: np.ndarray, p: MuscleParams) -> np
     out = np.empty(np.shape(phi_hip) + (6,))
     out[...] = p.l_opt + p.l_slack
     out[..., _HIP] += _HIP_DL * (phi_hip[..., None] - HIP_REF[_HIP])
-    out[..., _KNEE] += _KNEE_DL * (np.sin(phi_knee[..., None] - KNEE_MAX[_KNEE]) - _KNEE_SIN_REF)
+    out[..., _KNEE] += _KNEE_DL * (np.sin(knee_arm_angle(phi_knee[..., None], KNEE_MAX[_KNEE])) - _KNEE_SIN_REF)
     return out
 
 
 def joint_torques(force: np.ndarray, phi_knee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Virtual hip and knee torques (N m, extension positive) of muscle forces ``(..., 6)``."""
     tau_h = (_HIP_TAU * force[..., _HIP]).sum(-1)
-    tau_k = (_KNEE_TAU * np.cos(phi_knee[..., None] - KNEE_MAX[_KNEE]) * force[..., _KNEE]).sum(-1)
+    tau_k = (_KNEE_TAU * np.cos(knee_arm_angle(phi_knee[..., None], KNEE_MAX[_KNEE])) * force[..., _KNEE]).sum(-1)
     return tau_h, tau_k
