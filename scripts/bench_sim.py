@@ -6,7 +6,8 @@ Measured side by side in one run, on the same model (``hardware``) and thread co
   the 50-D VNMC from its handover state) in simulation steps per second,
 * open-loop ``mujoco.rollout`` throughput from the same start state, replaying the commands the
   controller sent (so contacts and joint motion are the same kind),
-* their ratio (goal >= 0.7 for 5-D, >= 0.5 for the VNMC),
+* their ratio (goals: at 1,024 simulations >= 0.7 for 5-D, >= 0.5 for the VNMC; at BO's batch sizes
+  >= 0.5 at 50 simulations and >= 0.35 at 10),
 * the projected wall time of the controller's map of 5 s episodes (5-D: 20,000 points, goal <= 10
   min; 50-D: 200,000 points, goal <= 60 min) from a Sobol sample simulated exactly as the map
   builder does, and the peak memory (goal <= 2 GB);
@@ -179,7 +180,9 @@ def main() -> None:
             f"  run {rep + 1}: closed-loop batched (dogbo) {c:10,.0f} steps/s | open-loop mujoco.rollout "
             f"{o:10,.0f} steps/s | ratio {c / o:.3f}"
         )
-    print(f"ratio closed / open (median of {args.repeat}): {np.median(ratios):.3f}   (goal >= {goals[0]:g})")
+    goal = goals[0] if args.nsim >= 1000 else (0.5 if args.nsim >= 50 else 0.35)
+    med = float(np.median(ratios))
+    print(f"ratio closed / open (median of {args.repeat}): {med:.3f}   (goal >= {goal:g} at {args.nsim} simulations)")
 
 
 if __name__ == "__main__":

@@ -10,10 +10,12 @@ them on ``nthread`` threads. Fallen or diverged episodes leave the batch and cos
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable, Iterable
 
 import mujoco
+import numba
 import numpy as np
 from mujoco.batch import Batch, SimulationError
 
@@ -37,6 +39,7 @@ FLIGHT_FORCE_N = 0.5  # total normal ground force below which the robot is in fl
 JOINT_LIMIT_MARGIN_RAD = 0.01
 DIVERGED_SPEED = 1e3  # rad/s or m/s in any joint: a numerical blow-up, not a fall
 CONTACT_HEIGHT_M = 0.0  # foot bottom at or below the ground surface: in contact
+FOOT_RADIUS_M = legs.FOOT_RADIUS_M
 
 # warnings after which a simulation's state is not to be trusted (MuJoCo resets it)
 _DIVERGENCE_WARNINGS = np.array(
@@ -107,46 +110,76 @@ class _JointLimits:
         return cls([m.joint(j).name for j in ids], m.jnt_qposadr[ids], m.jnt_range[ids, 0], m.jnt_range[ids, 1])
 
 
-def _gait_sample(robot: Robot, q: np.ndarray, sensordata: np.ndarray, sd: dict[str, slice]):
-    """CoM forward position, height, forward velocity and foot heights from the sensors."""
-    com, comv = sensordata[:, sd["com"]], sensordata[:, sd["com_vel"]]
-    if robot.boom:
-        # the CoM's angle about the pivot, unwrapped around the boom's yaw, as arc length
-        yaw = q[:, robot.root[0]]
-        ang = np.arctan2(com[:, 0], BOOM_RADIUS_M - com[:, 1])
-        ang = yaw + (ang - yaw + np.pi) % (2 * np.pi) - np.pi
-        com_x = BOOM_RADIUS_M * ang
-        com_vx = comv[:, 0] * np.cos(ang) + comv[:, 1] * np.sin(ang)
-    else:
-        com_x, com_vx = com[:, 0], comv[:, 0]
-    # foot bottom height: foot-sphere centre minus its radius
-    fz = np.stack([sensordata[:, sd["foot_left"]][:, 2], sensordata[:, sd["foot_right"]][:, 2]], 1)
-    grf = sensordata[:, sd["grf_left"]][:, 0] + sensordata[:, sd["grf_right"]][:, 0]
-    return com_x, com[:, 2], com_vx, fz - legs.FOOT_RADIUS_M, grf
-
-
 FALL_REASONS = ("", "diverged", "pitch", "com_height", "speed", "airborne")  # codes 0..5
 _JOINT_LIMIT_CODE = len(FALL_REASONS)  # + index of the joint
 
 
-def _fall_reasons(t: float, st, q, com_z, com_vx, airborne: np.ndarray, limits: _JointLimits) -> np.ndarray:
-    """Why each simulation fell at time ``t`` (SPEC §4) as a code, 0 if it did not; (nsim,) int.
+@numba.njit(cache=True)
+def _observe(
+    t, log_col, q, v, sens, warn, warn_codes, ids, boom, r0, r2, adr, lim_q, lim_lo, lim_hi, logs, foot_log, n_valid
+):
+    """Log and check every alive simulation at time ``t``; returns each one's stop code (0: goes on).
 
-    Codes index :data:`FALL_REASONS`; ``_JOINT_LIMIT_CODE + j`` is joint ``limits.names[j]``.
+    ``ids`` are the alive simulations' rows in the logs; ``q``, ``v``, ``sens``, ``warn`` their rows
+    of the batch. ``adr`` = sensor addresses (com, com_vel, foot_left, foot_right, grf_left,
+    grf_right). ``log_col`` < 0: no log at this tick. Codes as :func:`_fall_reasons`; 1 also for a
+    simulation MuJoCo warned about at its last step (it reset it), which is not logged.
     """
-    code = np.zeros(q.shape[0], np.int64)
-    checks = (
-        (np.abs(st.pitch) > FALL_PITCH_RAD, 2),
-        ((com_z < FALL_COM_HEIGHT_M) & (t > FALL_COM_HEIGHT_AFTER_S), 3),
-        (np.abs(com_vx) > FALL_SPEED_MPS, 4),
-        (airborne & (t > FLIGHT_STOP_AFTER_S), 5),
-    )
-    for mask, c in checks:
-        code[(code == 0) & mask] = c
-    qj = q[:, limits.qpos]
-    at_limit = (qj < limits.lo + JOINT_LIMIT_MARGIN_RAD) | (qj > limits.hi - JOINT_LIMIT_MARGIN_RAD)
-    hit = at_limit.any(1) & (code == 0)
-    code[hit] = _JOINT_LIMIT_CODE + at_limit[hit].argmax(1)
+    n = q.shape[0]
+    code = np.zeros(n, np.int64)
+    for i in range(n):
+        for w in warn_codes:
+            if warn[i, w, 0] > 0:
+                code[i] = 1
+        if code[i]:
+            continue
+        c0, c1, c2 = sens[i, adr[0]], sens[i, adr[0] + 1], sens[i, adr[0] + 2]
+        if boom:
+            yaw = q[i, r0]
+            ang = math.atan2(c0, BOOM_RADIUS_M - c1)
+            ang = yaw + (ang - yaw + math.pi) % (2.0 * math.pi) - math.pi
+            com_x = BOOM_RADIUS_M * ang
+            com_vx = sens[i, adr[1]] * math.cos(ang) + sens[i, adr[1] + 1] * math.sin(ang)
+        else:
+            com_x, com_vx = c0, sens[i, adr[1]]
+        fl = sens[i, adr[2] + 2] - FOOT_RADIUS_M
+        fr = sens[i, adr[3] + 2] - FOOT_RADIUS_M
+        grf = sens[i, adr[4]] + sens[i, adr[5]]
+        pitch = q[i, r2]
+        if log_col >= 0:
+            j = ids[i]
+            logs[0, j, log_col] = com_x
+            logs[1, j, log_col] = c2
+            logs[2, j, log_col] = com_vx
+            logs[3, j, log_col] = pitch
+            foot_log[j, log_col, 0] = fl
+            foot_log[j, log_col, 1] = fr
+            n_valid[j] = log_col + 1
+        if t <= 0.0:
+            continue
+        bad = False
+        for k in range(q.shape[1]):
+            if not math.isfinite(q[i, k]):
+                bad = True
+        for k in range(v.shape[1]):
+            if not abs(v[i, k]) < DIVERGED_SPEED:
+                bad = True
+        if bad:
+            code[i] = 1
+        elif abs(pitch) > FALL_PITCH_RAD:
+            code[i] = 2
+        elif c2 < FALL_COM_HEIGHT_M and t > FALL_COM_HEIGHT_AFTER_S:
+            code[i] = 3
+        elif abs(com_vx) > FALL_SPEED_MPS:
+            code[i] = 4
+        elif grf < FLIGHT_FORCE_N and t > FLIGHT_STOP_AFTER_S:
+            code[i] = 5
+        else:
+            for j in range(lim_q.shape[0]):
+                qj = q[i, lim_q[j]]
+                if qj < lim_lo[j] + JOINT_LIMIT_MARGIN_RAD or qj > lim_hi[j] - JOINT_LIMIT_MARGIN_RAD:
+                    code[i] = _JOINT_LIMIT_CODE + j
+                    break
     return code
 
 
@@ -219,7 +252,7 @@ def simulate(
     sensordata = batch.bind("sensordata")
     batch.forward()
 
-    sig = {k: np.full((nsim, nrec), np.nan, np.float32) for k in ("com_x", "com_z", "com_vx", "pitch")}
+    logs = np.full((4, nsim, nrec), np.nan, np.float32)  # com_x, com_z, com_vx, pitch
     foot_z = np.full((nsim, nrec, 2), np.nan, np.float32)
     n_valid = np.zeros(nsim, np.int64)
     fell = np.zeros(nsim, bool)
@@ -228,6 +261,12 @@ def simulate(
     rotor_idx = np.concatenate([robot.rotor_a, robot.rotor_b])
     act_idx = np.concatenate([robot.act_a, robot.act_b])
     limits = _JointLimits.of(m)
+    sd = _sensor_slices(m)
+    adr = np.array([sd[k].start for k in ("com", "com_vel", "foot_left", "foot_right", "grf_left", "grf_right")])
+    root_yaw_or_x, root_pitch = int(robot.root[0]), int(robot.root[2])
+    warn = batch.warning
+    qf_all = np.zeros((nsim, m.nv))  # breakaway friction on the rotor hinges, rows of the alive ones
+    control_q = getattr(ctrl_obj, "control_q", None)  # a controller may read qpos/qvel directly
 
     qpos_log = None
     if keep_qpos_every > 0:
@@ -236,77 +275,77 @@ def simulate(
     alive = np.arange(nsim)
     sel: np.ndarray | slice = slice(None)  # rows of the alive simulations: views while all are
     steps_taken = 0
-    sd = _sensor_slices(m)
 
-    def drop(mask: np.ndarray, why: np.ndarray | int, diverging: bool) -> None:
-        """Stop the alive simulations where ``mask`` is true, recording why (a reason code)."""
-        nonlocal alive, sel, st
-        ids = alive[mask]
-        (diverged if diverging else fell)[ids] = True
-        reason[ids] = why if np.isscalar(why) else why[mask]
-        keep = ~mask
+    def drop(stop: np.ndarray, codes: np.ndarray) -> None:
+        """Stop the alive simulations where ``stop`` is true, recording why (their codes)."""
+        nonlocal alive, sel
+        ids = alive[stop]
+        diverged[ids] = codes[stop] == 1
+        fell[ids] = codes[stop] != 1
+        reason[ids] = codes[stop]
+        keep = ~stop
         alive = alive[keep]
         sel = alive  # fancy indexing from now on
         ctrl_obj.select(keep)
-        st = _select_state(st, keep)
 
     for k in range(nstep + 1):
         t = k * dt
         q, v = qpos[sel], qvel[sel]
-        st = robot.planar(q, v)
-        # --- logging and fall checks, on the state reached by the last step
-        com_x, com_z, com_vx, fz, grf = _gait_sample(robot, q, sensordata[sel], sd)
+        # --- logging and stop checks, on the state reached by the last step
         if qpos_log is not None and k % keep_qpos_every == 0:
             qpos_log[sel, k // keep_qpos_every] = q
-        if k % record_every == 0:
-            r = k // record_every
-            for name, value in (("com_x", com_x), ("com_z", com_z), ("com_vx", com_vx), ("pitch", st.pitch)):
-                sig[name][sel, r] = value
-            foot_z[sel, r] = fz
-            n_valid[sel] = r + 1
-        # non-finite or physically impossible speeds: the integrator blew up
-        bad = ~np.isfinite(q).all(1) | ~(np.abs(v) < DIVERGED_SPEED).all(1)
-        if t > 0:
-            if bad.any():
-                drop(bad, 1, diverging=True)
-                q, com_z, com_vx, grf = q[~bad], com_z[~bad], com_vx[~bad], grf[~bad]
-            why = _fall_reasons(t, st, q, com_z, com_vx, grf < FLIGHT_FORCE_N, limits)
-            fallen = why != 0
-            if fallen.any():
-                drop(fallen, why, diverging=False)
+        log_col = k // record_every if k % record_every == 0 else -1
+        codes = _observe(
+            t,
+            log_col,
+            q,
+            v,
+            sensordata[sel],
+            warn[sel],
+            _DIVERGENCE_WARNINGS,
+            alive,
+            robot.boom,
+            root_yaw_or_x,
+            root_pitch,
+            adr,
+            limits.qpos,
+            limits.lo,
+            limits.hi,
+            logs,
+            foot_z,
+            n_valid,
+        )
+        if codes.any():
+            stop = codes != 0
+            drop(stop, codes)
+            q, v = q[~stop], v[~stop]
         if k == nstep or alive.size == 0:
             break
         # --- control and actuation
-        u = ctrl_obj.control(st)
-        w = v[:, rotor_idx] if isinstance(sel, slice) else qvel[sel][:, rotor_idx]  # rotor speeds, rad/s
-        u[:, act_idx] = actuation.limit_motor_torque(robot, u[:, act_idx], w)
+        u = control_q(q, v) if control_q is not None else ctrl_obj.control(robot.planar(q, v))
+        qf = qf_all[: alive.size]
+        actuation.apply(robot, u, v, act_idx, rotor_idx, qf)
         ctrl[sel] = u
         if ctrl_log is not None:
             ctrl_log[sel, k] = u
         if robot.breakaway_nm > 0:
-            # frictionloss holds the breakaway value; sliding gets back the part above Coulomb
-            qf = np.zeros((alive.size, m.nv))
-            qf[:, rotor_idx] = actuation.breakaway_torque(robot, w)
             qfrc[sel] = qf
         try:
             batch.step(ids=None if isinstance(sel, slice) else alive)
         except SimulationError as err:
-            drop(np.isin(alive, err.ids), 1, diverging=True)
+            failed = np.isin(alive, err.ids)
+            drop(failed, np.where(failed, 1, 0))
         steps_taken += alive.size
-        # MuJoCo resets a simulation after a bad qpos/qvel/qacc: its warning counters tell
-        warned = (batch.warning[sel][:, _DIVERGENCE_WARNINGS, 0] > 0).any(1)
-        if warned.any():
-            drop(warned, 1, diverging=True)
         if progress is not None and k % 100 == 0:
             progress(k)
     wall = time.perf_counter() - t0
     signals = gait.GaitSignals(
         dt=dt * record_every,
         duration_s=duration_s,
-        com_x=sig["com_x"],
-        com_z=sig["com_z"],
-        com_vx=sig["com_vx"],
-        pitch=sig["pitch"],
+        com_x=logs[0],
+        com_z=logs[1],
+        com_vx=logs[2],
+        pitch=logs[3],
         foot_z=foot_z,
         contact=foot_z <= CONTACT_HEIGHT_M,
         n_valid=n_valid,

@@ -36,7 +36,7 @@ import numba
 import numpy as np
 
 from dogbo.sim.controllers.params import ParamSpace
-from dogbo.sim.robot import GRAVITY_MPS2, PlanarState, Robot
+from dogbo.sim.robot import BOOM_RADIUS_M, GRAVITY_MPS2, PIVOT_HEIGHT_M, PlanarState, Robot
 
 NAMES = ("k_placement", "t_step_s", "cd", "kpt", "kdt", "theta_des_rad", "z_des_m", "kpz", "kdz")
 UNITS = ("s", "s", "1", "N/rad", "N s/rad", "rad", "m", "N/m", "N s/m")
@@ -294,6 +294,34 @@ def _tick(
         u[i, act_b[sw]] = u_sw_b
 
 
+@numba.njit(cache=True)
+def _planar(q, v, boom, root, legs_idx):
+    """The planar state of :meth:`dogbo.sim.robot.Robot.planar` from ``qpos``/``qvel`` rows;
+    ``legs_idx`` = (thigh, knee, rotor_a, rotor_b) x (left, right) indices."""
+    n = q.shape[0]
+    pitch, pitchd, z, xd, zd = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    legs_q = np.empty((4, n, 2))
+    legs_v = np.empty((4, n, 2))
+    for i in range(n):
+        if boom:
+            beta = q[i, root[1]]
+            radius = BOOM_RADIUS_M * math.cos(beta)
+            z[i] = PIVOT_HEIGHT_M - BOOM_RADIUS_M * math.sin(beta)
+            xd[i] = radius * v[i, root[0]]
+            zd[i] = -radius * v[i, root[1]]
+        else:
+            z[i] = PIVOT_HEIGHT_M + q[i, root[1]]
+            xd[i] = v[i, root[0]]
+            zd[i] = v[i, root[1]]
+        pitch[i] = q[i, root[2]]
+        pitchd[i] = v[i, root[2]]
+        for a in range(4):
+            for leg in range(2):
+                legs_q[a, i, leg] = q[i, legs_idx[a, leg]]
+                legs_v[a, i, leg] = v[i, legs_idx[a, leg]]
+    return pitch, pitchd, z, xd, zd, legs_q, legs_v
+
+
 class ReactiveController:
     """The reactive stepping controller for ``nsim`` simulations of one robot.
 
@@ -349,6 +377,8 @@ class ReactiveController:
         self.filt = np.zeros((n, 2, 2))
         self.mode_prev = np.full(n, -1, dtype=np.int64)
         self.u = np.zeros((n, robot.model.nu))
+        self._root = np.ascontiguousarray(robot.root, dtype=np.int64)
+        self._legs_idx = np.array([robot.thigh, robot.knee, robot.rotor_a, robot.rotor_b], dtype=np.int64)
         self._act_a = np.ascontiguousarray(robot.act_a, dtype=np.int64)
         self._act_b = np.ascontiguousarray(robot.act_b, dtype=np.int64)
 
@@ -358,14 +388,9 @@ class ReactiveController:
             setattr(self, name, np.ascontiguousarray(getattr(self, name)[keep]))
 
     def control(self, s: PlanarState) -> np.ndarray:
+        """Motor commands ``nsim x nu`` for the batch's planar state ``s``."""
         f = np.ascontiguousarray
-        _tick(
-            self.k * self.dt,
-            self.dt,
-            self.k,
-            self.params,
-            self.c,
-            self.weight,
+        return self._run(
             f(s.pitch),
             f(s.pitchd),
             f(s.z),
@@ -379,6 +404,34 @@ class ReactiveController:
             f(s.rotor_bd),
             f(s.thighd),
             f(s.kneed),
+        )
+
+    def control_q(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """As :meth:`control`, from the batch's ``qpos``/``qvel`` rows (``nsim x nq``) directly."""
+        pitch, pitchd, z, xd, zd, lq, lv = _planar(qpos, qvel, self.robot.boom, self._root, self._legs_idx)
+        return self._run(pitch, pitchd, z, xd, zd, lq[0], lq[1], lq[2], lq[3], lv[2], lv[3], lv[0], lv[1])
+
+    def _run(self, pitch, pitchd, z, xd, zd, thigh, knee, rotor_a, rotor_b, rotor_ad, rotor_bd, thighd, kneed):
+        _tick(
+            self.k * self.dt,
+            self.dt,
+            self.k,
+            self.params,
+            self.c,
+            self.weight,
+            pitch,
+            pitchd,
+            z,
+            xd,
+            zd,
+            thigh,
+            knee,
+            rotor_a,
+            rotor_b,
+            rotor_ad,
+            rotor_bd,
+            thighd,
+            kneed,
             self.stance,
             self.cstate,
             self.pending,
