@@ -2,11 +2,13 @@
 
 Searches log-multipliers of all 50 nominal values (far outside the BO box [0.75, 1.25]) for a
 controller that survives ``--seconds`` from the handover on the given levels; the fitness is the
-lost survival time plus the speed error. Prints the best multipliers; folding them into
+lost survival time, a fall, the flight stop ('airborne': the stance leg vaulting the body) and the
+speed error. ``--perturbed K`` also scores each candidate on K hardware robots perturbed by
+``--perturbation`` (seeds from 1000, apart from the 0..49 a check uses). Prints the best multipliers; folding them into
 ``dogbo/sim/controllers/vnmc/params.py`` makes them the new nominal (documented in
 docs/simulation.md). Needs the ``cma`` package (``pip install cma``).
 
-    python scripts/tune_vnmc.py --levels no_boom hardware --seconds 5 --popsize 32 --iters 40
+    python scripts/tune_vnmc.py --levels hardware no_boom simple_gears --seconds 10 --popsize 24 --iters 40
 """
 
 from __future__ import annotations
@@ -23,12 +25,15 @@ from dogbo.sim import rollout
 from dogbo.sim.controllers import registry
 from dogbo.sim.controllers.vnmc import params as P
 
+TARGET_SPEED = 1.0
+
 
 def fitness(r: rollout.Rollout, seconds: float) -> np.ndarray:
     o = r.outcome
     lost = seconds - o.duration_s
     speed = np.where(np.isfinite(o.mean_speed), o.mean_speed, 0.0)
-    return 10.0 * lost / seconds + np.abs(speed - 1.0) + 5.0 * (o.status != "walked")
+    airborne = r.fall_reason == "airborne"
+    return 10.0 * lost / seconds + np.abs(speed - TARGET_SPEED) + 5.0 * (o.status != "walked") + 0.5 * airborne
 
 
 def main() -> None:
@@ -50,6 +55,8 @@ def main() -> None:
         default=0,
         help="also score each candidate by K fixed multipliers in [0.75, 1.25] around it (first level)",
     )
+    ap.add_argument("--perturbed", type=int, default=0, help="also score on K perturbed hardware robots")
+    ap.add_argument("--perturbation", type=float, default=0.2)
     args = ap.parse_args()
     # a wide box for the search only; the registered 50d box stays [0.75, 1.25]
     registry.CONTROLLERS["50d"] = dataclasses.replace(P.SPACE, lower=np.full(50, 0.02), upper=np.full(50, 50.0))
@@ -80,6 +87,21 @@ def main() -> None:
             fr = fitness(r, args.seconds).reshape(len(xs), k).mean(1)
             f += 2.0 * fr
             info.append(f"box walk {r.outcome.walked.mean():.3f}")
+        if args.perturbed:
+            k = args.perturbed
+            seeds = np.tile(1000 + np.arange(k), len(xs))
+            r = rollout.simulate(
+                "hardware",
+                "50d",
+                np.repeat(mult, k, axis=0),
+                duration_s=args.seconds,
+                perturbation=args.perturbation,
+                seeds=seeds,
+                nthread=1,
+            )
+            fp = fitness(r, args.seconds).reshape(len(xs), k).mean(1)
+            f += fp
+            info.append(f"perturbed walk {r.outcome.walked.mean():.3f}")
         es.tell(xs, list(f))
         i = int(np.argmin(f))
         if f[i] < best[0]:

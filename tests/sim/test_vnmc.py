@@ -135,7 +135,7 @@ def test_neural_delay_is_exact():
 
 def test_virtual_leg_torques_virtual_work():
     rng = np.random.default_rng(2)
-    knee = rng.uniform(0.7, 1.6, 200)
+    knee = rng.uniform(1.2, 1.9, 200)  # ATRIAS legs of 0.58-0.83 m, below the 0.84 m straight virtual leg
     phi_rel = rng.uniform(-0.5, 0.5, 200)
     length = 2 * 0.5 * np.cos(knee / 2)
     delta, phi_h, phi_k = G.virtual_leg(length, phi_rel)
@@ -189,6 +189,12 @@ def test_nominal_walks_short(level):
     r = R.simulate(level, "50d", NOMINAL[None], duration_s=3.0, nthread=1)
     assert r.outcome.status[0] == "walked", r.fall_reason
     assert r.outcome.mean_speed[0] > 0.3
+
+
+def test_knee_stop_only_beyond_it():
+    phi = np.radians([60.0, 74.0, 76.0, 120.0])
+    tau = G.knee_stop_torque(phi, np.array([-5.0, 0.0, -5.0, -5.0]))
+    assert tau[0] > 0 and tau[1] > 0 and tau[2] == 0 and tau[3] == 0
 
 
 @pytest.mark.slow

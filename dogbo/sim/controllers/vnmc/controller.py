@@ -2,8 +2,8 @@
 
 **Virtual leg.** ATRIAS's leg has a leg angle and a leg length but no knee of its own; the VNMC
 drives a virtual human-like leg with the same hip-to-foot line: two segments of
-``L_v = 0.48 m`` (the virtual leg is straight at ``2 L_v = 0.96 m``, just above the 0.95 m
-leg-length limit of the reactive controller). With ``φ`` the leg angle relative to the torso
+``L_v = 0.42 m`` (the virtual leg is straight at ``2 L_v = 0.84 m``; the robot stands on a
+0.73-0.80 m leg, a virtual knee of 121-144°, see ``geometry``). With ``φ`` the leg angle relative to the torso
 (foot backward positive) and ``l`` the leg length (``l = 2·0.5·cos(knee/2)``, ``φ = thigh + knee/2``),
 the virtual joint angles (180° straight, extension positive) are
 
@@ -20,7 +20,8 @@ relative to the torso, ``φ = (a_A + a_B)/2``, ``l = 2 L cos((a_B - a_A)/2)``):
 
     τ_A = τ_φ / 2 + F_l L sin(knee/2),    τ_B = τ_φ / 2 - F_l L sin(knee/2).
 
-These are the desired spring torques of the series-elastic actuators; the spring-torque loop of
+The virtual knee has a soft flexion stop below 75° (``geometry.knee_stop_torque``), added to
+``τ_K``. These are the desired spring torques of the series-elastic actuators; the spring-torque loop of
 ``legs.spring_torque_command`` turns them into motor commands, as for the reactive controller.
 The leg length is clipped to ``2 L_v cos 1°`` before the mapping and ``|F_l|`` to 3000 N near the
 straight virtual leg.
@@ -42,7 +43,13 @@ from dogbo.sim.controllers import legs
 from dogbo.sim.controllers.vnmc import handover, reflex
 from dogbo.sim.controllers.vnmc import muscle as mu
 from dogbo.sim.controllers.vnmc import params as P
-from dogbo.sim.controllers.vnmc.geometry import MIN_DELTA_RAD, VIRTUAL_SEGMENT_M, segment_torques, virtual_leg
+from dogbo.sim.controllers.vnmc.geometry import (
+    MIN_DELTA_RAD,
+    VIRTUAL_SEGMENT_M,
+    knee_stop_torque,
+    segment_torques,
+    virtual_leg,
+)
 from dogbo.sim.robot import (
     BOOM_RADIUS_M,
     GRAVITY_MPS2,
@@ -253,6 +260,7 @@ class VNMController:
         self.l_ce, _, f_se = mu.ce_step(self.act, self.l_ce, l_mtu, self.mp, dt)
         self.f_mtu = f_se
         tau_h, tau_k = mu.joint_torques(f_se, phi_k)
+        tau_k = tau_k + knee_stop_torque(phi_k, dphi_k)
         tau_a, tau_b = segment_torques(tau_h, tau_k, delta, s.knee)
 
         # --- series-elastic torque loop

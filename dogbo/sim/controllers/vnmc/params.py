@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from dogbo.sim.controllers.params import ParamSpace
+from dogbo.sim.controllers.vnmc.geometry import FORMER_SEGMENT_M, VIRTUAL_SEGMENT_M
 
 DEG = np.pi / 180.0
 
@@ -152,7 +153,72 @@ CMA_TUNING = np.array(
         1.036,
     ]
 )
-TUNING = np.array([HAND_TUNING.get(t[0], 1.0) for t in TABLE]) * CMA_TUNING
+# The virtual leg's segment went from 0.48 m to 0.42 m (geometry.py): the clearance length, a
+# length of the virtual leg, scales with it.
+GEOMETRY_TUNING = {"l_clr": VIRTUAL_SEGMENT_M / FORMER_SEGMENT_M}
+# A second CMA-ES stage on the 0.42 m leg (scripts/tune_vnmc.py --levels hardware no_boom
+# simple_gears --seconds 10, the objective punishing falls, the flight stop and the speed error),
+# started from a hand-found walker (swing leg stop and stance preparation later in the swing,
+# sw_alpha_del x0.6, sw_dalpha_del x2, a stance-preparation knee of x0.75, l_clr x0.9: the
+# earlier values extended the swing knee right after lift-off and the foot scuffed under the
+# hip): factors on the above.
+CMA2_TUNING = np.array(
+    [
+        1.0128,
+        1.0191,
+        0.9848,
+        0.8617,
+        0.7076,
+        0.9744,
+        1.4686,
+        1.0474,
+        1.3186,
+        1.0436,
+        1.0072,
+        0.8124,
+        0.8724,
+        1.3074,
+        1.0102,
+        1.3029,
+        1.2356,
+        0.9099,
+        0.9367,
+        0.8841,
+        1.0236,
+        1.0827,
+        1.2396,
+        1.2843,
+        1.1618,
+        1.0213,
+        1.1232,
+        0.8476,
+        0.6952,
+        1.0267,
+        0.6483,
+        1.7854,
+        0.7327,
+        1.4957,
+        1.4232,
+        1.3550,
+        0.9740,
+        1.1591,
+        0.8716,
+        1.4544,
+        1.1056,
+        1.1863,
+        1.1095,
+        0.8543,
+        1.0161,
+        1.4329,
+        0.8399,
+        0.9926,
+        1.3847,
+        0.7704,
+    ]
+)
+TUNING = (
+    np.array([HAND_TUNING.get(t[0], 1.0) * GEOMETRY_TUNING.get(t[0], 1.0) for t in TABLE]) * CMA_TUNING * CMA2_TUNING
+)
 NOMINAL = SPEC_VALUE * TUNING
 UNITS = tuple(t[2] for t in TABLE)
 MEANING = tuple(t[3] for t in TABLE)
