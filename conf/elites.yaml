@@ -18,9 +18,9 @@ iso_sigma: 0.01           # iso+line variation (Vassiliades & Mouret 2018) on th
 line_sigma: 0.2
 descriptor:               # dogbo.behaviour: ranges in physical units, bins per dimension
   ranges:
-    step_period: [0.05, 0.40]   # s
-    speed: [0.70, 1.60]         # m/s
-    torso_pitch: [0.00, 0.15]   # rad
+    step_period: [0.15, 0.55]   # s
+    speed: [0.40, 1.10]         # m/s
+    torso_pitch: [0.00, 0.20]   # rad
   bins:
     step_period: 10
     speed: 10

@@ -1,25 +1,26 @@
 """Behaviour descriptor of a gait, for the MAP-Elites map of Intelligent Trial and Error (IT&E).
 
 Cully et al. (2015) describe a hexapod gait by the duty factor of each leg. For this biped a duty
-factor says little: it follows the step period almost one to one (Pearson −0.88 over 1,000
-random 5-D controllers on ``simple_gears``) and stays in 0.52–0.63. Three quantities that the
-controller's parameters move independently describe the gait instead:
+factor says little: it follows the step period almost one to one. Three quantities that the
+controller's parameters move describe the gait instead:
 
 ========================  ======  ===============  ============================================
 descriptor                unit    default range    what drives it (5-D box, Pearson r)
 ========================  ======  ===============  ============================================
-``step_period``           s       0.05 – 0.40      ``t_step_s`` (0.85)
-``speed``                 m/s     0.70 – 1.60      ``k_placement`` (−0.59)
-``torso_pitch``           rad     0.00 – 0.15      ``kpt`` (0.89)
+``step_period``           s       0.15 – 0.55      ``k_placement`` (−0.61), ``t_step_s`` (0.51)
+``speed``                 m/s     0.40 – 1.10      ``k_placement`` (0.74)
+``torso_pitch``           rad     0.00 – 0.20      ``kpt`` (0.79)
 ========================  ======  ===============  ============================================
+
+(The 159 walkers of 1,024 random 5-D controllers on ``hardware``, 5 s from rest; the ranges hold
+their 5th to 95th percentiles: step period 0.19–0.34 s, speed 0.52–0.91 m/s, pitch 0.02–0.12 rad.)
 
 * ``step_period``: mean length of the complete steps (double-stance onset to onset), s.
 * ``speed``: distance covered over the time survived, m/s (:attr:`gait.GaitOutcome.mean_speed`).
 * ``torso_pitch``: mean torso pitch over the valid samples, rad.
 
-Pairwise correlations among walkers are ≤ 0.19 in absolute value. Step length is left out: it is
-``speed × step_period``. An episode with fewer than :data:`MIN_STEPS` complete steps has no
-descriptor (it never stepped) and enters no cell. Values outside a range fall into the edge cell.
+Step length is left out: it is ``speed × step_period``. An episode with fewer than
+:data:`MIN_STEPS` complete steps has no descriptor (it never stepped) and enters no cell. Values outside a range fall into the edge cell.
 
 This module knows nothing of GPs or of MAP-Elites; it turns batched trajectories into numbers.
 """
@@ -34,7 +35,7 @@ from dogbo.sim import gait
 
 NAMES = ("step_period", "speed", "torso_pitch")
 UNITS = ("s", "m/s", "rad")
-DEFAULT_RANGES = ((0.05, 0.40), (0.70, 1.60), (0.00, 0.15))
+DEFAULT_RANGES = ((0.15, 0.55), (0.40, 1.10), (0.00, 0.20))
 DEFAULT_BINS = (10, 10, 10)
 MIN_STEPS = 2  # complete steps an episode needs for a descriptor
 

@@ -1,10 +1,12 @@
 """Batched closed-loop episodes: many (controller parameters, robot) pairs on one thread pool.
 
-Every episode starts from the same state s0 (the paper's assumption), unless the controller brings
-its own start state (``start_state()``, e.g. a handover state): mid-stance on the right leg,
-hip at 0.90 m, moving forward at 1 m/s, springs preloaded with the stance torques. Each tick the
-numpy controller computes all alive simulations' commands at once; ``mujoco.batch.Batch`` steps
-them on ``nthread`` threads. Fallen or diverged episodes leave the batch and cost nothing more.
+Every episode starts from the same state s0 (the paper's assumption; :mod:`dogbo.sim.start`: at
+rest, as the reference's model), unless the controller brings its own start state
+(``start_state()``, e.g. a handover state). Each tick the controller computes all alive
+simulations' commands at once (from ``control_q(qpos, qvel)`` if it has one, else from
+``control(planar_state)``); ``mujoco.batch.Batch`` steps them on ``nthread`` threads. Logging and
+the stop checks are one compiled loop over the batch. Fallen or diverged episodes leave the batch
+and cost nothing more.
 """
 
 from __future__ import annotations
@@ -186,10 +188,6 @@ def _observe(
 def _reason_names(codes: np.ndarray, limits: _JointLimits) -> np.ndarray:
     names = list(FALL_REASONS) + [f"joint_limit:{n}" for n in limits.names]
     return np.array(names)[codes]
-
-
-def _select_state(st, keep: np.ndarray):
-    return type(st)(**{f.name: getattr(st, f.name)[keep] for f in dataclasses.fields(st)})
 
 
 def simulate(

@@ -4,6 +4,7 @@ import copy
 
 import numpy as np
 import pytest
+from scipy.stats import qmc
 
 from dogbo.maps import elites
 from dogbo.sim import behaviour, rollout
@@ -42,16 +43,18 @@ def test_descriptor_space_cells_and_validation():
         behaviour.DescriptorSpace(ranges=((0, 1), (0, 1)))
 
 
-def test_descriptor_follows_the_step_time():
+def test_descriptor_follows_the_step_time_and_the_placement_gain():
     space = elites.EliteSpec("5d", "hardware").space
-    x = np.tile(space.nominal[:5], (3, 1))
-    assert space.free[1] == "t_step_s"
-    x[:, 1] = [0.25, 0.30, 0.35]
-    r = rollout.simulate("hardware", "5d", x, duration_s=3.0)
+    assert space.free[:2] == ("k_placement", "t_step_s")
+    x = space.from_unit(qmc.Sobol(5, seed=0).random(256))
+    r = rollout.simulate("hardware", "5d", x, duration_s=5.0, nthread=1)
     desc, valid = behaviour.describe(r.signals, r.outcome)
-    assert valid.all()
-    assert np.all(np.diff(desc[:, 0]) > 0)  # longer commanded steps, longer step period
-    assert np.allclose(desc[:, 1], r.outcome.mean_speed)
+    walk = valid & r.outcome.walked
+    assert walk.sum() >= 20
+    # over the walkers: longer commanded steps, longer step period; more placement gain, faster
+    assert np.corrcoef(desc[walk, 0], x[walk, 1])[0, 1] > 0.3
+    assert np.corrcoef(desc[walk, 1], x[walk, 0])[0, 1] > 0.5
+    assert np.allclose(desc[valid, 1], r.outcome.mean_speed[valid])
 
 
 def test_a_cell_only_improves_and_coverage_grows(tiny_run):
