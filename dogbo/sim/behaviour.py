@@ -20,7 +20,8 @@ their 5th to 95th percentiles: step period 0.19–0.34 s, speed 0.52–0.91 m/s,
 * ``torso_pitch``: mean torso pitch over the valid samples, rad.
 
 Step length is left out: it is ``speed × step_period``. An episode with fewer than
-:data:`MIN_STEPS` complete steps has no descriptor (it never stepped) and enters no cell. Values outside a range fall into the edge cell.
+:data:`MIN_STEPS` complete steps has no descriptor (it never stepped) and enters no cell. Values
+outside a range fall into the edge cell.
 
 This module knows nothing of GPs or of MAP-Elites; it turns batched trajectories into numbers.
 """
