@@ -132,5 +132,3 @@ def test_robot_difficulty_script_simulates_the_runs_robots(tmp_path):
     assert bad.returncode != 0 and "--n must be in 1..20000" in bad.stderr
     bad = run_script("robot_difficulty.py", "--runs", "0", "--nthread", "0")
     assert bad.returncode != 0 and "--nthread must be at least 1" in bad.stderr
-
-
