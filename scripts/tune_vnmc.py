@@ -57,7 +57,9 @@ def main() -> None:
     )
     ap.add_argument("--perturbed", type=int, default=0, help="also score on K perturbed hardware robots")
     ap.add_argument("--perturbation", type=float, default=0.2)
+    ap.add_argument("--check-seconds", type=float, default=0.0, help="episode of --robust/--perturbed (0: --seconds)")
     args = ap.parse_args()
+    check_s = args.check_seconds or args.seconds
     # a wide box for the search only; the registered 50d box stays [0.75, 1.25]
     registry.CONTROLLERS["50d"] = dataclasses.replace(P.SPACE, lower=np.full(50, 0.02), upper=np.full(50, 50.0))
     x0 = np.zeros(50) if not args.start else np.log(np.array(json.load(open(args.start))["mult"]))
@@ -83,8 +85,8 @@ def main() -> None:
         if args.robust:
             k = args.robust
             pert = np.repeat(mult, k, axis=0) * np.tile(box, (len(xs), 1))
-            r = rollout.simulate(args.levels[0], "50d", pert, duration_s=args.seconds, nthread=1)
-            fr = fitness(r, args.seconds).reshape(len(xs), k).mean(1)
+            r = rollout.simulate(args.levels[0], "50d", pert, duration_s=check_s, nthread=1)
+            fr = fitness(r, check_s).reshape(len(xs), k).mean(1)
             f += 2.0 * fr
             info.append(f"box walk {r.outcome.walked.mean():.3f}")
         if args.perturbed:
@@ -94,12 +96,12 @@ def main() -> None:
                 "hardware",
                 "50d",
                 np.repeat(mult, k, axis=0),
-                duration_s=args.seconds,
+                duration_s=check_s,
                 perturbation=args.perturbation,
                 seeds=seeds,
                 nthread=1,
             )
-            fp = fitness(r, args.seconds).reshape(len(xs), k).mean(1)
+            fp = fitness(r, check_s).reshape(len(xs), k).mean(1)
             f += fp
             info.append(f"perturbed walk {r.outcome.walked.mean():.3f}")
         es.tell(xs, list(f))

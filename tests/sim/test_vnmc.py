@@ -198,7 +198,7 @@ def test_knee_stop_only_beyond_it():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("level", ["no_boom", "hardware"])
+@pytest.mark.parametrize("level", ["no_boom", "hardware", "simple_gears"])
 def test_nominal_walks_30s(level):
     r = R.simulate(level, "50d", NOMINAL[None], duration_s=R.HARDWARE_EPISODE_S, nthread=1)
     assert r.outcome.status[0] == "walked", r.fall_reason
