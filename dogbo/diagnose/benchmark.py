@@ -62,8 +62,12 @@ def biped_subject(workdir: str | os.PathLike) -> Subject:
     workdir.mkdir(parents=True, exist_ok=True)
     xml = workdir / "biped_no_boom.xml"
     if not xml.exists():
+        spec = build_spec("no_boom")
+        for act in spec.actuators:  # the nominal simulator has no history buffers: a delay is an effect to find
+            act.delay = 0.0
+            act.nsample = 0
         tmp = xml.with_suffix(".tmp")
-        tmp.write_text(build_spec("no_boom").to_xml())
+        tmp.write_text(spec.to_xml())
         os.replace(tmp, xml)
     robot = build_robot("no_boom")
     space = registry.space("5d")
