@@ -22,11 +22,11 @@ def run_sim(tmp_path, *overrides):
 
 
 def test_dogbo_sim_writes_outcome_and_pictures(tmp_path):
-    res = run_sim(tmp_path, "duration_s=1.0", "level=no_boom")
+    res = run_sim(tmp_path, "duration_s=2.0", "level=no_boom")
     assert res.returncode == 0, res.stderr[-2000:]
     out = json.loads((tmp_path / "outcome.json").read_text())
     assert out["status"] == "walked" and out["level"] == "no_boom"
-    assert out["duration_s"] == 1.0 and out["distance_m"] > 0.5
+    assert out["duration_s"] == 2.0 and out["distance_m"] > 0.5  # from rest: about 0.2 m in the first second
     assert set(out["params"]) == set(registry.space("5d").free)
     for name in ("gait.png", "robot.png"):
         assert (tmp_path / name).stat().st_size > 10_000
