@@ -8,7 +8,9 @@ MuJoCo's implicit-fast integrator relates them) and the motor commands as sent, 
 noise (1e-4 rad, 1e-2 rad/s) added. `dogbo diagnose` then sees only the simulator's MJCF and the
 files. What `hardware` adds over `simple_gears` (dogbo/sim/robot.py): gear Coulomb friction and
 viscous damping on the four rotor joints, a breakaway torque applied as a velocity-dependent
-generalised force, a 2 ms actuator transport delay and the DC-motor torque-speed envelope.
+generalised force and the DC-motor torque-speed envelope; the simulator is given without the
+levels' common 1 ms command delay (the diagnosis takes no history buffers), so that delay is part
+of the gap too.
 The envelope clips the command before it is logged, so it is not in these recordings.
 
 With ``--simulator no_boom`` the recordings are written in the planar model's coordinates, as a
@@ -28,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dogbo.diagnose import Recording, diagnose, write_recording
+from dogbo.diagnose import Recording, benchmark, diagnose, write_recording
 from dogbo.sim.controllers import registry
-from dogbo.sim.robot import BOOM_RADIUS_M, build_robot, build_spec
+from dogbo.sim.robot import BOOM_RADIUS_M, build_robot
 from dogbo.sim.rollout import simulate
 
 
@@ -100,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     (out / "recordings").mkdir(parents=True, exist_ok=True)
     files = record_hardware(out, args.simulator)
     model = out / f"{args.simulator}.xml"
-    model.write_text(build_spec(args.simulator).to_xml())
+    model.write_text(benchmark.simulator_xml(args.simulator))
     name = "diagnosis" + "".join(f"_{k}" for k in args.extra_terms)
     dg = diagnose(
         model,

@@ -56,18 +56,24 @@ def walker_subject() -> Subject:
     return Subject("walker", xml, twins.pd_gait, start)
 
 
+def simulator_xml(level: str) -> str:
+    """The MJCF of a biped level as a nominal simulator for the diagnosis: without the actuators'
+    history buffers (the diagnosis takes none; a command delay is one of the effects it finds)."""
+    spec = build_spec(level)
+    for act in spec.actuators:
+        act.delay = 0.0
+        act.nsample = 0
+    return spec.to_xml()
+
+
 def biped_subject(workdir: str | os.PathLike) -> Subject:
     """The dogbo biped without boom, written as an MJCF, walking under the reactive controller."""
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     xml = workdir / "biped_no_boom.xml"
     if not xml.exists():
-        spec = build_spec("no_boom")
-        for act in spec.actuators:  # the nominal simulator has no history buffers: a delay is an effect to find
-            act.delay = 0.0
-            act.nsample = 0
         tmp = xml.with_suffix(".tmp")
-        tmp.write_text(spec.to_xml())
+        tmp.write_text(simulator_xml("no_boom"))
         os.replace(tmp, xml)
     robot = build_robot("no_boom")
     space = registry.space("5d")

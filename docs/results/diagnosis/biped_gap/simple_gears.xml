@@ -21,7 +21,7 @@
       <geom size="0.06 0.02 0" type="cylinder" rgba="0.2 0.2 0.25 1"/>
     </default>
     <default class="motor">
-      <general nsample="8" delay="0.002" ctrlrange="-699 699" forcerange="-699 699"/>
+      <general nsample="8" delay="0.001" ctrlrange="-699 699" forcerange="-699 699"/>
     </default>
     <default class="spring"/>
   </default>
@@ -41,12 +41,11 @@
       <body name="boom_tube">
         <joint name="boom_pitch" range="-0.6 0.6" axis="1 0 0"/>
         <geom name="tube" size="0.025 0.90805" pos="0 -0.90805 0" quat="0.707107 -0.707107 0 0" type="capsule" rgba="0.35 0.35 0.4 1" mass="4.49"/>
-        <geom name="counterweight" size="0.08 0.08 0.08" pos="0 0.17 0" type="box" rgba="0.25 0.25 0.25 1" mass="24.05"/>
         <body name="torso" pos="0 -1.8161 0">
-          <inertial pos="0 0 0.15" mass="21.9" diaginertia="1.5 1.5 2.2"/>
+          <inertial pos="0 0 0.58" mass="21.9" diaginertia="1.5 1.5 2.2"/>
           <joint name="torso_pitch" axis="0 1 0"/>
           <geom name="torso" size="0.12 0.1 0.25" pos="0 0 0.2" type="box" rgba="0.75 0.45 0.2 1" mass="0"/>
-          <site name="imu" pos="0 0 0.15"/>
+          <site name="imu" pos="0 0 0.58"/>
           <body name="hip_left" pos="0 -0.18 0">
             <inertial pos="0 0 0" mass="17.98" diaginertia="0.2 0.2 0.2"/>
             <geom name="hip_left" size="0.11 0.06" quat="0.707105 0.707108 0 0" type="cylinder" rgba="0.3 0.3 0.35 1" mass="0"/>
@@ -67,7 +66,7 @@
                 <joint name="knee_left" range="0.4 2.4"/>
                 <geom name="shin_left" size="0.018 0.25" pos="0 0 -0.25" type="capsule" mass="0"/>
                 <geom name="foot_left" size="0.02" pos="0 0 -0.5" rgba="0.1 0.1 0.1 1" mass="0"/>
-                <site name="foot_left" pos="0 0 -0.5"/>
+                <site name="foot_left" size="0.03" pos="0 0 -0.5"/>
               </body>
             </body>
           </body>
@@ -91,7 +90,7 @@
                 <joint name="knee_right" range="0.4 2.4"/>
                 <geom name="shin_right" size="0.018 0.25" pos="0 0 -0.25" type="capsule" rgba="0.45 0.5 0.6 1" mass="0"/>
                 <geom name="foot_right" size="0.02" pos="0 0 -0.5" rgba="0.1 0.1 0.1 1" mass="0"/>
-                <site name="foot_right" pos="0 0 -0.5"/>
+                <site name="foot_right" size="0.03" pos="0 0 -0.5"/>
               </body>
             </body>
           </body>
@@ -106,20 +105,20 @@
   </contact>
 
   <tendon>
-    <fixed name="spring_a_left" stiffness="3500" springlength="0">
+    <fixed name="spring_a_left" stiffness="3500" damping="0.78" springlength="0">
       <joint joint="rotor_a_left" coef="1"/>
       <joint joint="thigh_left" coef="-1"/>
     </fixed>
-    <fixed name="spring_b_left" stiffness="3500" springlength="0">
+    <fixed name="spring_b_left" stiffness="3500" damping="0.78" springlength="0">
       <joint joint="rotor_b_left" coef="1"/>
       <joint joint="thigh_left" coef="-1"/>
       <joint joint="knee_left" coef="-1"/>
     </fixed>
-    <fixed name="spring_a_right" stiffness="3500" springlength="0">
+    <fixed name="spring_a_right" stiffness="3500" damping="0.78" springlength="0">
       <joint joint="rotor_a_right" coef="1"/>
       <joint joint="thigh_right" coef="-1"/>
     </fixed>
-    <fixed name="spring_b_right" stiffness="3500" springlength="0">
+    <fixed name="spring_b_right" stiffness="3500" damping="0.78" springlength="0">
       <joint joint="rotor_b_right" coef="1"/>
       <joint joint="thigh_right" coef="-1"/>
       <joint joint="knee_right" coef="-1"/>
@@ -138,5 +137,7 @@
     <subtreelinvel body="torso" name="com_vel"/>
     <framepos objtype="site" objname="foot_left" name="foot_left"/>
     <framepos objtype="site" objname="foot_right" name="foot_right"/>
+    <touch site="foot_left" name="grf_left"/>
+    <touch site="foot_right" name="grf_right"/>
   </sensor>
 </mujoco>
