@@ -9,7 +9,7 @@ virtual hip and knee torques and carried by GLU or HFL (hip) and VAS or BFSH (kn
 tendons stretched to those forces (a knee muscle whose moment arm is zero at that knee angle,
 see ``muscle.knee_arm_angle``, carries none); every other muscle is isometric at a small
 activation. On the current robot the handover comes at t ≈ 2.4-2.6 s in a crouched gait (hip at
-0.76-0.78 m, stance leg 0.73-0.76 m, swing leg 0.57-0.59 m, virtual swing knee ≈ 74°).
+0.76-0.78 m, stance leg 0.73-0.76 m, swing leg 0.57-0.59 m, virtual swing knee ≈ 85-89° on the 0.42 m segments).
 """
 
 from __future__ import annotations
