@@ -35,8 +35,17 @@ import math
 import numba
 import numpy as np
 
+from dogbo.sim.controllers.legs import FOOT_RADIUS_M
 from dogbo.sim.controllers.params import ParamSpace
-from dogbo.sim.robot import BOOM_RADIUS_M, GRAVITY_MPS2, PIVOT_HEIGHT_M, PlanarState, Robot
+from dogbo.sim.robot import (
+    BOOM_RADIUS_M,
+    GRAVITY_MPS2,
+    PIVOT_HEIGHT_M,
+    SEGMENT_LENGTH_M,
+    SPRING_STIFFNESS_NM_PER_RAD,
+    PlanarState,
+    Robot,
+)
 
 NAMES = ("k_placement", "t_step_s", "cd", "kpt", "kdt", "theta_des_rad", "z_des_m", "kpz", "kdz")
 UNITS = ("s", "s", "1", "N/rad", "N s/rad", "rad", "m", "N/m", "N s/m")
@@ -119,9 +128,9 @@ def _tick(
 ):
     """One control tick of every simulation (see the module docstring); writes ``u`` (nsim x nu)."""
     n = prm.shape[0]
-    lseg = 0.5
-    foot_r = 0.02
-    k_spring = 3500.0
+    lseg = SEGMENT_LENGTH_M
+    foot_r = FOOT_RADIUS_M
+    k_spring = SPRING_STIFFNESS_NM_PER_RAD  # the force estimate's spring constant (the model's)
     w_f = 2.0 * math.pi * SEA_FILTER_HZ
     a_f = dt * w_f / (1.0 + dt * w_f)
     slot = k_tick % VELOCITY_AVERAGE_TICKS
