@@ -14,7 +14,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
+from hydra.core.plugins import Plugins
 from omegaconf import MISSING
+
+from hydra_plugins.dogbo_grids import grids_sweeper
 
 
 @dataclass
@@ -147,3 +150,8 @@ def register() -> None:
     cs = ConfigStore.instance()
     for name, node in SCHEMAS.items():
         cs.store(name=name, node=node)
+    # hydra/sweeper=grids (the figures' sweeps): importing the plugin stored its config; its class
+    # is added to Hydra's plugin table too, which Hydra's scan of the hydra_plugins namespace
+    # cannot fill in an editable install (setuptools' import hook lists no modules)
+    cls = grids_sweeper.GridsSweeper
+    Plugins.instance().class_name_to_class.setdefault(f"{cls.__module__}.{cls.__name__}", cls)

@@ -165,9 +165,48 @@ def styles(methods) -> dict[str, dict]:
     }
 
 
+def walked_interval(k: np.ndarray, n: np.ndarray, z: float = 1.96) -> tuple[np.ndarray, np.ndarray]:
+    """Wilson score interval (95 %) of a fraction of ``k`` of ``n`` runs that walked: unlike the
+    normal interval it stays inside [0, 1] and is not empty at 0 % or 100 %."""
+    k, n = np.asarray(k, dtype=float), np.asarray(n, dtype=float)
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return np.clip(centre - half, 0.0, 1.0), np.clip(centre + half, 0.0, 1.0)
+
+
+#: the label suffix and the style of a "no mismatch" line (the method on unperturbed hardware),
+#: drawn in every panel of its controller as the paper draws it
+NO_MISMATCH = ", no mismatch"
+NO_MISMATCH_STYLE = dict(color="black", ls=(0, (1, 1.5)), marker="", lw=1.4, zorder=30)
+
+
+def _dimension(controller: str) -> tuple[int, str]:
+    digits = "".join(ch for ch in str(controller) if ch.isdigit())
+    return (int(digits) if digits else 0, str(controller))
+
+
+def layout(c: pd.DataFrame) -> tuple[list[str], dict[str, list[tuple]], dict[str, list[tuple]]]:
+    """The paper's layout of :func:`curves`: controllers (rows, by dimension), each one's panels
+    (columns: its (simulator, perturbation) settings) and its "no mismatch" settings -- those on
+    ``hardware`` at perturbation 0 when the controller also has perturbed settings -- which are
+    drawn in each of its panels instead of a panel of their own."""
+    controllers = sorted(c["controller"].unique(), key=_dimension)
+    panels, overlays = {}, {}
+    for ctrl in controllers:
+        settings = sorted({tuple(k) for k in c.loc[c.controller == ctrl, GROUP].itertuples(index=False)})
+        perturbed = any(p > 0 for _, _, p in settings)
+        overlays[ctrl] = [k for k in settings if perturbed and k[2] == 0 and k[1] == "hardware"]
+        panels[ctrl] = [k for k in settings if k not in overlays[ctrl]]
+    return controllers, panels, overlays
+
+
 def figure(df: pd.DataFrame):
-    """Best cost vs trial (mean over runs and its band, :data:`BAND`) and the fraction of runs
-    walked vs trial, one column per (controller, map level, perturbation), one line per method."""
+    """The paper's figure of BO results: per controller (rows, by dimension) a row of best cost vs
+    trial (mean over runs and its band, :data:`BAND`) above a row of the fraction of runs walked
+    vs trial (with its Wilson 95 % interval); one column per (map level, perturbation), one line per
+    method. A method run on unperturbed hardware beside perturbed settings is the "no mismatch"
+    line of each of its controller's panels."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -175,36 +214,54 @@ def figure(df: pd.DataFrame):
     from matplotlib.ticker import MaxNLocator
 
     c = curves(df)
-    settings = list(c.groupby(GROUP).groups)
+    controllers, panels, overlays = layout(c)
+    ncols = max(len(v) for v in panels.values())
+    nrows = 2 * len(controllers)
     style = styles(c["method"])
-    fig, axes = plt.subplots(
-        2, len(settings), figsize=(5.2 * len(settings), 7.5), squeeze=False, constrained_layout=True
-    )
-    for col, key in enumerate(settings):
-        part = c[(c[GROUP] == pd.Series(dict(zip(GROUP, key)))).all(axis=1)]
-        top, bottom = axes[0, col], axes[1, col]
-        ntrials = int(part.trial.max())
-        every = max(1, ntrials // 10)
-        for k, (method, m) in enumerate(part.groupby("method")):
-            st = style[method]
-            # bands below every line; markers offset per method, so coinciding lines show each one's
-            top.fill_between(m.trial, m.lo, m.hi, color=st["color"], alpha=0.12, lw=0, zorder=1)
-            marks = dict(markevery=(k % every, every)) if every > 1 else {}
-            for ax, y in ((top, m.mean_best_cost), (bottom, m.walked_fraction)):
-                ax.plot(m.trial, y, label=method, **st, **marks)
-        top.axhline(50, color="0.5", lw=0.8, ls=(0, (4, 3)), zorder=0, label="walks below 50")
-        top.set_title("controller {}, map {}, ±{:.0%}".format(*key))
-        top.set_ylabel("best cost so far (mean over runs)")
-        runs = int(part["n"].max())
-        top.legend(fontsize=8, title=f"band: 95 % bootstrap interval\nof the mean over {runs} runs", title_fontsize=8)
-        bottom.set_ylabel("fraction of runs walked")
-        bottom.set_ylim(-0.02, 1.02)
-        bottom.legend(fontsize=8, loc="lower right")
-        for ax in (top, bottom):
-            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-            ax.set_xlim(0.5, ntrials + 0.5)
-            ax.set_xlabel("trial")
-            ax.grid(alpha=0.25, lw=0.5)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.75 * nrows), squeeze=False, constrained_layout=True)
+
+    def select(key):
+        return c[(c[GROUP] == pd.Series(dict(zip(GROUP, key)))).all(axis=1)]
+
+    for r, ctrl in enumerate(controllers):
+        for col in range(len(panels[ctrl]), ncols):
+            axes[2 * r, col].set_visible(False)
+            axes[2 * r + 1, col].set_visible(False)
+        refs = pd.concat([select(k) for k in overlays[ctrl]]) if overlays[ctrl] else None
+        for col, key in enumerate(panels[ctrl]):
+            part = select(key)
+            top, bottom = axes[2 * r, col], axes[2 * r + 1, col]
+            ntrials = int(part.trial.max())
+            every = max(1, ntrials // 10)
+            for k, (method, m) in enumerate(part.groupby("method")):
+                st = style[method]
+                # bands below every line; markers offset per method, so coinciding lines show each one's
+                top.fill_between(m.trial, m.lo, m.hi, color=st["color"], alpha=0.12, lw=0, zorder=1)
+                lo, hi = walked_interval(np.round(m.walked_fraction * m.n), m.n)
+                bottom.fill_between(m.trial, lo, hi, color=st["color"], alpha=0.10, lw=0, zorder=1)
+                marks = dict(markevery=(k % every, every)) if every > 1 else {}
+                for ax, y in ((top, m.mean_best_cost), (bottom, m.walked_fraction)):
+                    ax.plot(m.trial, y, label=method, **st, **marks)
+            if refs is not None:
+                for method, m in refs.groupby("method"):
+                    m = m[m.trial <= ntrials]
+                    for ax, y in ((top, m.mean_best_cost), (bottom, m.walked_fraction)):
+                        ax.plot(m.trial, y, label=method + NO_MISMATCH, **NO_MISMATCH_STYLE)
+            top.axhline(50, color="0.5", lw=0.8, ls=(0, (4, 3)), zorder=0, label="walks below 50")
+            top.set_title("controller {}, map {}, ±{:.0%}".format(*key))
+            top.set_ylabel("best cost so far (mean over runs)")
+            runs = int(part["n"].max())
+            top.legend(
+                fontsize=8, title=f"band: 95 % bootstrap interval\nof the mean over {runs} runs", title_fontsize=8
+            )
+            bottom.set_ylabel("fraction of runs walked")
+            bottom.set_ylim(-0.02, 1.02)
+            bottom.legend(fontsize=8, loc="lower right", title="band: Wilson 95 % interval", title_fontsize=8)
+            for ax in (top, bottom):
+                ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+                ax.set_xlim(0.5, ntrials + 0.5)
+                ax.set_xlabel("trial")
+                ax.grid(alpha=0.25, lw=0.5)
     return fig
 
 

@@ -161,3 +161,53 @@ def test_methods_keep_distinct_styles_in_both_panels():
         assert len({(ln.get_linestyle(), ln.get_marker()) for ln in lines.values()}) == len(lines) == 3
     top, bottom = ({ln.get_label(): (ln.get_color(), ln.get_linestyle()) for ln in ax.get_lines()} for ax in fig.axes)
     assert all(bottom[m] == top[m] for m in bottom)
+
+
+def grid_results(cells, methods=("se", "dog"), ntrials=4, runs=3):
+    """Results of every (controller, simulator, perturbation) cell and method; run r walks at trial r + 1."""
+    rows = [
+        dict(method=m, run=r, trial=t, cost=20.0 if t > r else 90.0, controller=c, simulator=s, perturbation=p)
+        for c, s, p in cells
+        for m in methods
+        for r in range(runs)
+        for t in range(1, ntrials + 1)
+    ]
+    df = pd.DataFrame(rows)
+    df["best_cost"] = df.cost
+    df["walked_so_far"] = df.best_cost < 50
+    return df
+
+
+def test_figure2_layout_rows_per_controller_and_the_no_mismatch_line_in_each_panel():
+    cells = [(c, "hardware", p) for c in ("9d", "5d") for p in (0.2, 0.6)] + [("5d", "hardware", 0.0)]
+    df = pd.concat([grid_results(cells[:4]), grid_results(cells[4:], methods=("dog",))])
+    fig = report.figure(df)
+    axes = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(axes) == 8  # 2 controllers x (cost, walked) rows x 2 perturbations
+    titles = [ax.get_title() for ax in axes if ax.get_title()]
+    assert titles[0].startswith("controller 5d") and titles[-1].startswith("controller 9d")  # by dimension
+    assert not any("±0%" in t for t in titles)  # the unperturbed setting has no panel of its own
+    for ax in axes:
+        labels = {ln.get_label() for ln in ax.get_lines()}
+        assert {"se", "dog"} <= labels
+        assert ("dog" + report.NO_MISMATCH in labels) == ax.get_title().startswith(
+            "controller 5d"
+        ) or not ax.get_title()
+    five_d_walked = fig.axes[2]  # second row: the 5-D walked fractions
+    assert "dog" + report.NO_MISMATCH in {ln.get_label() for ln in five_d_walked.get_lines()}
+
+
+def test_figure3_layout_one_panel_per_map_level():
+    fig = report.figure(grid_results([("50d", "simple_gears", 0.0), ("50d", "no_boom", 0.0)]))
+    titles = [ax.get_title() for ax in fig.axes if ax.get_title()]
+    assert len(fig.axes) == 4 and titles == [
+        "controller 50d, map no_boom, ±0%",
+        "controller 50d, map simple_gears, ±0%",
+    ]
+
+
+def test_walked_interval_is_a_wilson_interval():
+    lo, hi = report.walked_interval(np.array([0, 25, 50]), np.array([50, 50, 50]))
+    assert lo[0] == 0.0 and 0.0 < hi[0] < 0.1  # not empty at 0 %
+    assert lo[1] == pytest.approx(0.366, abs=0.002) and hi[1] == pytest.approx(0.634, abs=0.002)
+    assert hi[2] == 1.0 and 0.9 < lo[2] < 1.0
