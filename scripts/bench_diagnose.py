@@ -1,9 +1,10 @@
-"""Seconds of one ``dogbo diagnose`` of 3 recordings x 10 s at 500 Hz (+ 1 held-out), on 2 threads.
+"""Seconds of one ``dogbo diagnose`` of 3 recordings x 8 s at 500 Hz (+ 1 held-out), on 2 threads.
 
-    python scripts/bench_diagnose.py [--subject walker|biped] [--hidden frictionloss]
+    python scripts/bench_diagnose.py [--subject walker|biped] [--seconds 8] [--budget-s 60] [--no-compare]
 
 Prints the seconds of each stage and the total (goal: <= 60 s on 2 cores), measured in one run,
-with the window test (the default) and without it, side by side.
+with the window test (the default) and without it, side by side (``--no-compare``: the default
+only). ``--budget-s``: the diagnosis' budget; what the search skipped is printed.
 """
 
 from __future__ import annotations
@@ -25,8 +26,12 @@ from dogbo.diagnose.residual import matched_model
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subject", choices=("walker", "biped"), action="append")
-    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--seconds", type=float, default=8.0)
+    ap.add_argument("--budget-s", type=float, help="the diagnosis' budget in seconds (default: none)")
+    ap.add_argument("--no-compare", action="store_true", help="only the default (window test on)")
     args = ap.parse_args(argv)
+    if args.budget_s is not None and not args.budget_s > 0:
+        ap.error(f"--budget-s must be a positive number of seconds; got {args.budget_s:g}")
     for name in args.subject or ("walker", "biped"):
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
@@ -57,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
                     stop=subject.stop,
                 )
                 files.append(write_recording(tmp / f"rec{i}.parquet", rec))
-            for window_test in (True, False):  # side by side: with the window test, and one-step only
+            for window_test in (True,) if args.no_compare else (True, False):  # side by side
                 marks = []
                 t0 = time.perf_counter()
                 dg = diagnose(
@@ -68,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
                     nthread=2,
                     progress=lambda msg, t0=t0, marks=marks: marks.append((time.perf_counter() - t0, msg)),
                     window_test=window_test,
+                    budget_s=args.budget_s,
                 )
                 total = time.perf_counter() - t0
                 print(
@@ -81,6 +87,10 @@ def main(argv: list[str] | None = None) -> int:
                         print(f"  {t - prev:6.1f} s  -> {msg}")
                         prev = t
                 print(f"  total {total:.1f} s (goal <= 60 s)")
+                bud = dg["budget"]
+                if bud["budget_s"] is not None:
+                    skipped = "; ".join(bud["skipped"]) or "nothing"
+                    print(f"  budget {bud['budget_s']:g} s (reserve {bud['reserve_s']:.1f} s), skipped: {skipped}")
     return 0
 
 

@@ -48,12 +48,15 @@ def main(argv: list[str] | None = None) -> int:
         action="store_false",
         help="skip the diagnosis' window test of front runners below the one-step bar",
     )
+    ap.add_argument("--budget-s", type=float, help="seconds per diagnosis (the search stops gracefully)")
     ap.add_argument(
         "--classes",
         help="comma-separated hidden-effect classes, cycled by seed (a per-class "
         "supplement), into OUT/<subject>_classes.jsonl",
     )
     args = ap.parse_args(argv)
+    if args.budget_s is not None and not args.budget_s > 0:
+        ap.error(f"--budget-s must be a positive number of seconds; got {args.budget_s:g}")
     classes = tuple(args.classes.split(",")) if args.classes else None
     if classes:
         unknown = [k for k in classes if k not in B.twins.CLASSES]
@@ -78,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
                 nthread=args.nthread,
                 refit=args.refit,
                 window_test=args.window_test,
+                budget_s=args.budget_s,
             )
             print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
     scores = {}

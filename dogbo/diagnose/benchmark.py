@@ -43,17 +43,33 @@ class Subject:
     duration_s: float = 6.0
 
 
-def walker_subject() -> Subject:
-    """dm_control's planar walker, from the installed package (``pip install dm_control``)."""
+#: dm_control suite models the benchmark takes as they ship (PD-tracked multisines on every joint motor)
+SUITE = ("walker", "hopper", "cheetah", "acrobot", "finger")
+
+
+def suite_subject(name: str) -> Subject:
+    """A dm_control suite model (:data:`SUITE`), from the installed package (``pip install dm_control``).
+
+    Only its MJCF is used: ``walker`` (planar biped), ``hopper`` (planar one-legged, default class
+    damping 0.05 and armature 0.2), ``cheetah`` (planar, per-joint default classes with damping 1.5-6
+    and springs of stiffness 60-240, 10 ms timestep), ``acrobot`` (a two-link pendulum, one motor at
+    the elbow, no ground), ``finger`` (a two-joint finger, damping 2.5, turning a free hinge)."""
+    if name not in SUITE:
+        raise ValueError(f"unknown suite subject {name!r}; choose from {', '.join(SUITE)}")
     spec = importlib.util.find_spec("dm_control")
     if spec is None or not spec.submodule_search_locations:
-        raise ModuleNotFoundError("the walker subject needs dm_control installed (pip install dm_control)")
-    xml = Path(spec.submodule_search_locations[0]) / "suite" / "walker.xml"
+        raise ModuleNotFoundError(f"the {name} subject needs dm_control installed (pip install dm_control)")
+    xml = Path(spec.submodule_search_locations[0]) / "suite" / f"{name}.xml"
 
     def start(model: mujoco.MjModel, seed: int):
         return model.qpos0.copy(), np.zeros(model.nv)
 
-    return Subject("walker", xml, twins.pd_gait, start)
+    return Subject(name, xml, twins.pd_gait, start)
+
+
+def walker_subject() -> Subject:
+    """dm_control's planar walker, from the installed package (``pip install dm_control``)."""
+    return suite_subject("walker")
 
 
 def simulator_xml(level: str) -> str:
@@ -164,12 +180,14 @@ def run(
     stratified: bool = False,
     refit: str = "one_step",
     window_test: bool = True,
+    budget_s: float | None = None,
 ) -> list[dict]:
     """Diagnose ``n`` twins of ``subject`` (seeds ``first_seed…``), appending to ``out`` (JSONL).
 
     ``classes``: the hidden-effect classes drawn from (``("clean",)`` measures false alarms);
     ``stratified``: cycle through them by seed instead of drawing the class; ``refit``: the
-    diagnosis' final fit (``one_step`` or ``multistep``); ``window_test``: its window test.
+    diagnosis' final fit (``one_step`` or ``multistep``); ``window_test``: its window test;
+    ``budget_s``: its budget (seconds per diagnosis).
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -185,7 +203,14 @@ def run(
         hidden = twin.hidden
         oracle = None if hidden.kind == "backlash" else ([] if hidden.kind == "clean" else [hidden.as_dict()])
         dg, _ = diagnose_recordings(
-            subject.xml, recs[:3], recs[3:], nthread=nthread, oracle=oracle, refit=refit, window_test=window_test
+            subject.xml,
+            recs[:3],
+            recs[3:],
+            nthread=nthread,
+            oracle=oracle,
+            refit=refit,
+            window_test=window_test,
+            budget_s=budget_s,
         )
         row = {
             "subject": subject.name,
@@ -203,6 +228,7 @@ def run(
             "seconds": dg["seconds"],
             "simulate_s": sim_s,
             "multistep": dg["multistep"],
+            "budget": dg["budget"],
         }
         with open(out, "a") as fh:
             fh.write(json.dumps(row, default=float) + "\n")

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections.abc import Callable
 
 import mujoco
@@ -65,6 +66,31 @@ WARMUP_S = 0.2  # the first 0.2 s of each recording is not fitted (actuator hist
 Z95 = 1.959964
 
 
+class Budget:
+    """A deadline for the search: once it has passed, the search stops at its next checkpoint.
+
+    Checkpoints: before each screen, between the candidates of a screen (the rest stay unscreened),
+    before a refit, the window screen (and between its candidates), the window test and the
+    drop-one tests. What was skipped is listed in :attr:`skipped` (the report says it). ``seconds``
+    ``None``: no deadline.
+    """
+
+    def __init__(self, seconds: float | None = None, clock: Callable[[], float] = time.perf_counter):
+        self.clock = clock
+        self.deadline = None if seconds is None else clock() + float(seconds)
+        self.skipped: list[str] = []
+
+    @property
+    def hit(self) -> bool:
+        return bool(self.skipped)
+
+    def over(self) -> bool:
+        return self.deadline is not None and self.clock() >= self.deadline
+
+    def skip(self, what: str) -> None:
+        self.skipped.append(what)
+
+
 @dataclasses.dataclass
 class Term:
     """An accepted candidate with its parameter, 95 % interval and evidence."""
@@ -101,7 +127,8 @@ class Fitter:
         progress=None,
         refloor: Callable[[mujoco.MjModel], Floor] | None = None,
         confirm: Callable[[Terms, Terms], list[tuple[float, float, float, float]]] | None = None,
-        window_screen: Callable[[Terms, Terms], list[tuple[float, float, float]]] | None = None,
+        window_screen: Callable[..., list[tuple[float, float, float]]] | None = None,
+        budget: Budget | None = None,
     ):
         """``refloor(model)``: the noise floor calibrated on ``model``; called after accepting a
         term that changes which contacts exist (a contact offset), whose noise gain differs.
@@ -114,8 +141,13 @@ class Fitter:
         ``window_screen(accepted, trials)``: the linearised window gain, its estimate and the drop
         measured there (``nan`` where not run) of each ``(candidate, step)``
         (:meth:`multistep.Windows.screen`); when the window test runs, the best of the pool by
-        the measured drop join the one-step front runners (see :data:`WINDOW_SCREEN_MIN`)."""
+        the measured drop join the one-step front runners (see :data:`WINDOW_SCREEN_MIN`); it
+        takes ``stop``, a callable that ends its loop early (the budget).
+
+        ``budget``: the search's deadline (:class:`Budget`); past it the search stops gracefully
+        at the next checkpoint and says what it skipped."""
         self.engine, self.cands = engine, cands
+        self.budget = budget if budget is not None else Budget()
         self.confirm = confirm
         self.window_screen = window_screen
         self.held: dict[tuple[str, str], tuple[float, float]] = {}
@@ -182,6 +214,9 @@ class Fitter:
         trace: list[dict] = []
         sse_nominal = self.sse([])
         for it in range(MAX_TERMS + 1):  # the last screen only measures what is left
+            if self.budget.over():
+                self.budget.skip(f"screen {it + 1} and any later term ({len(accepted)} accepted by then)")
+                break
             base, base_h = self.predict(accepted), self.predict(accepted, instrument=True)
             wr = self.w * (self.target - base)
             taken = {(c.kind, c.target) for c, _ in accepted}
@@ -191,11 +226,11 @@ class Fitter:
                 for c in self.cands
                 if (c.kind, c.target) not in taken and not (c.kind in TIMING and timed.intersection(c.index))
             ]
-            scores = self.screen(accepted, pool, base, base_h, wr, fresh=(it == 0))
-            if it > 0 and scores:
+            scores = self.screen(accepted, pool, base, base_h, wr, fresh=(it == 0), name=f"screen {it + 1}")
+            if it > 0 and scores and not self.budget.over():
                 # re-linearise the front runners at the accepted terms and score them again
                 top = [c for _, _, c in sorted(scores, key=lambda x: -x[0])[:RESCREEN]]
-                fresh = self.screen(accepted, top, base, base_h, wr, fresh=True)
+                fresh = self.screen(accepted, top, base, base_h, wr, fresh=True, name=f"re-linearisation {it + 1}")
                 keys = {(c.kind, c.target) for c in top}
                 scores = [x for x in scores if (x[2].kind, x[2].target) not in keys] + fresh
             if self.progress:
@@ -215,6 +250,14 @@ class Fitter:
             trace.append(step)
             if it == MAX_TERMS:
                 step["accepted"] = False
+                break
+            if self.budget.over():
+                self.budget.skip(
+                    f"the refit or window test of screen {it + 1}'s best, {c.kind}:{c.target} (T = {evidence:.0f}), "
+                    "and any later term"
+                )
+                step["accepted"] = False
+                step["budget"] = True
                 break
             if evidence >= ACCEPT_EVIDENCE:
                 sse_before = self.sse(accepted)
@@ -266,7 +309,8 @@ class Fitter:
             if "window_share" in t and t.get("window_rival_term") not in names
         }
         terms, sse_final = self.joint_refit(accepted)
-        # what is left: the best evidence of the last (rejected) screen
+        # what is left: the best evidence of the last (rejected) screen (a search the budget stopped
+        # after an acceptance has not measured it: then only the completeness shrinks confidences)
         left = trace[-1]["evidence"] if trace and not trace[-1].get("accepted") else 0.0
         for t in terms:
             t.evidence = evidence.get(f"{t.cand.kind}:{t.cand.target}", t.evidence)
@@ -288,6 +332,9 @@ class Fitter:
         if self.confirm is None:
             return
         for key in [k for k in self.window_keys if k[0] not in REFLOOR]:
+            if self.budget.over():
+                self.budget.skip(f"the drop-one window test of {key[0]}:{key[1]}")
+                continue
             i = next(j for j, (c, _) in enumerate(accepted) if (c.kind, c.target) == key)
             rest = accepted[:i] + accepted[i + 1 :]
             [(gain, theta, lo, hi)] = self.confirm(rest, [accepted[i]])
@@ -308,19 +355,28 @@ class Fitter:
         trials = [(c, th) for ev, th, c in scores[:CONFIRM_TOP] if ev >= PRESCREEN_EVIDENCE]
         if not trials:
             return None
-        if self.window_screen is not None:
+        if self.window_screen is not None and self.budget.over():
+            self.budget.skip("the window screen of the library")
+        elif self.window_screen is not None:
             keys = {(c.kind, c.target) for c, _ in trials}
             rest = [(c, th) for _, th, c in scores if (c.kind, c.target) not in keys]
             if self.progress:
                 self.progress(f"window screen of {len(rest)} candidates")
             steps = [(c, self._secant_at(c, th) * (1.0 if c.kind == "actuator_delay" else c.step)) for c, th in rest]
-            res = self.window_screen(accepted, steps)
+            res = self.window_screen(accepted, steps, stop=self.budget.over)
+            unscreened = sum(1 for r in res if r is None)
+            if unscreened:
+                self.budget.skip(f"the window screen of {unscreened} of {len(steps)} candidates")
+            res = [r if r is not None else (0.0, 0.0, math.nan) for r in res]
             # ranked by the drop measured at the linearised estimate (the fit starts there)
             screened = sorted(
                 ((d, th, c) for (_, th, d), (c, _) in zip(res, steps) if np.isfinite(d)), key=lambda x: -x[0]
             )
             step["window_screen"] = {f"{c.kind}:{c.target}": float(d) for d, _, c in screened[: 2 * WINDOW_SCREEN_TOP]}
             trials += [(c, th) for d, th, c in screened[:WINDOW_SCREEN_TOP] if d > WINDOW_SCREEN_MIN]
+        if self.budget.over():
+            self.budget.skip(f"the window test of {len(trials)} front runner(s)")
+            return None
         if self.progress:
             self.progress(f"window test of {len(trials)} front runner(s)")
         res = self.confirm(accepted, trials)
@@ -343,6 +399,9 @@ class Fitter:
                     and x.kind != best.kind
                     and (x.kind, x.target) not in taken
                 ):
+                    if self.budget.over():
+                        self.budget.skip(f"the window refit of {x.kind}:{x.target} as a dissipation rival")
+                        continue
                     [(g, th, lo_x, hi_x)] = self.confirm(accepted, [(x, start.get((x.kind, x.target), 0.0))])
                     fits[x.kind] = (g, x, th, lo_x, hi_x)
             step["window_dissipation"] = {k: float(v[0]) for k, v in fits.items()}
@@ -357,21 +416,32 @@ class Fitter:
                 best.kind in DISSIPATION and trials[i][0].kind in DISSIPATION and trials[i][0].target == best.target
             )
         ]
-        if others:
+        if others and self.budget.over():
+            # not compared with its runner-up: not confident (its window share is 0)
+            self.budget.skip(f"the window rival test of {best.kind}:{best.target} (not named: share unmeasured)")
+            rival = float(gain)
+        elif others:
             runner = others[0]
             rival = max(float(self.confirm(accepted + [(best, theta)], [runner])[0][0]), 0.0)
             step["window_rival_term"] = f"{runner[0].kind}:{runner[0].target}"
         return best, theta, float(gain), rival, lo, hi
 
-    def screen(self, accepted: Terms, pool: list[Candidate], base, base_h, wr, fresh: bool) -> list:
+    def screen(
+        self, accepted: Terms, pool: list[Candidate], base, base_h, wr, fresh: bool, name: str = "screen"
+    ) -> list:
         """``(evidence, theta, candidate)`` of each candidate against the current residual.
 
         ``fresh``: compute the candidates' columns at ``accepted`` (and keep them); otherwise reuse
-        the kept columns (the first screen's linearisation).
+        the kept columns (the first screen's linearisation). Past the budget's deadline no more
+        columns are computed: the candidates left are skipped (and said so under ``name``).
         """
         scores = []
+        unscreened = 0
         for c in pool:
             key = (c.kind, c.target)
+            if (fresh or key not in self._cols) and (unscreened or self.budget.over()):
+                unscreened += 1
+                continue
             if fresh or key not in self._cols:
                 s, z = self.columns(accepted, c, base, base_h)
                 if c.kind in SECANTS:  # the secant (side and reach) that fits best
@@ -402,6 +472,8 @@ class Fitter:
                 scores.append((0.0, theta, c))
                 continue
             scores.append((a * a / (zz * self.kappa[key]), theta, c))
+        if unscreened:
+            self.budget.skip(f"{name}: {unscreened} of {len(pool)} candidates not screened")
         return scores
 
     # -- nonlinear refits --------------------------------------------------------------------

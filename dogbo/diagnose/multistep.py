@@ -30,6 +30,7 @@ import contextlib
 import dataclasses
 import io
 import math
+from collections.abc import Callable
 
 import mujoco
 import numpy as np
@@ -252,8 +253,12 @@ class Windows:
         return th, lo, hi, c0, c1
 
     def screen(
-        self, accepted: list[tuple[Candidate, float]], trials: list[tuple[Candidate, float]], verify: int = 6
-    ) -> list[tuple[float, float, float]]:
+        self,
+        accepted: list[tuple[Candidate, float]],
+        trials: list[tuple[Candidate, float]],
+        verify: int = 6,
+        stop: Callable[[], bool] | None = None,
+    ) -> list[tuple[float, float, float] | None]:
         """Window screen of each trial ``(candidate, step)`` added to ``accepted``: ``(gain, theta, drop)``.
 
         One window rollout per trial: the secant ``J`` of the whitened window residuals over
@@ -264,13 +269,17 @@ class Windows:
         that is not there. A transport delay (whole steps) is run at ``step`` itself. The whitening
         is measured at ``accepted``, whose continuous terms are refit on the windows first
         (:meth:`refit_held`). Cheap enough for the whole library; :meth:`test` then refits.
+        ``stop()``: once true, the trials left are not run (``None`` in their place).
         """
         self.whiten(accepted)
         accepted = self.refit_held(accepted)[0]  # as the window test compares (see refit_held)
         r0 = self.residual(accepted)
         base = float(r0 @ r0)
-        out = []
+        out: list[tuple[float, float, float] | None] = []
         for c, step in trials:
+            if stop is not None and (out and out[-1] is None or stop()):
+                out.append(None)
+                continue
             r1 = self.residual(list(accepted) + [(c, step)])
             if c.kind == "actuator_delay":
                 d = base - float(r1 @ r1)
@@ -284,8 +293,11 @@ class Windows:
             theta = max(-jr / jj * step, c.lower())  # the quadratic's minimum, within the bound
             t = theta / step
             out.append((max(-(2.0 * t * jr + t * t * jj), 0.0), theta, math.nan))
-        for i in sorted(range(len(out)), key=lambda i: -out[i][0])[:verify]:
+        ran = [i for i in range(len(out)) if out[i] is not None]
+        for i in sorted(ran, key=lambda i: -out[i][0])[:verify]:
             g, theta, d = out[i]
+            if stop is not None and stop():  # unverified: left out of the ranking (nan)
+                break
             if math.isnan(d) and g > 0:
                 out[i] = (g, theta, base - self.cost(list(accepted) + [(trials[i][0], theta)]))
         return out

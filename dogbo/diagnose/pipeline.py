@@ -31,7 +31,7 @@ import numpy as np
 
 from dogbo.diagnose import candidates as cand_mod
 from dogbo.diagnose import multistep as ms_mod
-from dogbo.diagnose.fit import WARMUP_S, Fitter, Selection
+from dogbo.diagnose.fit import WARMUP_S, Budget, Fitter, Selection
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.noise import calibrate_floor, cell_excess, estimate_noise, estimate_qvel_noise
 from dogbo.diagnose.recordings import MIN_SAMPLES, Recording, RecordingError, load_recordings, split_by_trajectory
@@ -48,6 +48,16 @@ COMPLETE_NRMSE = 1.3  # a fit leaving the one-step NRMSE above this is incomplet
 ROLLOUT_HORIZON_S = 0.1
 REFITS = ("one_step", "multistep")
 VERDICTS = ("no_mismatch", "named", "named_and_unexplained", "unexplained")
+# what the stages after the search cost, in units of one one-step replay of the training set
+# (joint refit, completeness, held-out floor and evidence): the budget's search ends this early
+FINISH_REPLAYS = 30.0
+FINISH_FLOORS = 0.5  # ... plus this many training-set floor calibrations (the held-out floor)
+
+
+def check_budget(budget_s: float | None) -> None:
+    """A budget is a positive, finite number of seconds (or ``None``: no budget)."""
+    if budget_s is not None and not (isinstance(budget_s, (int, float)) and math.isfinite(budget_s) and budget_s > 0):
+        raise ValueError(f"budget_s must be a positive number of seconds; got {budget_s!r}")
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -154,6 +164,7 @@ def diagnose_recordings(
     extra_terms: Sequence[str] = (),
     refit: str = "one_step",
     window_test: bool = True,
+    budget_s: float | None = None,
 ) -> tuple[dict, dict]:
     """Diagnose ``model_path`` against recordings; return ``(diagnosis, extras)``.
 
@@ -165,9 +176,13 @@ def diagnose_recordings(
     together on open-loop windows with ``mujoco.sysid`` (:mod:`dogbo.diagnose.multistep`).
     ``window_test``: front runners below the one-step bar are tested on open-loop windows
     (:meth:`dogbo.diagnose.multistep.Windows.test`) and accepted on a large enough gain.
+    ``budget_s``: seconds for the whole diagnosis; the search stops gracefully where its share
+    runs out (the stages after it are reserved their measured cost) and ``budget`` in the result
+    lists what it skipped.
     """
     if refit not in REFITS:
         raise ValueError(f"unknown refit {refit!r}; choose one of {', '.join(REFITS)}")
+    check_budget(budget_s)
     t0 = time.perf_counter()
     say = progress or (lambda _msg: None)
     check_lengths(train, heldout)
@@ -183,8 +198,14 @@ def diagnose_recordings(
     say("contact phases")
     phase, phases = engine.phases()
     say("noise floor")
+    t_floor = time.perf_counter()
     floor = calibrate_floor(engine, phase, len(phases), sq, sv)
+    t_replay = time.perf_counter()
+    t_floor = t_replay - t_floor
     r0 = engine.residual()
+    t_replay = time.perf_counter() - t_replay
+    reserve = FINISH_REPLAYS * t_replay + FINISH_FLOORS * t_floor
+    budget = Budget(None if budget_s is None else budget_s - (time.perf_counter() - t0) - reserve)
     ex0, z0 = cell_excess(r0, floor, phase, len(phases))
     located = _cells(ex0, z0, names, phases)
     cands = cand_mod.library(m, engine.qpos, engine.qvel, train[0].dt, extra=tuple(extra_terms))
@@ -200,6 +221,7 @@ def diagnose_recordings(
         refloor=lambda model: calibrate_floor(engine, phase, len(phases), sq, sv, model=model),
         confirm=windows.test if windows is not None else None,
         window_screen=windows.screen if windows is not None else None,
+        budget=budget,
     )
     try:
         sel: Selection = fitter.select()
@@ -228,6 +250,9 @@ def diagnose_recordings(
     multistep = None
     if refit == "multistep" and named and not (sq > 0 and sv > 0):
         multistep = {"skipped": f"the windows are whitened by both noises; qpos {sq:.3g}, qvel {sv:.3g}"}
+    elif refit == "multistep" and named and budget.over():
+        budget.skip("the multi-step refit (the one-step values stand)")
+        multistep = {"skipped": "the budget ran out before it"}
     elif refit == "multistep" and named:
         say("multi-step refit")
         one_step = {f"{t.cand.kind}:{t.cand.target}": [t.theta, t.lo, t.hi] for t in named}
@@ -331,6 +356,12 @@ def diagnose_recordings(
         },
         "multistep": multistep,
         "window_test": window_test,
+        "budget": {
+            "budget_s": budget_s,
+            "reserve_s": reserve if budget_s is not None else None,
+            "hit": budget.hit,
+            "skipped": budget.skipped,
+        },
         "seconds": time.perf_counter() - t0,
     }
     extras = {
@@ -381,15 +412,18 @@ def diagnose(
     extra_terms: Sequence[str] = (),
     refit: str = "one_step",
     window_test: bool = True,
+    budget_s: float | None = None,
 ) -> dict:
     """Diagnose ``model_path`` against recording files; write ``out_dir/diagnosis.json`` and the rest.
 
     ``extra_terms``: opt-in candidate kinds added to the library (``contact_offset``).
-    ``refit``: ``one_step`` or ``multistep``; ``window_test`` (see :func:`diagnose_recordings`).
+    ``refit``: ``one_step`` or ``multistep``; ``window_test``; ``budget_s``: seconds for the whole
+    diagnosis, the search stopped gracefully where they run out (see :func:`diagnose_recordings`).
 
     Everything is written to a temporary directory beside ``out_dir`` and moved into place at the
     end, so an interrupted run leaves nothing half-written.
     """
+    check_budget(budget_s)
     model_path = Path(model_path)
     if not model_path.exists():
         raise FileNotFoundError(f"{model_path}: no such model file")
@@ -422,6 +456,7 @@ def diagnose(
         extra_terms=extra_terms,
         refit=refit,
         window_test=window_test,
+        budget_s=budget_s,
     )
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)

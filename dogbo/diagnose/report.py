@@ -92,6 +92,19 @@ def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
             )
     else:
         lines.append("None.")
+    bud = diagnosis.get("budget") or {}
+    if bud.get("hit"):
+        lines += [
+            "",
+            "## Search budget",
+            "",
+            f"The search stopped at the budget of {bud['budget_s']:g} s (the stages after it were reserved "
+            f"{bud['reserve_s']:.1f} s) and skipped:",
+            "",
+            *[f"- {what}" for what in bud["skipped"]],
+            "",
+            "What it skipped could have named more, or other, effects: rerun with a larger budget to be sure.",
+        ]
     lines += ["", "## Located and unexplained", ""]
     sig = [c for c in diagnosis["located"] if c["significant"]]
     lines.append(

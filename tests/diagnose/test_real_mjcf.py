@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 
 from dogbo.diagnose import candidates as C
-from dogbo.diagnose import diagnose, twins, write_recording
+from dogbo.diagnose import diagnose, diagnose_recordings, twins, write_recording
+from dogbo.diagnose.fit import Budget, Fitter
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.names import index, label
-from dogbo.diagnose.noise import estimate_noise, estimate_qvel_noise
+from dogbo.diagnose.noise import calibrate_floor, estimate_noise, estimate_qvel_noise
 from dogbo.diagnose.pipeline import theta_of
 from dogbo.diagnose.residual import OneStep, matched_model
 
@@ -245,3 +246,64 @@ def test_damping_many_times_the_default_is_named(anon, tmp_path):
     top = dg["effects"][0]
     assert (top["kind"], top["target"]) == ("damping", "right_knee")
     assert top["nominal"] == pytest.approx(0.1) and top["value"] == pytest.approx(3.0, rel=0.1)
+
+
+class Ticks:
+    """A clock that advances one unit per reading: a deadline of ``k`` passes at the k-th checkpoint."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        self.t += 1.0
+        return self.t
+
+
+@pytest.mark.parametrize("bad", [-1.0, 0.0, float("nan"), float("inf")])
+def test_a_bad_budget_is_refused(anon, tmp_path, bad):
+    path, _ = anon
+    with pytest.raises(ValueError, match="budget_s must be a positive number of seconds"):
+        diagnose(path, [tmp_path / "none.csv"], tmp_path / "out", budget_s=bad)
+    with pytest.raises(ValueError, match="budget_s must be a positive number of seconds"):
+        diagnose_recordings(path, [], [], budget_s=bad)
+
+
+def test_the_screen_stops_at_the_deadline_and_says_so(anon):
+    """A deadline passing inside the first screen leaves the rest of the library unscreened, named."""
+    path, nominal = anon
+    recs = _recs(path, nominal, twins.Hidden("damping", "right_knee", 0.1, 3.0), n=1, duration=1.0)
+    engine = OneStep(nominal, recs, nthread=1)
+    phase, phases = engine.phases()
+    floor = calibrate_floor(engine, phase, len(phases), 1e-4, 5e-3, replicates=4)
+    cands = C.library(engine.model, engine.qpos, engine.qvel, REC_DT)
+    clock = Ticks()
+    budget = Budget(10.0, clock=clock)  # the deadline passes at the 10th reading
+    sel = Fitter(engine, cands, floor, budget=budget).select()
+    engine.close()
+    assert budget.hit
+    assert any(f"of {len(cands)} candidates not screened" in s for s in budget.skipped), budget.skipped
+    screened = int(budget.skipped[0].split(": ")[1].split(" of ")[0])
+    assert 0 < screened < len(cands)
+    assert not sel.terms  # nothing is refit past the deadline
+    assert any("refit or window test" in s or "screen 2" in s for s in budget.skipped), budget.skipped
+
+
+def test_a_short_budget_finishes_with_a_report_of_what_was_skipped(anon, tmp_path):
+    """The same recordings with and without a budget too short for any search: the budgeted run is
+    quicker, still writes the held-out evidence and the corrected model, and its report lists what
+    it skipped."""
+    path, nominal = anon
+    recs = _recs(path, nominal, twins.Hidden("damping", "right_knee", 0.1, 3.0), n=4, duration=2.0)
+    files = [write_recording(tmp_path / f"{r.name}.csv", r) for r in recs]
+    full = diagnose(path, files[:3], tmp_path / "full", heldout=files[3:], nthread=1, report=False)
+    assert not full["budget"]["hit"] and full["budget"]["budget_s"] is None
+    cut = diagnose(path, files[:3], tmp_path / "cut", heldout=files[3:], nthread=1, budget_s=1e-3)
+    assert cut["budget"]["skipped"] == ["screen 1 and any later term (0 accepted by then)"]
+    assert cut["budget"]["hit"] and not cut["effects"]
+    assert cut["seconds"] < full["seconds"]
+    assert cut["fit"]["heldout_one_step_nrmse"]["before"] > 0
+    report = (tmp_path / "cut" / "report.md").read_text()
+    assert "## Search budget" in report and cut["budget"]["skipped"][0] in report
+    m, _, _ = matched_model(nominal, REC_DT)
+    corrected = mujoco.MjModel.from_xml_path(str(tmp_path / "cut" / "corrected_model.xml"))
+    assert corrected.nv == m.nv and np.isfinite(corrected.dof_damping).all()
