@@ -9,8 +9,9 @@ of every grid once, in order (a job two grids share runs once).
 Overrides given on the command line apply to every grid and replace a grid's value of the same
 key, so ``dogbo-run -m +experiment=figure2 method=se runs=5`` runs only ``se``, five runs per
 setting, on every cell of the figure. Jobs are launched by the configured launcher (basic,
-joblib, submitit) in batches of ``max_batch_size``; ``hydra.sweeper.dry_run=true`` lists the
-jobs and launches none.
+joblib, submitit) in batches of ``max_batch_size``; ``+hydra.sweeper.where.KEY=VALUE`` keeps the jobs
+whose KEY is VALUE (``+hydra.sweeper.where.controller=5d``: the 5-D panels only);
+``hydra.sweeper.dry_run=true`` lists the jobs and launches none.
 
 Example (in an experiment config)::
 
@@ -49,6 +50,9 @@ class GridsSweeperConf:
     max_batch_size: Optional[int] = None  # noqa: UP045
     # each grid: {override key: sweep value}; the sweep is the union of their products
     grids: list[Any] = field(default_factory=list)
+    # keep only the jobs whose override of each key is one of the listed values,
+    # e.g. +hydra.sweeper.where.controller=5d or +hydra.sweeper.where.method=[se,dog]
+    where: dict[str, Any] = field(default_factory=dict)
     # list the jobs (one line of overrides each) and launch none
     dry_run: bool = False
 
@@ -95,17 +99,51 @@ def grid_jobs(parser: OverridesParser, grids: Sequence[dict], arguments: Sequenc
     return jobs
 
 
+def _same_value(text: str) -> str:
+    """An override value for comparison: numbers by value (``0`` is ``0.0``), the rest as text."""
+    try:
+        return repr(float(text))
+    except ValueError:
+        return text
+
+
+def select_jobs(jobs: list[list[str]], where: dict) -> list[list[str]]:
+    """The jobs whose override of every key of ``where`` is one of its values (a value or a list);
+    a key no job sets is an error, so a typo does not silently select nothing."""
+    if not where:
+        return jobs
+    allowed = {
+        k: {_same_value(_value_string(x)) for x in (v if isinstance(v, list | tuple | ListConfig) else [v])}
+        for k, v in where.items()
+    }
+    keys = {o.split("=", 1)[0] for job in jobs for o in job}
+    unknown = sorted(set(allowed) - keys)
+    if unknown:
+        raise HydraException(f"hydra.sweeper.where: no job sets {unknown}; the grids set {sorted(keys)}")
+
+    def keep(job: list[str]) -> bool:
+        values = dict(o.split("=", 1) for o in job)
+        return all(k in values and _same_value(values[k]) in ok for k, ok in allowed.items())
+
+    return [job for job in jobs if keep(job)]
+
+
 class GridsSweeper(Sweeper):
     """Runs the union of ``grids`` (see the module docstring) through the configured launcher."""
 
     def __init__(
-        self, max_batch_size: int | None = None, grids: Sequence[dict] | None = None, dry_run: bool = False
+        self,
+        max_batch_size: int | None = None,
+        grids: Sequence[dict] | None = None,
+        where: dict | None = None,
+        dry_run: bool = False,
     ) -> None:
         super().__init__()
         if max_batch_size is not None and max_batch_size < 1:
             raise HydraException(f"hydra.sweeper.max_batch_size must be >= 1 or null; got {max_batch_size}")
         self.max_batch_size = max_batch_size
         self.dry_run = bool(dry_run)
+        self.where = {} if where is None else dict(where)
         self.grids = (
             [] if grids is None else [OmegaConf.to_container(g) if isinstance(g, DictConfig) else g for g in grids]
         )
@@ -123,7 +161,7 @@ class GridsSweeper(Sweeper):
     def sweep(self, arguments: list[str]) -> Any:
         assert self.config is not None and self.launcher is not None and self.hydra_context is not None
         parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
-        jobs = grid_jobs(parser, self.grids, arguments)
+        jobs = select_jobs(grid_jobs(parser, self.grids, arguments), self.where)
         if self.dry_run:
             for n, job in enumerate(jobs):
                 print(f"#{n} " + " ".join(job))

@@ -10,7 +10,7 @@ import pytest
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import HydraException
 
-from hydra_plugins.dogbo_grids.grids_sweeper import grid_jobs
+from hydra_plugins.dogbo_grids.grids_sweeper import grid_jobs, select_jobs
 from tests.apps.test_run_app import TINY
 
 TIMINGS = ["wall_s", "fit_s", "acq_s", "eval_s"]
@@ -129,3 +129,14 @@ def test_a_killed_figure_sweep_restarted_gives_the_uninterrupted_tables(tmp_path
     assert got.keys() == expected.keys()
     for name in expected:
         pd.testing.assert_frame_equal(got[name], expected[name])
+
+
+def test_where_keeps_the_matching_jobs_and_refuses_unknown_keys(parser):
+    jobs = grid_jobs(parser, [{"controller": "5d,9d", "perturbation": "0.0,0.2,0.6"}], [])
+    assert select_jobs(jobs, {"controller": "5d", "perturbation": [0, 0.6]}) == [
+        ["controller=5d", "perturbation=0.0"],
+        ["controller=5d", "perturbation=0.6"],
+    ]
+    assert select_jobs(jobs, {}) == jobs
+    with pytest.raises(HydraException, match="no job sets \\['controler'\\]"):
+        select_jobs(jobs, {"controler": "5d"})

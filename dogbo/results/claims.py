@@ -1,0 +1,293 @@
+"""The paper's claims (SPEC §7), checked against result tables: every number recomputed from them.
+
+:func:`claims_table` turns the Figure 2 and Figure 3 tables into one row per claim -- the
+paper's statement, dogbo's numbers, reproduced or not and why -- and :func:`goals_table` checks
+dogbo's recommended method against its goals on the selection seeds (the setting's ``seed`` 0:
+runs seeded 1-50) and the confirmation seeds (``seed`` 100: runs 101-150). :func:`wall_times`
+sums what each figure cost. ``scripts/paper.py`` writes them into docs/paper.md.
+
+Reading of the paper's words, fixed here and printed beside every verdict:
+- "finds walking controllers in < N trials": at least :data:`FINDS` of the runs walked (best
+  cost < 50) by trial N;
+- "better", "worse", "degrades": a difference of more than :data:`NOISE_RUNS` runs of the
+  walked count, which is what another machine alone can change (docs/bo.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+import pandas as pd
+
+#: share of runs walked that counts as "finds walking controllers"
+FINDS = 0.9
+#: walked-count difference within noise (runs of a 50-run setting)
+NOISE_RUNS = 2
+#: the setting seeds of the selection (runs 1-50) and the confirmation (runs 101-150) draws
+SELECTION_SEED, CONFIRMATION_SEED = 0, 100
+#: the label of dogbo's recommended method in the result tables
+RECOMMENDED = "dogbo"
+
+REPRODUCED, NOT_REPRODUCED, NOT_RUN = "reproduced", "not reproduced", "not run yet"
+
+
+class Results:
+    """Walked counts of result tables (the concatenated Parquet tables of :mod:`dogbo.results.report`)."""
+
+    def __init__(self, df: pd.DataFrame):
+        need = {"controller", "simulator", "perturbation", "method", "run", "trial", "walked_so_far"}
+        missing = need - set(df.columns)
+        if missing:
+            raise ValueError(f"result tables lack columns {sorted(missing)}")
+        df = df.copy()
+        if "setting_seed" not in df.columns:
+            df["setting_seed"] = SELECTION_SEED
+        df["perturbation"] = df["perturbation"].astype(float).round(6)
+        self.df = df
+
+    def walked(
+        self, controller: str, simulator: str, perturbation: float, method: str, trial: int, seed: int = SELECTION_SEED
+    ) -> tuple[int, int] | None:
+        """(runs walked by ``trial``, runs) of one setting, or None if it was not run that far."""
+        d = self.df
+        part = d[
+            (d.controller == controller)
+            & (d.simulator == simulator)
+            & (d.perturbation == round(float(perturbation), 6))
+            & (d.method == method)
+            & (d.setting_seed == seed)
+        ]
+        if part.empty or part.trial.max() < trial:
+            return None
+        at = part[part.trial == trial]
+        return int(at.walked_so_far.sum()), int(at.run.nunique())
+
+    def walked_area(
+        self, controller: str, simulator: str, perturbation: float, method: str, seed: int = SELECTION_SEED
+    ) -> tuple[float, int] | None:
+        """(mean over trials of the runs walked so far, runs): how early a method walks, in runs."""
+        d = self.df
+        part = d[
+            (d.controller == controller)
+            & (d.simulator == simulator)
+            & (d.perturbation == round(float(perturbation), 6))
+            & (d.method == method)
+            & (d.setting_seed == seed)
+        ]
+        if part.empty:
+            return None
+        per_trial = part.groupby("trial").walked_so_far.sum()
+        return float(per_trial.mean()), int(part.run.nunique())
+
+
+def _pct(kn: tuple[int, int]) -> str:
+    return f"{kn[0] / kn[1]:.0%} ({kn[0]}/{kn[1]})"
+
+
+@dataclasses.dataclass(frozen=True)
+class Verdict:
+    status: str
+    ours: str
+    why: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class Claim:
+    figure: str
+    paper: str  # the paper's statement (SPEC §7)
+    check: Callable[[Results], Verdict]
+
+
+def _finds(controller: str, method: str, perturbations: tuple[float, ...], trial: int) -> Callable[[Results], Verdict]:
+    def check(r: Results) -> Verdict:
+        got = {p: r.walked(controller, "hardware", p, method, trial) for p in perturbations}
+        ours = "; ".join(f"±{p:.0%}: {_pct(kn)}" if kn else f"±{p:.0%}: –" for p, kn in got.items())
+        ours = f"walked by trial {trial}: {ours}"
+        if any(kn is None for kn in got.values()):
+            return Verdict(NOT_RUN, ours)
+        short = [f"±{p:.0%}" for p, (k, n) in got.items() if k < FINDS * n]
+        if short:
+            return Verdict(NOT_REPRODUCED, ours, f"under {FINDS:.0%} of the runs at {', '.join(short)}")
+        return Verdict(REPRODUCED, ours)
+
+    return check
+
+
+def _se_deteriorates(r: Results) -> Verdict:
+    p, trial = 0.6, 10
+    five, nine = r.walked("5d", "hardware", p, "se", trial), r.walked("9d", "hardware", p, "se", trial)
+    ours = f"SE walked by trial {trial} at ±60 %: 5-D {_pct(five) if five else '–'}, 9-D {_pct(nine) if nine else '–'}"
+    if five is None or nine is None:
+        return Verdict(NOT_RUN, ours)
+    if nine[0] < five[0] - NOISE_RUNS:
+        return Verdict(REPRODUCED, ours)
+    return Verdict(NOT_REPRODUCED, ours, f"9-D is not more than {NOISE_RUNS} runs below 5-D")
+
+
+def _no_degradation(r: Results) -> Verdict:
+    cells = {"5d": ((0.2, 0.6), 10), "9d": ((0.2, 0.6), 10), "50d": ((0.2, 0.5), 20)}
+    parts, worse, missing = [], [], False
+    for ctrl, ((lo, hi), trial) in cells.items():
+        a, b = (r.walked(ctrl, "hardware", p, "adjusted_dog", trial) for p in (lo, hi))
+        if a is None or b is None:
+            missing = True
+            parts.append(f"{ctrl}: –")
+            continue
+        parts.append(f"{ctrl} by trial {trial}: ±{lo:.0%} {_pct(a)} → ±{hi:.0%} {_pct(b)}")
+        if b[0] < a[0] - NOISE_RUNS:
+            worse.append(ctrl)
+    ours = "; ".join(parts)
+    if worse:
+        return Verdict(
+            NOT_REPRODUCED, ours, f"more than {NOISE_RUNS} runs fewer at the largest error: {', '.join(worse)}"
+        )
+    return Verdict(NOT_RUN if missing else REPRODUCED, ours)
+
+
+def _all_runs_under_modelling(r: Results) -> Verdict:
+    got = {s: r.walked("50d", s, 0.0, "adjusted_dog", 50) for s in ("simple_gears", "no_boom")}
+    ours = "walked by trial 50: " + "; ".join(f"{s} {_pct(kn) if kn else '–'}" for s, kn in got.items())
+    if any(kn is None for kn in got.values()):
+        return Verdict(NOT_RUN, ours)
+    short = [s for s, (k, n) in got.items() if k < n]
+    return (
+        Verdict(NOT_REPRODUCED, ours, f"not every run walked with {', '.join(short)}")
+        if short
+        else Verdict(REPRODUCED, ours)
+    )
+
+
+def _efficient_when_small_suffers_when_large(method: str) -> Callable[[Results], Verdict]:
+    def check(r: Results) -> Verdict:
+        trial = 10
+        sg, nb = (r.walked("50d", s, 0.0, method, trial) for s in ("simple_gears", "no_boom"))
+        ours = f"walked by trial {trial}: simple_gears {_pct(sg) if sg else '–'}, no_boom {_pct(nb) if nb else '–'}"
+        if sg is None or nb is None:
+            return Verdict(NOT_RUN, ours)
+        why = []
+        if sg[0] < FINDS * sg[1]:
+            why.append(f"under {FINDS:.0%} with simple_gears")
+        if not nb[0] < sg[0] - NOISE_RUNS:
+            why.append(f"no_boom not more than {NOISE_RUNS} runs below simple_gears")
+        return Verdict(NOT_REPRODUCED, ours, "; ".join(why)) if why else Verdict(REPRODUCED, ours)
+
+    return check
+
+
+def _cost_prior_below_se(r: Results) -> Verdict:
+    cp, se = (r.walked_area("50d", "no_boom", 0.0, m) for m in ("cost_prior", "se"))
+    ours = "runs walked, mean over trials 1-50, no_boom: " + (
+        f"cost prior {cp[0]:.1f}, SE {se[0]:.1f} of {se[1]}" if cp and se else "–"
+    )
+    if cp is None or se is None:
+        return Verdict(NOT_RUN, ours)
+    if cp[0] < se[0] - NOISE_RUNS:
+        return Verdict(REPRODUCED, ours)
+    return Verdict(NOT_REPRODUCED, ours, f"the cost prior is not more than {NOISE_RUNS} runs below SE")
+
+
+CLAIMS = (
+    Claim(
+        "2",
+        "5-D: adjusted DoG finds walking controllers in < 10 trials up to ±60 %",
+        _finds("5d", "adjusted_dog", (0.2, 0.4, 0.6), 10),
+    ),
+    Claim(
+        "2",
+        "9-D: adjusted DoG finds walking controllers in < 10 trials up to ±60 %",
+        _finds("9d", "adjusted_dog", (0.2, 0.4, 0.6), 10),
+    ),
+    Claim("2", "5-D: SE also finds walking controllers in < 10 trials", _finds("5d", "se", (0.2, 0.4, 0.6), 10)),
+    Claim("2", "SE deteriorates from 5-D to 9-D", _se_deteriorates),
+    Claim(
+        "2",
+        "50-D VNMC: adjusted DoG walks reliably in < 20 trials up to ±50 %",
+        _finds("50d", "adjusted_dog", (0.2, 0.4, 0.5), 20),
+    ),
+    Claim("2", "adjusted DoG does not degrade as the perturbation grows", _no_degradation),
+    Claim(
+        "3", "adjusted DoG finds walkers in < 50 trials in all 50 runs under both simulators", _all_runs_under_modelling
+    ),
+    Claim(
+        "3",
+        "IT&E is very sample-efficient with simple gears, suffers with no boom",
+        _efficient_when_small_suffers_when_large("ite"),
+    ),
+    Claim(
+        "3",
+        "the cost prior is very sample-efficient with simple gears, suffers with no boom",
+        _efficient_when_small_suffers_when_large("cost_prior"),
+    ),
+    Claim("3", "with no boom the cost prior can do worse than plain SE", _cost_prior_below_se),
+)
+
+
+def claims_table(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per claim of :data:`CLAIMS`: figure, paper, ours, verdict, why."""
+    r = Results(df)
+    rows = []
+    for c in CLAIMS:
+        v = c.check(r)
+        rows.append(dict(figure=c.figure, paper=c.paper, ours=v.ours, verdict=v.status, why=v.why))
+    return pd.DataFrame(rows)
+
+
+#: (figure, controller, simulator, perturbation, trial, rivals) of each goal of the recommended method
+GOALS = (
+    ("2", "5d", "hardware", 0.6, 10),
+    ("2", "9d", "hardware", 0.6, 10),
+    ("2", "50d", "hardware", 0.5, 20),
+    ("3", "50d", "simple_gears", 0.0, 50),
+    ("3", "50d", "no_boom", 0.0, 50),
+)
+
+
+def goals_table(df: pd.DataFrame, method: str = RECOMMENDED) -> pd.DataFrame:
+    """``method`` against its goals: ≥ 95 % walked by the cell's trial (every run under the
+    under-modelled simulators) and never more than :data:`NOISE_RUNS` runs below ``dog`` or
+    ``se`` there; on the selection and the confirmation seeds."""
+    r = Results(df)
+    rows = []
+    for figure, ctrl, sim, p, trial in GOALS:
+        goal = 1.0 if figure == "3" else 0.95
+        row = dict(figure=figure, setting=f"{ctrl}, map {sim}, ±{p:.0%}", goal=f"≥ {goal:.0%} by trial {trial}")
+        for label, seed in (
+            ("selection (runs 1-50)", SELECTION_SEED),
+            ("confirmation (runs 101-150)", CONFIRMATION_SEED),
+        ):
+            own = r.walked(ctrl, sim, p, method, trial, seed)
+            if own is None:
+                row[label] = NOT_RUN
+                continue
+            rivals = {m: r.walked(ctrl, sim, p, m, trial, seed) for m in ("dog", "se")}
+            text = _pct(own) + (" ✓" if own[0] >= goal * own[1] else " ✗")
+            below = [m for m, kn in rivals.items() if kn is not None and own[0] < kn[0] - NOISE_RUNS]
+            text += "; " + ", ".join(f"{m} {_pct(kn)}" for m, kn in rivals.items() if kn is not None)
+            if below:
+                text += f" (below {', '.join(below)})"
+            row[label] = text
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def wall_times(df: pd.DataFrame) -> pd.DataFrame:
+    """Per figure: settings, hours on one 2-core machine (settings one after another) and on a
+    cluster with one job per setting (the longest setting)."""
+    if "wall_s" not in df.columns:
+        raise ValueError("result tables lack the wall_s column")
+    keys = ["setting_key"] if "setting_key" in df.columns else ["controller", "simulator", "perturbation", "method"]
+    per = df.groupby(keys).agg(wall_s=("wall_s", "first"), figure=("figure", "first")).reset_index()
+    out = per.groupby("figure").agg(settings=("wall_s", "size"), total_h=("wall_s", "sum"), longest_h=("wall_s", "max"))
+    out[["total_h", "longest_h"]] = out[["total_h", "longest_h"]] / 3600.0
+    return out.reset_index()
+
+
+def markdown(table: pd.DataFrame) -> str:
+    cols = list(table.columns)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, row in table.iterrows():
+        cells = [(f"{v:.2f}" if isinstance(v, float) and not np.isnan(v) else str(v)).replace("|", "\\|") for v in row]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,103 @@
+"""Write docs/paper.md: the paper's Figures 2 and 3 as dogbo measures them, its claims checked.
+
+    python scripts/paper.py                       # from docs/results/figure2 and figure3
+    python scripts/paper.py --results R --out P   # other tables, another page
+
+Every number on the page is recomputed here from the Parquet tables (:mod:`dogbo.results.claims`);
+nothing is typed. Each figure's directory gets its report.png and report.md (dogbo-report).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+import pandas as pd
+
+from dogbo.results import claims, report
+
+REPO = Path(__file__).resolve().parents[1]
+
+HEADER = """# The paper's Figures 2 and 3 on dogbo
+
+This page is written by `python scripts/paper.py` from the result tables in
+`docs/results/figure2/` and `docs/results/figure3/` (one Parquet table per setting, every run
+and trial); do not edit it by hand. A cell not run yet shows as "not run yet".
+
+Regenerate a figure (resumable: the same command again continues where it stopped):
+
+```text
+dogbo-run -m +experiment=figure2 results_dir=docs/results/figure2
+dogbo-run -m +experiment=figure3 results_dir=docs/results/figure3
+python scripts/paper.py
+```
+
+Locally in parallel: `hydra/launcher=joblib hydra.launcher.n_jobs=2 nthread=1`; on a SLURM
+cluster: `hydra/launcher=submitit_slurm` (one job per setting). One panel only:
+`+hydra.sweeper.where.controller=5d`. The confirmation draw (runs 101-150): `seed=100`.
+"""
+
+
+def load(directory: Path, figure: str) -> pd.DataFrame | None:
+    if not directory.is_dir() or not any(directory.glob("*.parquet")):
+        return None
+    df = report.load_results(directory)
+    df["figure"] = figure
+    return df
+
+
+def page(results: Path, out_dir: Path) -> str:
+    """The page's Markdown; figures are linked relative to ``out_dir``."""
+    frames = {f: load(results / f"figure{f}", f) for f in ("2", "3")}
+    parts = [HEADER]
+    for f, df in frames.items():
+        parts.append(f"\n## Figure {f}\n")
+        if df is None:
+            parts.append(f"\nNo tables in `figure{f}/` yet.\n")
+            continue
+        fig, md = report.report(results / f"figure{f}")
+        rel = Path(os.path.relpath(fig.resolve(), out_dir.resolve()))
+        parts.append(f"\n![Figure {f}]({rel})\n\n")
+        parts.append(report.to_markdown(report.summary_table(df)))
+    tables = [df for df in frames.values() if df is not None]
+    if not tables:
+        return "".join(parts)
+    df = pd.concat(tables, ignore_index=True)
+    parts.append(
+        "\n## The paper's claims (SPEC §7)\n\n"
+        f'"Finds walking controllers in < N trials" is read as ≥ {claims.FINDS:.0%} of the runs walked by '
+        f"trial N; a difference counts when it exceeds {claims.NOISE_RUNS} runs of the walked count "
+        "(what another machine alone can change). Selection draw (runs 1-50).\n\n"
+    )
+    parts.append(claims.markdown(claims.claims_table(df)))
+    parts.append(
+        f"\n## dogbo's recommended method (`{claims.RECOMMENDED}`) against its goals\n\n"
+        "Chosen on runs 1-50, confirmed on runs 101-150 (never tuned on them); beside it `dog` and `se` "
+        f"in the same setting and draw, ✗ where the goal is missed, and where it is more than "
+        f"{claims.NOISE_RUNS} runs below either.\n\n"
+    )
+    parts.append(claims.markdown(claims.goals_table(df)))
+    parts.append("\n## What the figures cost\n\nWall time of the settings in the tables, as measured:\n\n")
+    parts.append(claims.markdown(claims.wall_times(df)))
+    parts.append(
+        "\n`total_h`: one 2-core machine running the settings one after another; `longest_h`: a cluster with "
+        "one job per setting.\n"
+    )
+    return "".join(parts)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--results", type=Path, default=REPO / "docs" / "results", help="holds figure2/ and figure3/")
+    ap.add_argument("--out", type=Path, default=REPO / "docs" / "paper.md")
+    args = ap.parse_args(argv)
+    text = page(args.results, args.out.parent)
+    tmp = args.out.with_suffix(".md.tmp")
+    tmp.write_text(text)
+    tmp.replace(args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,153 @@
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from dogbo.results import claims
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def cell(controller, simulator, perturbation, method, first_walks, ntrials, seed=0, wall_s=60.0):
+    """A setting whose run r first walks at trial first_walks[r] (None: never)."""
+    rows = []
+    for run, first in enumerate(first_walks):
+        for trial in range(1, ntrials + 1):
+            walked = first is not None and trial >= first
+            rows.append(
+                dict(
+                    controller=controller,
+                    simulator=simulator,
+                    perturbation=perturbation,
+                    method=method,
+                    run=run,
+                    trial=trial,
+                    walked_so_far=walked,
+                    best_cost=10.0 if walked else 90.0,
+                    cost=10.0 if walked else 90.0,
+                    setting_seed=seed,
+                    wall_s=wall_s,
+                    setting_key=f"{controller}-{simulator}-{perturbation}-{method}-{seed}",
+                )
+            )
+    return pd.DataFrame(rows)
+
+
+def early(n_walk, n=50, at=3):
+    return [at] * n_walk + [None] * (n - n_walk)
+
+
+def figure2(adjusted=48, se5=47, se9=30, adjusted_hi=48):
+    parts = []
+    for ctrl, ps, trials in (("5d", (0.2, 0.4, 0.6), 20), ("9d", (0.2, 0.4, 0.6), 20), ("50d", (0.2, 0.4, 0.5), 30)):
+        for p in ps:
+            parts.append(
+                cell(ctrl, "hardware", p, "adjusted_dog", early(adjusted_hi if p == ps[-1] else adjusted), trials)
+            )
+        parts.append(cell(ctrl, "hardware", ps[-1], "se", early(se5 if ctrl == "5d" else se9), trials))
+        for p in ps[:-1]:
+            parts.append(cell(ctrl, "hardware", p, "se", early(se5 if ctrl == "5d" else se9), trials))
+    return pd.concat(parts, ignore_index=True)
+
+
+def verdicts(df):
+    t = claims.claims_table(df)
+    return dict(zip(t.paper, t.verdict))
+
+
+def test_figure2_claims_reproduced_when_the_numbers_say_so():
+    v = verdicts(figure2())
+    assert v["5-D: adjusted DoG finds walking controllers in < 10 trials up to ±60 %"] == claims.REPRODUCED
+    assert v["9-D: adjusted DoG finds walking controllers in < 10 trials up to ±60 %"] == claims.REPRODUCED
+    assert v["SE deteriorates from 5-D to 9-D"] == claims.REPRODUCED
+    assert v["adjusted DoG does not degrade as the perturbation grows"] == claims.REPRODUCED
+    assert v["with no boom the cost prior can do worse than plain SE"] == claims.NOT_RUN  # no Figure 3 tables
+
+
+def test_figure2_claims_not_reproduced_say_why():
+    t = claims.claims_table(figure2(adjusted=44, se9=46, adjusted_hi=40))
+    row = t.set_index("paper").loc
+    finds = row["5-D: adjusted DoG finds walking controllers in < 10 trials up to ±60 %"]
+    assert finds.verdict == claims.NOT_REPRODUCED and "±20%" in finds.why and "88% (44/50)" in finds.ours
+    assert row["SE deteriorates from 5-D to 9-D"].verdict == claims.NOT_REPRODUCED  # 46 vs 47: within noise
+    degrade = row["adjusted DoG does not degrade as the perturbation grows"]
+    assert degrade.verdict == claims.NOT_REPRODUCED and "5d" in degrade.why
+
+
+def test_a_walk_after_the_checkpoint_does_not_count():
+    df = cell("5d", "hardware", 0.6, "adjusted_dog", [11] * 50, 20)
+    assert claims.Results(df).walked("5d", "hardware", 0.6, "adjusted_dog", 10) == (0, 50)
+    assert claims.Results(df).walked("5d", "hardware", 0.6, "adjusted_dog", 11) == (50, 50)
+    assert claims.Results(df).walked("5d", "hardware", 0.6, "adjusted_dog", 21) is None  # not run that far
+
+
+def test_figure3_claims():
+    parts = [
+        cell("50d", "simple_gears", 0.0, "adjusted_dog", early(50, at=30), 50),
+        cell("50d", "no_boom", 0.0, "adjusted_dog", early(49, at=30), 50),
+        cell("50d", "simple_gears", 0.0, "ite", early(48), 50),
+        cell("50d", "no_boom", 0.0, "ite", early(20), 50),
+        cell("50d", "no_boom", 0.0, "cost_prior", early(10), 50),
+        cell("50d", "no_boom", 0.0, "se", early(30), 50),
+    ]
+    v = verdicts(pd.concat(parts, ignore_index=True))
+    assert v["adjusted DoG finds walkers in < 50 trials in all 50 runs under both simulators"] == claims.NOT_REPRODUCED
+    assert v["IT&E is very sample-efficient with simple gears, suffers with no boom"] == claims.REPRODUCED
+    assert v["with no boom the cost prior can do worse than plain SE"] == claims.REPRODUCED
+
+
+def test_goals_of_the_recommended_method_on_both_draws():
+    parts = [
+        cell("5d", "hardware", 0.6, claims.RECOMMENDED, early(49), 20),
+        cell("5d", "hardware", 0.6, "dog", early(47), 20),
+        cell("5d", "hardware", 0.6, claims.RECOMMENDED, early(45), 20, seed=claims.CONFIRMATION_SEED),
+        cell("5d", "hardware", 0.6, "se", early(48), 20, seed=claims.CONFIRMATION_SEED),
+    ]
+    g = claims.goals_table(pd.concat(parts, ignore_index=True)).set_index("setting")
+    row = g.loc["5d, map hardware, ±60%"]
+    assert row["selection (runs 1-50)"].startswith("98% (49/50) ✓")
+    conf = row["confirmation (runs 101-150)"]
+    assert conf.startswith("90% (45/50) ✗") and "(below se)" in conf
+    assert g.loc["9d, map hardware, ±60%", "selection (runs 1-50)"] == claims.NOT_RUN
+
+
+def test_wall_times_per_figure():
+    df = pd.concat(
+        [
+            cell("5d", "hardware", 0.2, "se", early(1), 3, wall_s=3600.0),
+            cell("5d", "hardware", 0.4, "se", early(1), 3, wall_s=1800.0),
+        ]
+    )
+    df["figure"] = "2"
+    w = claims.wall_times(df).iloc[0]
+    assert (w.settings, w.total_h, w.longest_h) == (2, 1.5, 1.0)
+
+
+def test_missing_columns_fail_clearly():
+    with pytest.raises(ValueError, match="lack columns"):
+        claims.Results(pd.DataFrame({"method": ["se"]}))
+
+
+def test_the_page_is_written_from_the_tables(tmp_path):
+    results = tmp_path / "results"
+    (results / "figure2").mkdir(parents=True)
+    for key, part in figure2().groupby("setting_key"):
+        part.to_parquet(results / "figure2" / f"{key}.parquet")
+    out = tmp_path / "docs" / "paper.md"
+    out.parent.mkdir()
+    res = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "paper.py"), "--results", str(results), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    text = out.read_text()
+    assert "![Figure 2](../results/figure2/report.png)" in text and (results / "figure2" / "report.png").is_file()
+    assert (
+        "| 2 | 5-D: adjusted DoG finds walking controllers in < 10 trials up to ±60 % "
+        "| walked by trial 10: ±20%: 96% (48/50)" in text
+    )
+    assert "No tables in `figure3/` yet." in text
