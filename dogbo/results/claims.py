@@ -47,18 +47,22 @@ class Results:
         df["perturbation"] = df["perturbation"].astype(float).round(6)
         self.df = df
 
-    def walked(
-        self, controller: str, simulator: str, perturbation: float, method: str, trial: int, seed: int = SELECTION_SEED
-    ) -> tuple[int, int] | None:
-        """(runs walked by ``trial``, runs) of one setting, or None if it was not run that far."""
+    def setting(self, controller: str, simulator: str, perturbation: float, method: str, seed: int) -> pd.DataFrame:
+        """The rows of one setting and draw (empty if it was not run)."""
         d = self.df
-        part = d[
+        return d[
             (d.controller == controller)
             & (d.simulator == simulator)
             & (d.perturbation == round(float(perturbation), 6))
             & (d.method == method)
             & (d.setting_seed == seed)
         ]
+
+    def walked(
+        self, controller: str, simulator: str, perturbation: float, method: str, trial: int, seed: int = SELECTION_SEED
+    ) -> tuple[int, int] | None:
+        """(runs walked by ``trial``, runs) of one setting, or None if it was not run that far."""
+        part = self.setting(controller, simulator, perturbation, method, seed)
         if part.empty or part.trial.max() < trial:
             return None
         at = part[part.trial == trial]
@@ -68,14 +72,7 @@ class Results:
         self, controller: str, simulator: str, perturbation: float, method: str, seed: int = SELECTION_SEED
     ) -> tuple[float, int] | None:
         """(mean over trials of the runs walked so far, runs): how early a method walks, in runs."""
-        d = self.df
-        part = d[
-            (d.controller == controller)
-            & (d.simulator == simulator)
-            & (d.perturbation == round(float(perturbation), 6))
-            & (d.method == method)
-            & (d.setting_seed == seed)
-        ]
+        part = self.setting(controller, simulator, perturbation, method, seed)
         if part.empty:
             return None
         per_trial = part.groupby("trial").walked_so_far.sum()
