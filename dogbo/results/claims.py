@@ -288,3 +288,48 @@ def markdown(table: pd.DataFrame) -> str:
         cells = [(f"{v:.2f}" if isinstance(v, float) and not np.isnan(v) else str(v)).replace("|", "\\|") for v in row]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def select_recommended(df: pd.DataFrame, candidates: list[str] | None = None) -> pd.DataFrame:
+    """The rule that chooses dogbo's recommended method, on the selection draw only.
+
+    Candidates (default: every ``adjusted_dog`` variant in the tables, the reference protocol
+    included) are scored on the cells of :data:`GOALS` by runs walked by each cell's trial. A
+    candidate missing a cell is not ranked; one more than :data:`NOISE_RUNS` runs below ``dog``
+    or ``se`` in any cell is not eligible. The chosen one has the most runs walked in all, ties
+    broken by the lower sum of mean best costs at the cells' trials. Returns one row per
+    candidate, best first, ``chosen`` marking the choice (none if no candidate qualifies).
+    """
+    r = Results(df)
+    if candidates is None:
+        labels = r.df["method"].astype(str).unique()
+        candidates = sorted(m for m in labels if m == "adjusted_dog" or m.startswith("adjusted_dog["))
+    rows = []
+    for m in candidates:
+        row: dict = dict(candidate=m)
+        total, cost, complete, eligible = 0, 0.0, True, True
+        for _, ctrl, sim, p, trial in GOALS:
+            own = r.walked(ctrl, sim, p, m, trial)
+            col = f"{ctrl} {sim} ±{p:.0%} @{trial}"
+            if own is None:
+                row[col], complete = "–", False
+                continue
+            rivals = [kn for kn in (r.walked(ctrl, sim, p, x, trial) for x in ("dog", "se")) if kn is not None]
+            low = any(own[0] < kn[0] - NOISE_RUNS for kn in rivals)
+            eligible &= not low
+            row[col] = f"{own[0]}/{own[1]}" + (" (below dog/se)" if low else "")
+            total += own[0]
+            part = r.setting(ctrl, sim, p, m, SELECTION_SEED)
+            cost += float(part[part.trial == trial].best_cost.mean())
+        row.update(
+            total=total if complete else np.nan, cost=cost if complete else np.nan, eligible=complete and eligible
+        )
+        rows.append(row)
+    out = pd.DataFrame(rows)
+    if out.empty:
+        return out
+    out = out.sort_values(["eligible", "total", "cost"], ascending=[False, False, True], na_position="last")
+    out["chosen"] = False
+    if bool(out.iloc[0]["eligible"]):
+        out.iloc[0, out.columns.get_loc("chosen")] = True
+    return out.reset_index(drop=True)

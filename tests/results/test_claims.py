@@ -2,6 +2,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -151,3 +152,42 @@ def test_the_page_is_written_from_the_tables(tmp_path):
         "| walked by trial 10: ±20%: 96% (48/50)" in text
     )
     assert "No tables in `figure3/` yet." in text
+
+
+def test_the_selection_rule_picks_the_complete_eligible_candidate_with_most_runs_walked():
+    goals = [(c, s, p, t) for _, c, s, p, t in claims.GOALS]
+    walks = {"adjusted_dog": 40, "adjusted_dog[mismatch_space=phi]": 47, "adjusted_dog[learn_scale=True]": 49}
+    parts = []
+    for ctrl, sim, p, trial in goals:
+        parts.append(cell(ctrl, sim, p, "dog", early(45), trial))
+        for m, k in walks.items():
+            k = 42 if (m == "adjusted_dog[learn_scale=True]" and ctrl == "9d") else k  # 3 below dog there
+            parts.append(cell(ctrl, sim, p, m, early(k), trial))
+    parts.append(cell("5d", "hardware", 0.6, "adjusted_dog[mismatch_mean=zero]", early(50), 10))  # one cell only
+    t = claims.select_recommended(pd.concat(parts, ignore_index=True))
+    assert t.candidate.tolist()[0] == "adjusted_dog[mismatch_space=phi]" and t.chosen.tolist()[0]
+    assert t.chosen.sum() == 1
+    row = t.set_index("candidate").loc
+    assert not row["adjusted_dog[learn_scale=True]"].eligible  # more runs in all, but below dog in one cell
+    assert np.isnan(row["adjusted_dog[mismatch_mean=zero]"].total)  # incomplete: not ranked
+    assert row["adjusted_dog"].total == 40 * len(goals)
+
+
+def test_the_selection_script_reads_only_the_selection_draw(tmp_path):
+    (tmp_path / "recommend").mkdir()
+    (tmp_path / "figure2").mkdir()
+    for ctrl_seed, k in ((claims.SELECTION_SEED, 44), (claims.CONFIRMATION_SEED, 50)):
+        cell("5d", "hardware", 0.6, "adjusted_dog[mismatch_space=phi]", early(k), 20, seed=ctrl_seed).to_parquet(
+            tmp_path / "recommend" / f"a{ctrl_seed}.parquet"
+        )
+    cell("5d", "hardware", 0.6, "dog", early(45), 20).to_parquet(tmp_path / "figure2" / "dog.parquet")
+    res = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "recommend.py"), "--results", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    text = (tmp_path / "recommend" / "selection.md").read_text()
+    assert "| adjusted_dog[mismatch_space=phi] | 44/50 |" in text  # not the confirmation draw's 50
+    assert "No candidate is complete and eligible yet." in text  # the other cells were not run

@@ -1,0 +1,50 @@
+"""Choose dogbo's recommended method from the selection draw (runs 1-50), by a fixed rule.
+
+    python scripts/recommend.py     # docs/results/{recommend,figure2,figure3} -> recommend/selection.md
+
+The candidates' tables come from ``dogbo-run -m +experiment=recommend``; ``dog`` and ``se`` from
+the figures. The rule is :func:`dogbo.results.claims.select_recommended`; the confirmation draw
+(runs 101-150) is not read.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pandas as pd
+
+from dogbo.results import claims, report
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--results", type=Path, default=REPO / "docs" / "results")
+    ap.add_argument("--out", type=Path, default=None, help="default: RESULTS/recommend/selection.md")
+    args = ap.parse_args(argv)
+    dirs = [args.results / d for d in ("recommend", "figure2", "figure3")]
+    frames = [report.load_results(d) for d in dirs if d.is_dir() and any(d.glob("*.parquet"))]
+    if not frames:
+        raise SystemExit(f"no result tables under {', '.join(map(str, dirs))}")
+    df = pd.concat(frames, ignore_index=True)
+    if "setting_seed" in df.columns:
+        df = df[df.setting_seed == claims.SELECTION_SEED]
+    table = claims.select_recommended(df)
+    chosen = table[table.chosen].candidate.tolist() if not table.empty else []
+    text = (
+        "# Choosing dogbo's recommended method\n\n"
+        "Written by `python scripts/recommend.py` from the selection draw (runs 1-50); the rule is "
+        "`dogbo.results.claims.select_recommended`. Runs walked by each cell's trial.\n\n"
+        + claims.markdown(table)
+        + (f"\nChosen: `{chosen[0]}`.\n" if chosen else "\nNo candidate is complete and eligible yet.\n")
+    )
+    out = args.out or args.results / "recommend" / "selection.md"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
