@@ -14,7 +14,8 @@ perturbation: 0.0              # hardware robots' parameters scaled in [1-p, 1+p
 runs: 50
 trials: 50
 ninit: 2                       # random initial trials
-seed: 0
+seed: 0                        # runs are seeded 1000·seed + 1, + 2, ... (seed 0: the reference's 1..50)
+first_run_seed: null           # or seed the runs first_run_seed, + 1, ... (101: a fresh draw 101..150)
 refit_gate: true               # feature/prior methods refit once costs span > 50 (reference)
 warm_start: false              # fits start from the previous trial's hyperparameters (faster)
 features: dog                  # dog (scalar) | dog4 (4-vector)

@@ -36,7 +36,7 @@ log = logging.getLogger("dogbo.experiment")
 
 #: fields added after results were first written, with their defaults: a setting at the default
 #: keeps the key (and the results file) it had before the field existed
-_ADDED_FIELDS = {"warm_start": False}
+_ADDED_FIELDS = {"warm_start": False, "first_run_seed": None}
 #: method options added after results were first written, with their defaults (the same rule)
 _ADDED_METHOD_OPTIONS = {"mismatch_mean": "constant", "mismatch_space": "x"}
 
@@ -70,6 +70,7 @@ class Setting:
     hardware_episode_s: float = rollout.HARDWARE_EPISODE_S
     method_options: tuple = ()
     warm_start: bool = False  # fits start from the previous trial's hyperparameters
+    first_run_seed: int | None = None  # runs seeded first_run_seed, +1, ... (None: 1000·seed + 1, ...)
 
     def key(self) -> str:
         fields = dataclasses.asdict(self)
@@ -93,6 +94,8 @@ class Setting:
                 raise ValueError(f"{name} must be a positive integer; got {getattr(self, name)}")
         if self.ninit > self.trials:
             raise ValueError(f"ninit ({self.ninit}) exceeds trials ({self.trials})")
+        if self.first_run_seed is not None and self.first_run_seed < 0:
+            raise ValueError(f"first_run_seed must be >= 0 or null; got {self.first_run_seed}")
         if not self.hardware_episode_s > 0:
             raise ValueError(f"hardware_episode_s must be positive; got {self.hardware_episode_s}")
         return self
@@ -234,6 +237,7 @@ def run(
         method_options=dict(setting.method_options),
         acq_threads=nthread,
         warm_start=setting.warm_start,
+        first_run_seed=setting.first_run_seed,
     )
     t0 = time.perf_counter()
     journal = TrialJournal(path.with_name(path.stem + ".journal.pt"), key=f"{setting.key()}:{map_key}")

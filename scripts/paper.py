@@ -35,7 +35,7 @@ python scripts/paper.py
 
 Locally in parallel: `hydra/launcher=joblib hydra.launcher.n_jobs=2 nthread=1`; on a SLURM
 cluster: `hydra/launcher=submitit_slurm` (one job per setting). One panel only:
-`+hydra.sweeper.where.controller=5d`. The confirmation draw (runs 101-150): `seed=100`.
+`+hydra.sweeper.where.controller=5d`. The confirmation draw (runs 101-150): `first_run_seed=101`.
 """
 
 

@@ -29,8 +29,8 @@ def main(argv: list[str] | None = None) -> None:
     if not frames:
         raise SystemExit(f"no result tables under {', '.join(map(str, dirs))}")
     df = pd.concat(frames, ignore_index=True)
-    if "setting_seed" in df.columns:
-        df = df[df.setting_seed == claims.SELECTION_SEED]
+    if "seed" in df.columns:  # the selection draw only: runs seeded 1-50
+        df = df[df.seed.between(claims.SELECTION_SEED, claims.SELECTION_SEED + 49)]
     table = claims.select_recommended(df)
     chosen = table[table.chosen].candidate.tolist() if not table.empty else []
     text = (

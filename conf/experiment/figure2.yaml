@@ -16,7 +16,7 @@ defaults:
   - override /hydra/sweeper: grids
 
 runs: 50
-seed: 0                          # runs are seeded 1..50 (the reference's); confirmation: seed=100
+seed: 0                          # runs are seeded 1..50 (the reference's); confirmation: first_run_seed=101
 
 hydra:
   sweep:

@@ -75,6 +75,7 @@ class RunConf:
     seed: int = MISSING
     refit_gate: bool = MISSING
     warm_start: bool = MISSING
+    first_run_seed: int | None = MISSING
     features: str = MISSING
     hardware_episode_s: float = MISSING
     nthread: int = MISSING

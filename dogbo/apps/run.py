@@ -76,6 +76,7 @@ def setting_of(cfg: DictConfig) -> experiment.Setting:
         hardware_episode_s=float(cfg.hardware_episode_s),
         method_options=tuple(sorted(options.items())),
         warm_start=bool(cfg.warm_start),
+        first_run_seed=None if cfg.first_run_seed is None else int(cfg.first_run_seed),
     ).check()
 
 

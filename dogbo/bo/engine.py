@@ -49,6 +49,9 @@ class EngineConfig:
     acq_threads: int | None = None
     #: each fit starts from the previous trial's fitted hyperparameters (False: from the defaults)
     warm_start: bool = False
+    #: seed of the first run, the others following it (None: ``1000·seed + 1``, so seed 0 gives
+    #: the reference's runs 1..50 and other seeds draws that never overlap)
+    first_run_seed: int | None = None
 
     def __post_init__(self):
         for name in ("nruns", "ntrials", "ninit"):
@@ -56,11 +59,14 @@ class EngineConfig:
                 raise ValueError(f"{name} must be >= 1; got {getattr(self, name)}")
         if self.ninit > self.ntrials:
             raise ValueError(f"ninit ({self.ninit}) exceeds ntrials ({self.ntrials})")
+        if self.first_run_seed is not None and self.first_run_seed < 0:
+            raise ValueError(f"first_run_seed must be >= 0 or None; got {self.first_run_seed}")
 
 
 def run_seeds(cfg: EngineConfig) -> np.ndarray:
     """Seed of each run (the reference seeds runs 1..50): also its hardware robot's draw."""
-    return cfg.seed * 1000 + np.arange(1, cfg.nruns + 1)
+    first = cfg.seed * 1000 + 1 if cfg.first_run_seed is None else cfg.first_run_seed
+    return first + np.arange(cfg.nruns)
 
 
 def initial_points(cfg: EngineConfig, ngrid: int) -> np.ndarray:

@@ -2,8 +2,9 @@
 
 :func:`claims_table` turns the Figure 2 and Figure 3 tables into one row per claim -- the
 paper's statement, dogbo's numbers, reproduced or not and why -- and :func:`goals_table` checks
-dogbo's recommended method against its goals on the selection seeds (the setting's ``seed`` 0:
-runs seeded 1-50) and the confirmation seeds (``seed`` 100: runs 101-150). :func:`wall_times`
+dogbo's recommended method against its goals on the selection draw (runs seeded 1-50, the
+reference's) and the confirmation draw (runs seeded 101-150: ``first_run_seed=101``); a table's
+draw is its first run seed. :func:`wall_times`
 sums what each figure cost. ``scripts/paper.py`` writes them into docs/paper.md.
 
 Reading of the paper's words, fixed here and printed beside every verdict:
@@ -25,12 +26,14 @@ import pandas as pd
 FINDS = 0.9
 #: walked-count difference within noise (runs of a 50-run setting)
 NOISE_RUNS = 2
-#: the setting seeds of the selection (runs 1-50) and the confirmation (runs 101-150) draws
-SELECTION_SEED, CONFIRMATION_SEED = 0, 100
+#: the first run seed of the selection (runs 1-50) and of the confirmation (runs 101-150) draw
+SELECTION_SEED, CONFIRMATION_SEED = 1, 101
 #: the label of dogbo's recommended method in the result tables
 RECOMMENDED = "dogbo"
 
 REPRODUCED, NOT_REPRODUCED, NOT_RUN = "reproduced", "not reproduced", "not run yet"
+#: the columns that tell a setting apart, with the method
+SETTING = ["controller", "simulator", "perturbation", "method"]
 
 
 class Results:
@@ -42,9 +45,12 @@ class Results:
         if missing:
             raise ValueError(f"result tables lack columns {sorted(missing)}")
         df = df.copy()
-        if "setting_seed" not in df.columns:
-            df["setting_seed"] = SELECTION_SEED
         df["perturbation"] = df["perturbation"].astype(float).round(6)
+        if "seed" not in df.columns:  # no run seeds recorded: the reference's runs 1..n
+            df["seed"] = df["run"] + SELECTION_SEED
+        table = ["setting_key"] if "setting_key" in df.columns else [*SETTING, "setting_seed"]
+        table = [c for c in table if c in df.columns]
+        df["draw"] = df.groupby(table)["seed"].transform("min")
         self.df = df
 
     def setting(self, controller: str, simulator: str, perturbation: float, method: str, seed: int) -> pd.DataFrame:
@@ -55,7 +61,7 @@ class Results:
             & (d.simulator == simulator)
             & (d.perturbation == round(float(perturbation), 6))
             & (d.method == method)
-            & (d.setting_seed == seed)
+            & (d.draw == seed)
         ]
 
     def walked(

@@ -280,3 +280,17 @@ def test_journal_of_another_setting_or_changed_trial_is_not_replayed(tmp_path):
     assert torch.equal(TrialJournal(tmp_path / "j.pt", key="a").entries[1]["X"], X1 + 0.1)
     (tmp_path / "j.pt").write_bytes(b"torn")
     assert len(TrialJournal(tmp_path / "j.pt", key="a")) == 0  # unreadable: started afresh
+
+
+def test_a_fresh_draw_of_robots_is_its_own_setting(tmp_path):
+    """``first_run_seed=101``: the runs (and their robots) are seeded 101, 102, ...; the table is
+    another setting's, and the default setting keeps the key its tables were written under."""
+    spec = maps.MapSpec(controller="5d", level="hardware", grid_size=16, episode_s=0.3)
+    fmap = maps.build_map(spec, tmp_path / "maps", progress=False, nthread=1)
+    base = experiment.Setting(method="random", runs=2, trials=2, hardware_episode_s=0.3, perturbation=0.6)
+    fresh = experiment.Setting(**{**base.__dict__, "first_run_seed": 101})
+    _, a = experiment.run(base, fmap, tmp_path / "res", nthread=1)
+    _, b = experiment.run(fresh, fmap, tmp_path / "res", nthread=1)
+    assert sorted(a.seed.unique()) == [1, 2] and sorted(b.seed.unique()) == [101, 102]
+    assert base.key() != fresh.key() and len(list((tmp_path / "res").glob("*.parquet"))) == 2
+    assert experiment.Setting(method="dog", perturbation=0.6, runs=50, trials=20).key() == "3c5fe2b3fa8071a7"

@@ -81,6 +81,18 @@ def test_initial_points_distinct_and_seeded():
     assert all(len(set(row)) == 2 for row in a)
 
 
+def test_run_seeds_are_the_references_or_start_where_asked():
+    assert engine.run_seeds(engine.EngineConfig(method="se", nruns=50)).tolist() == list(range(1, 51))
+    assert engine.run_seeds(engine.EngineConfig(method="se", nruns=3, seed=2)).tolist() == [2001, 2002, 2003]
+    fresh = engine.EngineConfig(method="se", nruns=50, first_run_seed=101)
+    assert engine.run_seeds(fresh).tolist() == list(range(101, 151))
+    # the initial points are drawn per run seed: run 101's are not run 1's
+    ref = engine.EngineConfig(method="se", nruns=50)
+    assert not np.array_equal(engine.initial_points(fresh, 1000), engine.initial_points(ref, 1000))
+    with pytest.raises(ValueError, match="first_run_seed must be >= 0"):
+        engine.EngineConfig(method="se", first_run_seed=-1)
+
+
 def test_errors():
     data, evaluate = toy()
     with pytest.raises(ValueError, match="unknown method 'bo'; allowed: se, dog"):

@@ -11,7 +11,7 @@ from dogbo.results import claims
 REPO = Path(__file__).resolve().parents[2]
 
 
-def cell(controller, simulator, perturbation, method, first_walks, ntrials, seed=0, wall_s=60.0):
+def cell(controller, simulator, perturbation, method, first_walks, ntrials, seed=claims.SELECTION_SEED, wall_s=60.0):
     """A setting whose run r first walks at trial first_walks[r] (None: never)."""
     rows = []
     for run, first in enumerate(first_walks):
@@ -28,7 +28,7 @@ def cell(controller, simulator, perturbation, method, first_walks, ntrials, seed
                     walked_so_far=walked,
                     best_cost=10.0 if walked else 90.0,
                     cost=10.0 if walked else 90.0,
-                    setting_seed=seed,
+                    seed=seed + run,
                     wall_s=wall_s,
                     setting_key=f"{controller}-{simulator}-{perturbation}-{method}-{seed}",
                 )
