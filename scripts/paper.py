@@ -14,8 +14,11 @@ import os
 from pathlib import Path
 
 import pandas as pd
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import OmegaConf
 
 from dogbo.results import claims, report
+from hydra_plugins.dogbo_grids.grids_sweeper import grid_jobs
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -47,10 +50,31 @@ def load(directory: Path, figure: str) -> pd.DataFrame | None:
     return df
 
 
+def planned_settings(figure: str) -> int:
+    """How many settings ``+experiment=figureN`` runs (its grids' jobs)."""
+    conf = OmegaConf.load(REPO / "conf" / "experiment" / f"figure{figure}.yaml")
+    grids = OmegaConf.to_container(conf.hydra.sweeper.grids)
+    return len(grid_jobs(OverridesParser.create(), grids, []))
+
+
 def page(results: Path, out_dir: Path) -> str:
     """The page's Markdown; figures are linked relative to ``out_dir``."""
     frames = {f: load(results / f"figure{f}", f) for f in ("2", "3")}
-    parts = [HEADER]
+    done = {
+        f: 0 if df is None else df.groupby(["setting_key"] if "setting_key" in df else claims.SETTING).ngroups
+        for f, df in frames.items()
+    }
+    tables = [df for df in frames.values() if df is not None]
+    verdicts = claims.claims_table(pd.concat(tables, ignore_index=True)).verdict if tables else pd.Series(dtype=str)
+    counts = {v: int((verdicts == v).sum()) for v in (claims.REPRODUCED, claims.NOT_REPRODUCED)}
+    counts[claims.NOT_RUN] = len(claims.CLAIMS) - sum(counts.values())
+    answer = (
+        f"**So far:** of the paper's {len(claims.CLAIMS)} claims, {counts[claims.REPRODUCED]} are reproduced, "
+        f"{counts[claims.NOT_REPRODUCED]} are not and {counts[claims.NOT_RUN]} wait for cells "
+        f"not run yet; {done['2']} of Figure 2's {planned_settings('2')} settings and "
+        f"{done['3']} of Figure 3's {planned_settings('3')} are run.\n"
+    )
+    parts = [HEADER.replace("\n\nThis page", "\n\n" + answer + "\nThis page", 1)]
     for f, df in frames.items():
         parts.append(f"\n## Figure {f}\n")
         if df is None:
@@ -60,7 +84,6 @@ def page(results: Path, out_dir: Path) -> str:
         rel = Path(os.path.relpath(fig.resolve(), out_dir.resolve()))
         parts.append(f"\n![Figure {f}]({rel})\n\n")
         parts.append(report.to_markdown(report.summary_table(df)))
-    tables = [df for df in frames.values() if df is not None]
     if not tables:
         return "".join(parts)
     df = pd.concat(tables, ignore_index=True)
