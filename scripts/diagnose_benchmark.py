@@ -2,6 +2,7 @@
 
     python scripts/diagnose_benchmark.py --subject walker --twins 60 --out docs/results/diagnosis
     python scripts/diagnose_benchmark.py --subject biped --twins 60 --out docs/results/diagnosis
+    python scripts/diagnose_benchmark.py --subject hopper --twins 24 --first-seed 5000 --classes ... --budget-s 60
     python scripts/diagnose_benchmark.py --score docs/results/diagnosis   # tables and figures only
     # per-class supplement: classes cycled by seed, into OUT/<subject>_classes.jsonl
     python scripts/diagnose_benchmark.py --subject biped --twins 48 --first-seed 5000 \
@@ -25,7 +26,7 @@ from dogbo.diagnose import scoring
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--subject", choices=("walker", "biped"), action="append")
+    ap.add_argument("--subject", choices=(*B.SUITE, "biped"), action="append")
     ap.add_argument("--twins", type=int, default=60)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--out", default="docs/results/diagnosis")
@@ -67,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.score or args.out)
     if not args.score:
         for name in args.subject or ("walker", "biped"):
-            subject = B.walker_subject() if name == "walker" else B.biped_subject(out / "models")
+            subject = B.biped_subject(out / "models") if name == "biped" else B.suite_subject(name)
             t0 = time.perf_counter()
             suffix = "_clean" if args.clean_only else "_classes" if classes else ""
             B.run(

@@ -45,6 +45,17 @@ LOC_EXCESS_PHASE = 8.0  # phase cell needs this, and its DoF's pooled row signif
 # the bars sit above what clean twins show there (docs/diagnosis.md, "The blind benchmark")
 MIN_SHARE = 0.5  # a term with a lower confidence is not named
 COMPLETE_NRMSE = 1.3  # a fit leaving the one-step NRMSE above this is incomplete (confidences shrink)
+# ... unless it leaves a lot (its weighted sum of squares above the floor's by more than COMPLETE_LEFT)
+# while explaining most of the mismatch: a fit leaving more is judged by the share of the nominal
+# model's excess it explains, complete from EXPLAINED_HI, not at all below EXPLAINED_LO. Where
+# constraints switch under the noise (a robot slipping on a slippery floor, falling) the floor
+# is low by a factor: there even the true model leaves the NRMSE well above 1.3 (docs/diagnosis.md)
+COMPLETE_LEFT = COMPLETE_NRMSE**2 - 1.0
+EXPLAINED_LO, EXPLAINED_HI = 0.2, 0.5
+# a named term besides the one the held-out data need most keeps its confidence only if the held-out
+# evidence for it (given the others) is at least this share of that term's: a small term beside a
+# large one is where the large one's misfit looks like a second effect (docs/diagnosis.md)
+HELD_SHARE = 0.1
 ROLLOUT_HORIZON_S = 0.1
 REFITS = ("one_step", "multistep")
 VERDICTS = ("no_mismatch", "named", "named_and_unexplained", "unexplained")
@@ -125,6 +136,28 @@ def confidence(dofs: tuple[int, ...], ex_before: np.ndarray, ex_after: np.ndarra
     after = np.clip(ex_after[:-1, cols] - level, 0, None).sum()
     share = float(np.clip(1.0 - after / before, 0.0, 1.0)) if before > 0 else 0.0
     return share, {"before": float(before), "after": float(after), "level": level}
+
+
+def completeness(nr_after: float, sse_nominal: float, sse_final: float, sse_floor: float) -> tuple[float, dict]:
+    """How complete the fitted terms are, in [0, 1] (confidences are multiplied by it), and why.
+
+    A fit leaving the weighted sum of squares within :data:`COMPLETE_LEFT` of the floor's is judged
+    by its one-step NRMSE (1.0 = the floor) against :data:`COMPLETE_NRMSE`; one leaving more, by
+    the share of the nominal model's excess it explains (:data:`EXPLAINED_LO`..:data:`EXPLAINED_HI`):
+    an effect outside the library fitted by its nearest names leaves most of it (a walker ankle's
+    backlash: 10 %), a library effect whose regime the floor underestimates little (the biped on a
+    floor at 0.15x friction: 95 %).
+    """
+    absolute = float(min(1.0, (COMPLETE_NRMSE**2 - 1.0) / max(nr_after**2 - 1.0, 1e-12)))
+    left = sse_final / sse_floor - 1.0 if sse_floor > 0 else math.inf
+    excess = sse_nominal - sse_floor
+    explained = float((sse_nominal - sse_final) / excess) if excess > 0 else 0.0
+    if left <= COMPLETE_LEFT:
+        value, rule = absolute, "nrmse"
+    else:
+        value = float(np.clip((explained - EXPLAINED_LO) / (EXPLAINED_HI - EXPLAINED_LO), 0.0, 1.0))
+        rule = "explained"
+    return value, {"rule": rule, "nrmse_rule": absolute, "left": left, "explained": explained}
 
 
 def _nrmse(engine: OneStep, floor, phase: np.ndarray, model, timing) -> float:
@@ -239,7 +272,7 @@ def diagnose_recordings(
     if fitter.floor is not floor:  # recalibrated at acceptance; again at the jointly refitted values
         floor_after = calibrate_floor(engine, phase, len(phases), sq, sv, model=all_after)
     nr_after = float(math.sqrt(np.mean(r_all**2 / np.maximum(floor_after.power[phase], 1e-300))))
-    complete = float(min(1.0, (COMPLETE_NRMSE**2 - 1.0) / max(nr_after**2 - 1.0, 1e-12)))
+    complete, complete_detail = completeness(nr_after, sel.sse_nominal, sel.sse_final, sel.sse_floor)
     for t in sel.terms:
         t.share *= complete
     conf_detail = [
@@ -266,6 +299,23 @@ def diagnose_recordings(
             t.hi = max(hi, th + (t.hi - t.theta))
             t.theta = th
         multistep = {**ms.as_dict(), "one_step": one_step}
+    held = OneStep(nominal, heldout, nthread=nthread)
+    hphase, hphases = contact_phases_like(held, phases)
+    hfloor = calibrate_floor(held, hphase, len(phases), sq, sv, seed=1)
+    need = {}
+    if len(named) > 1:
+        # secondary terms the held-out data do not need are not confident (HELD_SHARE)
+        ts = [(t.cand, t.theta) for t in named]
+        for i, t in enumerate(named):
+            need[f"{t.cand.kind}:{t.cand.target}"] = heldout_need(held, hfloor, ts, i)
+        ref = max(need.values())
+        if ref > 0:
+            for t in named:
+                k = f"{t.cand.kind}:{t.cand.target}"
+                t.share *= float(np.clip(need[k] / (HELD_SHARE * ref), 0.0, 1.0))
+                conf_detail[[c["term"] for c in conf_detail].index(k)]["confidence"] = t.share
+        weak += [t for t in named if t.share < MIN_SHARE]
+        named = [t for t in named if t.share >= MIN_SHARE]
     terms = [(t.cand, t.theta) for t in named]
     after, timing = cand_mod.apply(m, terms)
     r1 = engine.residual(after, timing)
@@ -304,9 +354,6 @@ def diagnose_recordings(
         if not unexplained:  # located before, nothing named, nothing left: report where it was
             unexplained = [{k: c[k] for k in ("dof", "phase", "excess")} for c in located if c["significant"]]
     say("held-out evidence")
-    held = OneStep(nominal, heldout, nthread=nthread)
-    hphase, hphases = contact_phases_like(held, phases)
-    hfloor = calibrate_floor(held, hphase, len(phases), sq, sv, seed=1)
     before = _nrmse(held, hfloor, hphase, held.model, None)
     if floor_after is not floor:  # contacts changed: the corrected model's own floor is 1.0
         after_h = _nrmse(
@@ -350,6 +397,8 @@ def diagnose_recordings(
             "confidence": conf_detail,
             "train_nrmse_after_all_terms": nr_after,
             "completeness": complete,
+            "completeness_detail": complete_detail,
+            "heldout_need": need,
             "sse_nominal": sel.sse_nominal,
             "sse_final": sel.sse_final,
             "sse_floor": sel.sse_floor,
@@ -376,6 +425,33 @@ def diagnose_recordings(
         "effects": effects,
     }
     return diagnosis, extras
+
+
+def heldout_need(held: OneStep, hfloor, terms: list, i: int, warmup_s: float = WARMUP_S) -> float:
+    """Signed held-out evidence that term ``i`` of ``terms`` is needed given the others.
+
+    ``d`` is what the term changes in the held-out one-step predictions, ``r`` the held-out
+    residual without it (the floor's mean subtracted): ``T = sign(a) a² / (κ Σ w d²)`` with
+    ``a = Σ w d r`` and ``κ`` the same statistic's level on the held-out floor replicates (at least
+    1), weights the floor's. χ²₁-like when the held-out data do not need the term (a term fitted to
+    noise, or to structure of the training recordings only); about the held-out share of its
+    training evidence when they do. Negative: the held-out data ask for the opposite change.
+    """
+    others = [t for k, t in enumerate(terms) if k != i]
+    with_m, with_t = cand_mod.apply(held.model, terms)
+    wo_m, wo_t = cand_mod.apply(held.model, others)
+    pred_with = held.predict(with_m, with_t)[1]
+    pred_wo = held.predict(wo_m, wo_t)[1]
+    keep = (held.t_index * held.recordings[0].dt >= warmup_s)[:, None]
+    w = np.where(keep, 1.0 / hfloor.var, 0.0)
+    d = pred_with - pred_wo
+    r = held.qvel_next - hfloor.bias - pred_wo
+    dd = float((w * d * d).sum())
+    if not (dd > 0 and np.isfinite(dd)):
+        return 0.0
+    a = float((w * d * r).sum())
+    kappa = max(float(np.mean([float((w * d * (e - hfloor.bias)).sum()) ** 2 / dd for e in hfloor.e])), 1.0)
+    return math.copysign(a * a / (kappa * dd), a)
 
 
 def contact_phases_like(engine: OneStep, phases: list[str]) -> tuple[np.ndarray, list[str]]:

@@ -134,7 +134,70 @@ def score(rows: list[dict]) -> dict:
             len(bl),
         )
     out["seconds_median"] = float(np.median([r["seconds"] for r in rows])) if rows else None
+    out["seconds_worst"] = float(np.max([r["seconds"] for r in rows])) if rows else None
+    out["calibration"] = calibration(rows)
     return out
+
+
+CALIBRATION_BINS = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0 + 1e-9)  # stated-confidence bins of the calibration table
+CONFIDENT = 0.8  # the bar: of effects stated at this confidence or above, >= 90 % must be true
+
+
+def true_effect(effect: dict, hidden: dict) -> bool:
+    """A named effect is true when it has the hidden effect's kind and target (or an alias of it).
+
+    Clean and backlash twins have no true effect; a dissipation rival (quadratic damping named for
+    a viscous one) or a group target (``all``) for one joint's effect count as false."""
+    return effect.get("physics", effect["kind"]) == hidden["kind"] and located(effect, hidden)
+
+
+def calibration(rows: list[dict]) -> dict:
+    """Stated confidence against observed correctness, over every named effect of ``rows``.
+
+    ``bins``: per confidence bin ``[lo, hi)``: named effects, how many true, the share true, and
+    the same for effects that are not their twin's most confident one (``secondary``);
+    ``confident``: the share true of effects at confidence >= :data:`CONFIDENT` (the bar: >= 0.9).
+    """
+    effects = []
+    for r in rows:
+        named = [e for e in r["effects"] if e["confidence"] >= MIN_CONFIDENCE]
+        top = max(named, key=lambda e: e["confidence"]) if named else None
+        for e in named:
+            effects.append((float(e["confidence"]), true_effect(e, r["hidden"]), e is not top))
+    bins = []
+    for lo, hi in zip(CALIBRATION_BINS[:-1], CALIBRATION_BINS[1:]):
+        inb = [(t, sec) for c, t, sec in effects if lo <= c < hi]
+        sec = [t for t, s in inb if s]
+        bins.append(
+            {
+                "confidence": [lo, min(hi, 1.0)],
+                "named": len(inb),
+                "true": int(sum(t for t, _ in inb)),
+                "share_true": float(np.mean([t for t, _ in inb])) if inb else None,
+                "secondary": len(sec),
+                "secondary_true": int(sum(sec)),
+            }
+        )
+    conf = [t for c, t, _ in effects if c >= CONFIDENT]
+    return {
+        "bins": bins,
+        "confident": (float(np.mean(conf)) if conf else None, len(conf)),
+        "mean_stated_confident": float(np.mean([c for c, _, _ in effects if c >= CONFIDENT])) if conf else None,
+    }
+
+
+def calibration_table(cal: dict) -> str:
+    """The calibration table as Markdown."""
+    lines = ["| stated confidence | named | true | share true | of them secondary (true) |", "|---|---|---|---|---|"]
+    for b in cal["bins"]:
+        share = "—" if b["share_true"] is None else f"{100 * b['share_true']:.0f} %"
+        lo, hi = b["confidence"]
+        lines.append(
+            f"| {lo:.1f}–{hi:.1f} | {b['named']} | {b['true']} | {share} | {b['secondary']} ({b['secondary_true']}) |"
+        )
+    share, n = cal["confident"]
+    lines.append(f"| **≥ {CONFIDENT}** | {n} | | {'—' if share is None else f'{100 * share:.0f} %'} | |")
+    return "\n".join(lines)
 
 
 def confusion(rows: list[dict]) -> tuple[list[str], list[str], np.ndarray]:

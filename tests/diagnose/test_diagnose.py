@@ -631,10 +631,13 @@ def test_dissipation_rivals_are_refit(walker_xml, walker):
     assert cand == lin
 
 
-def test_slippery_ground_is_named_though_the_model_sticks(tmp_path):
+@pytest.mark.parametrize("ratio", [0.3, 0.15])
+def test_slippery_ground_is_named_though_the_model_sticks(tmp_path, ratio):
     """The biped on a floor at 0.3 x its friction slips; the nominal model's feet stick, so friction's
-    tangent at the nominal value is flat: the long secant names it. (At 0.15 x the biped, starting
-    from rest, falls within 0.8 s, during its start-up: too little of a gait to name anything.)"""
+    tangent at the nominal value is flat: the long secant names it. At 0.15 x the biped, starting
+    from rest, falls within 0.8 s; the true model then leaves the training NRMSE at 1.5 (the floor
+    is low where the feet slip and the robot falls), so the NRMSE rule of completeness left the
+    found friction unnamed; the explained share (95 %) names it."""
     from dogbo.diagnose import benchmark as B
     from dogbo.diagnose import diagnose_recordings
     from dogbo.diagnose.fit import SECANTS
@@ -644,7 +647,7 @@ def test_slippery_ground_is_named_though_the_model_sticks(tmp_path):
     nominal = mujoco.MjModel.from_xml_path(str(subject.xml))
     m, _, _ = matched_model(nominal, REC_DT)
     mu = float(nominal.pair_friction[0, 0])
-    hidden = twins.Hidden("ground_friction", "floor", mu, 0.3 * mu)
+    hidden = twins.Hidden("ground_friction", "floor", mu, ratio * mu)
     twin = twins.build_twin(str(subject.xml), nominal, hidden, float(m.opt.timestep))
     rng = np.random.default_rng(1)
     recs = [
@@ -663,7 +666,7 @@ def test_slippery_ground_is_named_though_the_model_sticks(tmp_path):
     dg, _ = diagnose_recordings(subject.xml, recs[:3], recs[3:])
     top = max(dg["effects"], key=lambda e: e["confidence"])
     assert (top["kind"], top["target"]) == ("ground_friction", "floor")
-    assert top["value"] == pytest.approx(0.3 * mu, rel=0.1)
+    assert top["value"] == pytest.approx(ratio * mu, rel=0.1)
     one = dg["fit"]["heldout_one_step_nrmse"]
     assert one["after"] < one["before"]
 

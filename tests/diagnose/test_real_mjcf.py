@@ -20,7 +20,7 @@ from dogbo.diagnose.fit import Budget, Fitter
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.names import index, label
 from dogbo.diagnose.noise import calibrate_floor, estimate_noise, estimate_qvel_noise
-from dogbo.diagnose.pipeline import theta_of
+from dogbo.diagnose.pipeline import HELD_SHARE, heldout_need, theta_of
 from dogbo.diagnose.residual import OneStep, matched_model
 
 REC_DT = 0.002
@@ -307,3 +307,25 @@ def test_a_short_budget_finishes_with_a_report_of_what_was_skipped(anon, tmp_pat
     m, _, _ = matched_model(nominal, REC_DT)
     corrected = mujoco.MjModel.from_xml_path(str(tmp_path / "cut" / "corrected_model.xml"))
     assert corrected.nv == m.nv and np.isfinite(corrected.dof_damping).all()
+
+
+# -- confidence: a secondary term the held-out data do not need ------------------------------------
+
+
+def test_heldout_need_tells_a_needed_term_from_one_fitted_to_noise(anon):
+    """A true knee damping and a hip armature the twin does not have, both applied: the held-out
+    data need the damping (evidence in the thousands) and not the armature (a fraction of the
+    share a secondary term must reach to stay confident)."""
+    path, nominal = anon
+    hidden = twins.Hidden("damping", "right_knee", 0.1, 1.0)
+    held = OneStep(nominal, _recs(path, nominal, hidden, n=1, duration=3.0, seed=4), nthread=1)
+    phase, phases = held.phases()
+    hfloor = calibrate_floor(held, phase, len(phases), 1e-4, SIGMA_QVEL, seed=1)
+    lib = C.library(held.model, held.qpos, held.qvel, REC_DT)
+    damping = next(c for c in lib if (c.kind, c.target) == ("damping", "right_knee"))
+    armature = next(c for c in lib if (c.kind, c.target) == ("armature", "left_hip"))
+    terms = [(damping, 0.9), (armature, 0.05 * armature.step / 0.02)]  # +5 % of the hip's inertia
+    need = [heldout_need(held, hfloor, terms, i) for i in range(2)]
+    held.close()
+    assert need[0] > 1000, need
+    assert need[1] < HELD_SHARE * need[0], need
