@@ -1,6 +1,7 @@
 """Seconds of one ``dogbo diagnose`` of 3 recordings x 8 s at 500 Hz (+ 1 held-out), on 2 threads.
 
-    python scripts/bench_diagnose.py [--subject walker|biped] [--seconds 8] [--budget-s 60] [--no-compare]
+    python scripts/bench_diagnose.py [--subject walker|hopper|cheetah|acrobot|finger|biped] [--seconds 8]
+        [--budget-s 60] [--no-compare]
 
 Prints the seconds of each stage and the total (goal: <= 60 s on 2 cores), measured in one run,
 with the window test (the default) and without it, side by side (``--no-compare``: the default
@@ -25,7 +26,7 @@ from dogbo.diagnose.residual import matched_model
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--subject", choices=("walker", "biped"), action="append")
+    ap.add_argument("--subject", choices=(*B.SUITE, "biped"), action="append")
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--budget-s", type=float, help="the diagnosis' budget in seconds (default: none)")
     ap.add_argument("--no-compare", action="store_true", help="only the default (window test on)")
@@ -35,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.subject or ("walker", "biped"):
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
-            subject = B.walker_subject() if name == "walker" else B.biped_subject(tmp)
+            subject = B.biped_subject(tmp) if name == "biped" else B.suite_subject(name)
             subject.duration_s = args.seconds
             nominal = mujoco.MjModel.from_xml_path(str(subject.xml))
             m, _, _ = matched_model(nominal, B.REC_DT)

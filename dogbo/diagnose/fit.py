@@ -71,14 +71,16 @@ class Budget:
 
     Checkpoints: before each screen, between the candidates of a screen (the rest stay unscreened),
     before a refit, the window screen (and between its candidates), the window test and the
-    drop-one tests. What was skipped is listed in :attr:`skipped` (the report says it). ``seconds``
-    ``None``: no deadline.
+    drop-one tests. One refit of a front runner above the one-step bar is still done past the
+    deadline (it costs a handful of replays; the search was spent finding it). What was skipped
+    is listed in :attr:`skipped` (the report says it). ``seconds`` ``None``: no deadline.
     """
 
     def __init__(self, seconds: float | None = None, clock: Callable[[], float] = time.perf_counter):
         self.clock = clock
         self.deadline = None if seconds is None else clock() + float(seconds)
         self.skipped: list[str] = []
+        self.graced = False  # the one refit allowed past the deadline has been used
 
     @property
     def hit(self) -> bool:
@@ -251,7 +253,16 @@ class Fitter:
             if it == MAX_TERMS:
                 step["accepted"] = False
                 break
-            if self.budget.over():
+            # past the deadline, one front runner above the bar is still refit (a handful of
+            # replays): what the budget was spent finding is not thrown away; nothing else starts
+            grace = evidence >= ACCEPT_EVIDENCE and not self.budget.graced
+            if self.budget.over() and grace:
+                self.budget.graced = True
+                self.budget.skip(
+                    f"screen {it + 1}'s best, {c.kind}:{c.target} (T = {evidence:.0f}), was refit past the deadline; "
+                    "nothing later was started"
+                )
+            elif self.budget.over():
                 self.budget.skip(
                     f"the refit or window test of screen {it + 1}'s best, {c.kind}:{c.target} (T = {evidence:.0f}), "
                     "and any later term"

@@ -269,7 +269,8 @@ def test_a_bad_budget_is_refused(anon, tmp_path, bad):
 
 
 def test_the_screen_stops_at_the_deadline_and_says_so(anon):
-    """A deadline passing inside the first screen leaves the rest of the library unscreened, named."""
+    """A deadline passing inside the first screen leaves the rest of the library unscreened, named,
+    and no later screen runs."""
     path, nominal = anon
     recs = _recs(path, nominal, twins.Hidden("damping", "right_knee", 0.1, 3.0), n=1, duration=1.0)
     engine = OneStep(nominal, recs, nthread=1)
@@ -284,8 +285,11 @@ def test_the_screen_stops_at_the_deadline_and_says_so(anon):
     assert any(f"of {len(cands)} candidates not screened" in s for s in budget.skipped), budget.skipped
     screened = int(budget.skipped[0].split(": ")[1].split(" of ")[0])
     assert 0 < screened < len(cands)
-    assert not sel.terms  # nothing is refit past the deadline
-    assert any("refit or window test" in s or "screen 2" in s for s in budget.skipped), budget.skipped
+    # past the deadline one front runner above the bar may still be refit, nothing after it
+    graced = [s for s in budget.skipped if "was refit past the deadline" in s]
+    assert len(sel.terms) <= len(graced) <= 1, (sel.terms, budget.skipped)
+    assert any("screen 2 and any later term" in s or "refit or window test" in s for s in budget.skipped)
+    assert len(sel.trace) == 1
 
 
 def test_a_short_budget_finishes_with_a_report_of_what_was_skipped(anon, tmp_path):
