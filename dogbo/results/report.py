@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 
 GROUP = ["controller", "simulator", "perturbation"]
-CHECKPOINTS = (10, 20, 50)
+CHECKPOINTS = (5, 10, 20, 50)
 
 
 def load_results(root: str | Path) -> pd.DataFrame:
