@@ -35,6 +35,7 @@ def _diagnose(args: argparse.Namespace) -> int:
             extra_terms=args.extra_terms or (),
             refit=args.refit,
             window_test=args.window_test,
+            budget_s=args.budget_s,
         )
     except (RecordingError, ValueError, FileNotFoundError, FileExistsError, ImportError) as err:
         print(f"dogbo diagnose: error: {err}", file=sys.stderr)
@@ -99,6 +100,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_false",
         help="accept terms on one-step evidence alone (skip the window test of the front "
         "runners below the one-step bar)",
+    )
+    d.add_argument(
+        "--budget-s",
+        type=float,
+        metavar="SECONDS",
+        help="stop the search gracefully after about this many seconds; the report says what was skipped",
     )
     d.add_argument("--no-report", action="store_true", help="skip the pictures and report.md")
     d.add_argument("--quiet", action="store_true", help="no progress messages")

@@ -477,6 +477,10 @@ def test_cli_errors_and_atomic_output(tmp_path, walker_xml, walker, capsys):
     )
     assert "bad.csv: missing column(s) ctrl_5" in capsys.readouterr().err
     assert not out.exists() and not list(tmp_path.glob(".out.*"))
+    args = ["diagnose", "--model", str(walker_xml), "--recordings", str(files[0]), "--out", str(out), "--quiet"]
+    assert main([*args, "--budget-s", "-5"]) == 2
+    assert "budget_s must be a positive number of seconds; got -5.0" in capsys.readouterr().err
+    assert not out.exists()
     assert (
         main(
             [
