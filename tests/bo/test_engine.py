@@ -236,9 +236,12 @@ def test_setting_key_of_older_settings_is_kept():
     from dogbo import experiment
 
     s = experiment.Setting(method="se", perturbation=0.6, runs=10, trials=15)
-    old = {k: v for k, v in dataclasses.asdict(s).items() if k != "warm_start"}
+    # the fields added later (warm_start, first_run_seed), at their defaults, are not in the key
+    old = {k: v for k, v in dataclasses.asdict(s).items() if k not in ("warm_start", "first_run_seed")}
     assert s.key() == hashlib.sha256(json.dumps(old, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    assert s.key() == "d68e0f67f0c0d212"  # the key this setting's tables were written under
     assert dataclasses.replace(s, warm_start=True).key() != s.key()
+    assert dataclasses.replace(s, first_run_seed=101).key() != s.key()
     # a method option added later, at its default, keeps the key too
     opts = (("episode_ratio", 1 / 6), ("learn_scale", False), ("scale", 10.0))
     a = experiment.Setting(method="adjusted_dog", perturbation=0.6, runs=10, trials=15, method_options=opts)
