@@ -100,11 +100,26 @@ def grid_jobs(parser: OverridesParser, grids: Sequence[dict], arguments: Sequenc
 
 
 def _same_value(text: str) -> str:
-    """An override value for comparison: numbers by value (``0`` is ``0.0``), the rest as text."""
+    """An override value for comparison: numbers by value (``0`` is ``0.0``), booleans in any
+    case (``False`` is ``false``), the rest as text."""
+    if text.lower() in ("true", "false"):
+        return text.lower()
     try:
         return repr(float(text))
     except ValueError:
         return text
+
+
+def _flatten(where: dict, prefix: str = "") -> dict:
+    """``{"method": {"options": {"scale": 10}}}`` (Hydra's nesting of a dotted ``where`` key) as
+    ``{"method.options.scale": 10}``."""
+    out = {}
+    for k, v in where.items():
+        if isinstance(v, dict | DictConfig):
+            out.update(_flatten(dict(v), f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 def select_jobs(jobs: list[list[str]], where: dict) -> list[list[str]]:
@@ -112,6 +127,7 @@ def select_jobs(jobs: list[list[str]], where: dict) -> list[list[str]]:
     a key no job sets is an error, so a typo does not silently select nothing."""
     if not where:
         return jobs
+    where = _flatten(where)
     allowed = {
         k: {_same_value(_value_string(x)) for x in (v if isinstance(v, list | tuple | ListConfig) else [v])}
         for k, v in where.items()

@@ -138,5 +138,10 @@ def test_where_keeps_the_matching_jobs_and_refuses_unknown_keys(parser):
         ["controller=5d", "perturbation=0.6"],
     ]
     assert select_jobs(jobs, {}) == jobs
+    # a dotted key arrives nested (+hydra.sweeper.where.method.options.scale=10)
+    opts = grid_jobs(parser, [{"method": "dog", "method.options.scale": "10,20"}], [])
+    assert select_jobs(opts, {"method": {"options": {"scale": 20}}}) == [["method=dog", "method.options.scale=20"]]
+    flags = grid_jobs(parser, [{"learn": "false,true"}], [])  # Hydra writes a bool sweep as False / True
+    assert select_jobs(flags, {"learn": False}) == [["learn=False"]]
     with pytest.raises(HydraException, match="no job sets \\['controler'\\]"):
         select_jobs(jobs, {"controler": "5d"})
