@@ -141,7 +141,10 @@ def select_jobs(jobs: list[list[str]], where: dict) -> list[list[str]]:
         values = dict(o.split("=", 1) for o in job)
         return all(k in values and _same_value(values[k]) in ok for k, ok in allowed.items())
 
-    return [job for job in jobs if keep(job)]
+    kept = [job for job in jobs if keep(job)]
+    if not kept:
+        raise HydraException(f"hydra.sweeper.where {where} matches none of the {len(jobs)} jobs")
+    return kept
 
 
 class GridsSweeper(Sweeper):

@@ -143,5 +143,7 @@ def test_where_keeps_the_matching_jobs_and_refuses_unknown_keys(parser):
     assert select_jobs(opts, {"method": {"options": {"scale": 20}}}) == [["method=dog", "method.options.scale=20"]]
     flags = grid_jobs(parser, [{"learn": "false,true"}], [])  # Hydra writes a bool sweep as False / True
     assert select_jobs(flags, {"learn": False}) == [["learn=False"]]
+    with pytest.raises(HydraException, match="matches none of the 6 jobs"):
+        select_jobs(jobs, {"controller": "50d"})
     with pytest.raises(HydraException, match="no job sets \\['controler'\\]"):
         select_jobs(jobs, {"controler": "5d"})
