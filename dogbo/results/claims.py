@@ -278,9 +278,10 @@ def goals_table(df: pd.DataFrame, method: str = RECOMMENDED) -> pd.DataFrame:
 def wall_times(df: pd.DataFrame) -> pd.DataFrame:
     """Per figure: settings, hours on one 2-core machine (settings one after another) and on a
     cluster with one job per setting (the longest setting)."""
-    if "wall_s" not in df.columns:
-        raise ValueError("result tables lack the wall_s column")
-    keys = ["setting_key"] if "setting_key" in df.columns else ["controller", "simulator", "perturbation", "method"]
+    missing = {"wall_s", "figure"} - set(df.columns)
+    if missing:
+        raise ValueError(f"result tables lack columns {sorted(missing)} (figure: which figure a table belongs to)")
+    keys = ["setting_key"] if "setting_key" in df.columns else SETTING
     per = df.groupby(keys).agg(wall_s=("wall_s", "first"), figure=("figure", "first")).reset_index()
     out = per.groupby("figure").agg(settings=("wall_s", "size"), total_h=("wall_s", "sum"), longest_h=("wall_s", "max"))
     out[["total_h", "longest_h"]] = out[["total_h", "longest_h"]] / 3600.0

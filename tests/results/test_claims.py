@@ -129,6 +129,8 @@ def test_wall_times_per_figure():
 def test_missing_columns_fail_clearly():
     with pytest.raises(ValueError, match="lack columns"):
         claims.Results(pd.DataFrame({"method": ["se"]}))
+    with pytest.raises(ValueError, match=r"lack columns \['figure'\]"):
+        claims.wall_times(cell("5d", "hardware", 0.2, "se", early(1), 3))
 
 
 def test_the_page_is_written_from_the_tables(tmp_path):
