@@ -26,7 +26,7 @@ from dogbo.diagnose.residual import matched_model
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--subject", choices=(*B.SUITE, "biped"), action="append")
+    ap.add_argument("--subject", choices=(*B.SUBJECTS, "biped"), action="append")
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--budget-s", type=float, help="the diagnosis' budget in seconds (default: none)")
     ap.add_argument("--no-compare", action="store_true", help="only the default (window test on)")

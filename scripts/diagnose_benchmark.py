@@ -26,7 +26,7 @@ from dogbo.diagnose import scoring
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--subject", choices=(*B.SUITE, "biped"), action="append")
+    ap.add_argument("--subject", choices=(*B.SUBJECTS, "biped"), action="append")
     ap.add_argument("--twins", type=int, default=60)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--out", default="docs/results/diagnosis")

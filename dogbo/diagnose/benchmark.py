@@ -14,6 +14,7 @@ import dataclasses
 import importlib.util
 import json
 import os
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -29,6 +30,27 @@ from dogbo.sim.robot import build_robot, build_spec
 from dogbo.sim.start import initial_state
 
 REC_DT = 0.002  # 500 Hz recordings
+#: the widened benchmark's class cycles (fixed before it ran): hidden classes cycled by seed, so 33
+#: consecutive seeds give every library class 3 twins, 6 clean twins and 3 backlash twins; models
+#: without a ground (the acrobot) cycle the joint, mass and gain classes (24 seeds: 3, 6 and 3)
+GROUND_CYCLE = (
+    "frictionloss",
+    "damping",
+    "armature",
+    "mass",
+    "actuator_gain",
+    "ground_stiffness",
+    "ground_damping",
+    "ground_friction",
+    "clean",
+    "clean",
+    "backlash",
+)
+NO_GROUND_CYCLE = ("frictionloss", "damping", "armature", "mass", "actuator_gain", "clean", "clean", "backlash")
+#: development seeds of the widened benchmark (6000 + 3 cycles); the untouched hopper split is
+#: seeds 9000-9009 of the older 10-class cycle (GROUND_CYCLE without the second clean), fixed first
+DEV_FIRST_SEED = 6000
+UNTOUCHED_FIRST_SEED = 9000
 
 
 @dataclasses.dataclass
@@ -45,21 +67,64 @@ class Subject:
 
 #: dm_control suite models the benchmark takes as they ship (PD-tracked multisines on every joint motor)
 SUITE = ("walker", "hopper", "cheetah", "acrobot", "finger")
+#: suite models with their names stripped, as public MJCF often is: the source model of each
+ANONYMOUS = {"cheetah_anon": "cheetah"}
+SUBJECTS = SUITE + tuple(ANONYMOUS)
+
+
+def anonymous_xml(source: str | os.PathLike) -> str:
+    """The MJCF at ``source`` with every name the MJCF does not need removed.
+
+    Actuators, geoms (the ground too), bodies and the joints no actuator names lose their names;
+    the actuated joints keep theirs (an MJCF actuator names its joint), default classes, materials,
+    cameras and lights stay; sensors, which name the elements they read, are dropped. The
+    diagnosis then has to address the elements by type and index (``actuator #2 (joint bfoot)``)."""
+    spec = mujoco.MjSpec.from_file(str(source))
+    for sensor in list(spec.sensors):
+        spec.delete(sensor)
+    actuated = {a.target for a in spec.actuators}
+    for a in spec.actuators:
+        a.name = ""
+    for g in spec.geoms:
+        g.name = ""
+    for b in spec.bodies:
+        if b.name != "world":
+            b.name = ""
+    for j in spec.joints:
+        if j.name not in actuated:
+            j.name = ""
+    spec.compile()
+    return spec.to_xml()
+
+
+def _suite_xml(name: str) -> Path:
+    spec = importlib.util.find_spec("dm_control")
+    if spec is None or not spec.submodule_search_locations:
+        raise ModuleNotFoundError(f"the {name} subject needs dm_control installed (pip install dm_control)")
+    return Path(spec.submodule_search_locations[0]) / "suite" / f"{name}.xml"
 
 
 def suite_subject(name: str) -> Subject:
-    """A dm_control suite model (:data:`SUITE`), from the installed package (``pip install dm_control``).
+    """A dm_control suite model (:data:`SUBJECTS`), from the installed package (``pip install dm_control``).
 
     Only its MJCF is used: ``walker`` (planar biped), ``hopper`` (planar one-legged, default class
     damping 0.05 and armature 0.2), ``cheetah`` (planar, per-joint default classes with damping 1.5-6
     and springs of stiffness 60-240, 10 ms timestep), ``acrobot`` (a two-link pendulum, one motor at
-    the elbow, no ground), ``finger`` (a two-joint finger, damping 2.5, turning a free hinge)."""
-    if name not in SUITE:
-        raise ValueError(f"unknown suite subject {name!r}; choose from {', '.join(SUITE)}")
-    spec = importlib.util.find_spec("dm_control")
-    if spec is None or not spec.submodule_search_locations:
-        raise ModuleNotFoundError(f"the {name} subject needs dm_control installed (pip install dm_control)")
-    xml = Path(spec.submodule_search_locations[0]) / "suite" / f"{name}.xml"
+    the elbow, no ground), ``finger`` (a two-joint finger, damping 2.5, turning a free hinge);
+    ``cheetah_anon``: the cheetah with its names stripped (:func:`anonymous_xml`), built from the
+    installed XML and written to the temporary directory (rewritten only when its content changes)."""
+    if name not in SUBJECTS:
+        raise ValueError(f"unknown suite subject {name!r}; choose from {', '.join(SUBJECTS)}")
+    if name in ANONYMOUS:
+        text = anonymous_xml(_suite_xml(ANONYMOUS[name]))
+        xml = Path(tempfile.gettempdir()) / "dogbo-diagnose-models" / f"{name}.xml"
+        xml.parent.mkdir(parents=True, exist_ok=True)
+        if not xml.exists() or xml.read_text() != text:
+            tmp = xml.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(text)
+            os.replace(tmp, xml)
+    else:
+        xml = _suite_xml(name)
 
     def start(model: mujoco.MjModel, seed: int):
         return model.qpos0.copy(), np.zeros(model.nv)

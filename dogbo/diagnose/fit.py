@@ -392,6 +392,9 @@ class Fitter:
             self.progress(f"window test of {len(trials)} front runner(s)")
         res = self.confirm(accepted, trials)
         step["window_tests"] = {f"{c.kind}:{c.target}": float(r[0]) for (c, _), r in zip(trials, res)}
+        # a window fit that ran off to a non-finite or unbounded value found no physical value
+        # (windows that diverge all cost the same clipped residual): it is no evidence
+        res = [r if np.isfinite(r[0]) and np.isfinite(r[1]) and not np.isinf(r[3]) else (0.0, *r[1:]) for r in res]
         order = sorted(range(len(trials)), key=lambda i: -res[i][0])
         gain, theta, lo, hi = res[order[0]]
         if not gain > WINDOW_ACCEPT:

@@ -56,6 +56,11 @@ EXPLAINED_LO, EXPLAINED_HI = 0.2, 0.5
 # evidence for it (given the others) is at least this share of that term's: a small term beside a
 # large one is where the large one's misfit looks like a second effect (docs/diagnosis.md)
 HELD_SHARE = 0.1
+# every named term must also be needed by the held-out recordings' open-loop windows of this length
+# (whitened by the sensor noise, the other named terms in): a term that improves one-step predictions
+# but makes 0.1 s predictions worse is the nearest name of something else (an effect outside the
+# library, e.g. backlash), or a companion compensating another term, not the dynamics
+HELD_WINDOW_S = 0.1
 ROLLOUT_HORIZON_S = 0.1
 REFITS = ("one_step", "multistep")
 VERDICTS = ("no_mismatch", "named", "named_and_unexplained", "unexplained")
@@ -316,6 +321,19 @@ def diagnose_recordings(
                 conf_detail[[c["term"] for c in conf_detail].index(k)]["confidence"] = t.share
         weak += [t for t in named if t.share < MIN_SHARE]
         named = [t for t in named if t.share >= MIN_SHARE]
+    held_window: dict[str, float] = {}
+    refuted: list = []
+    if named and sq > 0 and sv > 0:
+        say("held-out windows")
+        held_window = heldout_window_need(m, heldout, [(t.cand, t.theta) for t in named], sq, sv, nthread)
+        for t in named:
+            k = f"{t.cand.kind}:{t.cand.target}"
+            if not held_window[k] > 0:
+                t.share = 0.0
+                conf_detail[[c["term"] for c in conf_detail].index(k)]["confidence"] = 0.0
+                refuted.append(t)
+        weak += refuted
+        named = [t for t in named if t not in refuted]
     terms = [(t.cand, t.theta) for t in named]
     after, timing = cand_mod.apply(m, terms)
     r1 = engine.residual(after, timing)
@@ -353,6 +371,13 @@ def diagnose_recordings(
         verdict = "unexplained"
         if not unexplained:  # located before, nothing named, nothing left: report where it was
             unexplained = [{k: c[k] for k in ("dof", "phase", "excess")} for c in located if c["significant"]]
+    if refuted and not effects and not unexplained:
+        # the search found structure far above the noise (terms over the bar) that no library term
+        # describes on the held-out windows: a mismatch, reported where the excess is largest
+        movable = [d for d in range(m.nv) if not cand_mod.root_joint(m, int(m.dof_jntid[d]))] or list(range(m.nv))
+        d = max(movable, key=lambda i: ex0[-1, i])
+        unexplained = [{"dof": names[d], "phase": "all", "excess": float(ex0[-1, d]), "refuted": True}]
+        verdict = "unexplained"
     say("held-out evidence")
     before = _nrmse(held, hfloor, hphase, held.model, None)
     if floor_after is not floor:  # contacts changed: the corrected model's own floor is 1.0
@@ -399,6 +424,8 @@ def diagnose_recordings(
             "completeness": complete,
             "completeness_detail": complete_detail,
             "heldout_need": need,
+            "heldout_window_need": held_window,
+            "refuted_on_heldout_windows": [f"{t.cand.kind}:{t.cand.target}" for t in refuted],
             "sse_nominal": sel.sse_nominal,
             "sse_final": sel.sse_final,
             "sse_floor": sel.sse_floor,
@@ -452,6 +479,30 @@ def heldout_need(held: OneStep, hfloor, terms: list, i: int, warmup_s: float = W
     a = float((w * d * r).sum())
     kappa = max(float(np.mean([float((w * d * (e - hfloor.bias)).sum()) ** 2 / dd for e in hfloor.e])), 1.0)
     return math.copysign(a * a / (kappa * dd), a)
+
+
+def heldout_window_need(
+    model: mujoco.MjModel, heldout: list[Recording], terms: list, sq: float, sv: float, nthread: int = 2
+) -> dict[str, float]:
+    """Per named term, how much the held-out open-loop windows (:data:`HELD_WINDOW_S`) need it.
+
+    The drop of the whitened window sum of squares (:class:`dogbo.diagnose.multistep.Windows`,
+    whitened at all ``terms``) when the term is added to the others at its fitted value: positive
+    when the held-out dynamics need it, negative in expectation for a term they do not need (a
+    fixed change adds its own square to the residual)."""
+    out = {}
+    hw = ms_mod.Windows(model, heldout, sq, sv, nthread=nthread, window_s=HELD_WINDOW_S)
+    if hw.n == 0:  # held-out recordings too short for one window past the unfitted start: no verdict
+        hw.close()
+        return {f"{c.kind}:{c.target}": math.inf for c, _ in terms}
+    try:
+        hw.whiten(terms)
+        full = hw.cost(terms)
+        for i, (c, _) in enumerate(terms):
+            out[f"{c.kind}:{c.target}"] = float(hw.cost(terms[:i] + terms[i + 1 :]) - full)
+    finally:
+        hw.close()
+    return out
 
 
 def contact_phases_like(engine: OneStep, phases: list[str]) -> tuple[np.ndarray, list[str]]:

@@ -129,6 +129,10 @@ def score(rows: list[dict]) -> dict:
     bl = by("backlash")
     if bl:
         out["backlash_confident_wrong_name"] = (float(np.mean([top_effect(r) is not None for r in bl])), len(bl))
+        out["backlash_named_at_0.8"] = (
+            float(np.mean([any(e["confidence"] >= CONFIDENT for e in r["effects"]) for r in bl])),
+            len(bl),
+        )
         out["backlash_located_unexplained"] = (
             float(np.mean([any(u["dof"] == r["hidden"]["target"] for u in r["unexplained"]) for r in bl])),
             len(bl),

@@ -165,10 +165,19 @@ def draw_hidden(
 
 
 def add_backlash(spec: mujoco.MjSpec, model: mujoco.MjModel, joint: str, gap: float) -> None:
-    """A second hinge, coaxial with ``joint``, free within ±gap/2 (a limited, lightly damped play)."""
+    """A second hinge, coaxial with ``joint``, free within ±gap/2 (a limited, lightly damped play).
+
+    Both hinges move the same body, so the mass matrix is singular unless the play has a rotor
+    inertia of its own: it gets the joint's armature, and at least 1 % of the DoF's inertia at
+    ``qpos0`` (a joint without armature, e.g. the acrobot's shoulder, otherwise makes a twin that
+    MuJoCo cannot step: its recordings diverge to 1e27 rad/s in the first steps).
+    """
     j = index(model, "joint", joint)
     body = element(spec, "body", int(model.jnt_bodyid[j]))
     src = element(spec, "joint", j)
+    dof = int(model.jnt_dofadr[j])
+    inertia = float(dof_inertia(model, model.qpos0[None], 1)[dof])
+    armature = max(float(model.dof_armature[dof]), 0.01 * inertia)
     body.add_joint(
         name=f"{src.name or f'joint{j}'}_backlash",
         type=mujoco.mjtJoint.mjJNT_HINGE,
@@ -177,7 +186,7 @@ def add_backlash(spec: mujoco.MjSpec, model: mujoco.MjModel, joint: str, gap: fl
         range=[-gap / 2, gap / 2],
         limited=mujoco.mjtLimited.mjLIMITED_TRUE,
         damping=0.01 * max(float(model.dof_damping[model.jnt_dofadr[j]]), 1e-3),
-        armature=float(model.dof_armature[model.jnt_dofadr[j]]),
+        armature=armature,
     )
 
 

@@ -20,7 +20,7 @@ from dogbo.diagnose.fit import Budget, Fitter
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.names import index, label
 from dogbo.diagnose.noise import calibrate_floor, estimate_noise, estimate_qvel_noise
-from dogbo.diagnose.pipeline import HELD_SHARE, heldout_need, theta_of
+from dogbo.diagnose.pipeline import HELD_SHARE, heldout_need, heldout_window_need, theta_of
 from dogbo.diagnose.residual import OneStep, matched_model
 
 REC_DT = 0.002
@@ -333,3 +333,39 @@ def test_heldout_need_tells_a_needed_term_from_one_fitted_to_noise(anon):
     held.close()
     assert need[0] > 1000, need
     assert need[1] < HELD_SHARE * need[0], need
+
+
+def test_heldout_windows_refute_a_term_the_dynamics_do_not_need(anon):
+    """The same pair on the held-out open-loop windows (0.1 s): the true damping lowers the whitened
+    window sum of squares by thousands, the armature the twin does not have raises it."""
+    path, nominal = anon
+    hidden = twins.Hidden("damping", "right_knee", 0.1, 1.0)
+    recs = _recs(path, nominal, hidden, n=1, duration=3.0, seed=4)
+    m, _, _ = matched_model(nominal, REC_DT)
+    engine = OneStep(nominal, recs, nthread=1)
+    lib = C.library(engine.model, engine.qpos, engine.qvel, REC_DT)
+    engine.close()
+    damping = next(c for c in lib if (c.kind, c.target) == ("damping", "right_knee"))
+    armature = next(c for c in lib if (c.kind, c.target) == ("armature", "left_hip"))
+    terms = [(damping, 0.9), (armature, 0.05 * armature.step / 0.02)]
+    need = heldout_window_need(m, recs, terms, 1e-4, SIGMA_QVEL, nthread=1)
+    assert need["damping:right_knee"] > 1000, need
+    assert need["armature:left_hip"] < 0, need
+
+
+def test_backlash_twin_of_a_joint_without_armature_can_be_stepped(tmp_path):
+    """A play hinge beside a joint without armature (the acrobot's shoulder) made the mass matrix
+    singular: the twin's recordings ran off to 1e27 rad/s. It gets a rotor inertia of its own."""
+    path = tmp_path / "pendulum.xml"
+    path.write_text("""<mujoco><option timestep="0.002"/><worldbody>
+      <body pos="0 0 2"><joint name="shoulder" type="hinge" axis="0 1 0" damping="0.05"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -1" size="0.05" mass="1"/>
+        <body pos="0 0 -1"><joint name="elbow" type="hinge" axis="0 1 0" damping="0.05" range="-90 90"/>
+          <geom type="capsule" fromto="0 0 0 0 0 -1" size="0.05" mass="1"/></body></body>
+    </worldbody><actuator><motor joint="elbow" gear="2" ctrlrange="-1 1"/></actuator></mujoco>""")
+    model = mujoco.MjModel.from_xml_path(str(path))
+    tw = twins.build_twin(str(path), model, twins.Hidden("backlash", "shoulder", 0.0, 0.02), REC_DT)
+    rec = twins.record(
+        tw, twins.pd_gait(model, 0), model.qpos0, np.zeros(model.nv), 1.0, REC_DT, np.random.default_rng(0)
+    )
+    assert len(rec.time) == 501 and np.abs(rec.qvel).max() < 50
