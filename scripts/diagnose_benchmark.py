@@ -98,6 +98,11 @@ def main(argv: list[str] | None = None) -> int:
             rows = B.load(out / f"{subject}.jsonl") + B.load(main_file)
             scores[f"{subject}_pooled"] = scoring.score(rows)
             scoring.benchmark_figures(rows, out, f"{subject}_pooled")
+    # the models the diagnosis was not developed on, pooled: their calibration table and backlash
+    newer = [p for p in sorted(out.glob("*_classes.jsonl")) if p.stem[: -len("_classes")] not in ("walker", "biped")]
+    if newer:
+        rows = [r for p in newer for r in B.load(p)]
+        scores["new_models_pooled"] = scoring.score(rows) | {"files": [p.name for p in newer]}
     (out / "score.json").write_text(json.dumps(scores, indent=1))
     print(json.dumps(scores, indent=1))
     return 0

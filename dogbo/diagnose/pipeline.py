@@ -61,6 +61,10 @@ HELD_SHARE = 0.1
 # but makes 0.1 s predictions worse is the nearest name of something else (an effect outside the
 # library, e.g. backlash), or a companion compensating another term, not the dynamics
 HELD_WINDOW_S = 0.1
+# a fit that leaves located structure (verdict named_and_unexplained) states no name above this: the
+# names may be the nearest names of something the library lacks (a cheetah shin's backlash was named
+# ground stiffness at 0.999 beside a located excess of 40x the floor at the same leg)
+UNEXPLAINED_CAP = 0.75
 ROLLOUT_HORIZON_S = 0.1
 REFITS = ("one_step", "multistep")
 VERDICTS = ("no_mismatch", "named", "named_and_unexplained", "unexplained")
@@ -367,6 +371,8 @@ def diagnose_recordings(
         verdict = "named"
     elif effects:
         verdict = "named_and_unexplained"
+        for e in effects:
+            e["confidence"] = min(e["confidence"], UNEXPLAINED_CAP)
     else:
         verdict = "unexplained"
         if not unexplained:  # located before, nothing named, nothing left: report where it was

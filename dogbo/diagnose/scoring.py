@@ -44,6 +44,9 @@ def relocate(row: dict) -> dict:
         row["verdict"] = "named"
     elif named:
         row["verdict"] = "named_and_unexplained"
+        # today's rule: beside located structure no name is stated above the cap (rows run
+        # before it carry their uncapped confidences; the cap changes no name, verdict or cell)
+        row["effects"] = [e | {"confidence": min(e["confidence"], D.UNEXPLAINED_CAP)} for e in row["effects"]]
     else:
         row["verdict"] = "unexplained"
         row["unexplained"] = row["unexplained"] or located
@@ -60,16 +63,36 @@ def located(effect: dict, hidden: dict) -> bool:
     return effect["target"] == hidden["target"] or hidden["target"] in effect.get("aliases", ())
 
 
+def inert(row: dict) -> bool:
+    """A twin whose hidden library effect changes nothing: the oracle's held-out one-step NRMSE is
+    the nominal model's to rounding (e.g. ``frictionloss`` in a model with constraints disabled,
+    the acrobot's: MuJoCo's friction loss is a constraint). Physically a clean twin."""
+    f = row["fit"]["heldout_one_step_nrmse"]
+    kind = row["hidden"]["kind"]
+    return (
+        kind not in ("clean", "backlash")
+        and f.get("oracle") is not None
+        and abs(f["oracle"] - f["before"]) <= 1e-9 * abs(f["before"])
+    )
+
+
 def score(rows: list[dict]) -> dict:
     """The benchmark's numbers (see docs/diagnosis.md for their definitions)."""
     rows = [relocate(r) for r in rows]
-    by = lambda k: [r for r in rows if r["hidden"]["kind"] == k]  # noqa: E731
+    dead = [r for r in rows if inert(r)]
+    by = lambda k: [r for r in rows if r["hidden"]["kind"] == k and not inert(r)]  # noqa: E731
     clean = by("clean")
     out: dict = {"twins": len(rows)}
     out["false_positive_rate"] = (
         float(np.mean([r["verdict"] != "no_mismatch" for r in clean])) if clean else None,
         len(clean),
     )
+    # twins whose hidden effect is inert are scored as clean twins, apart
+    out["inert_twins"] = {
+        "seeds": [r["seed"] for r in dead],
+        "kinds": [r["hidden"]["kind"] for r in dead],
+        "no_mismatch": sum(r["verdict"] == "no_mismatch" for r in dead),
+    }
     classes = [k for k in twins.CLASSES if k not in ("clean", "backlash")]
     acc, loc, mag = {}, {}, {}
     errors = []
