@@ -51,6 +51,9 @@ NO_GROUND_CYCLE = ("frictionloss", "damping", "armature", "mass", "actuator_gain
 #: seeds 9000-9009 of the older 10-class cycle (GROUND_CYCLE without the second clean), fixed first
 DEV_FIRST_SEED = 6000
 UNTOUCHED_FIRST_SEED = 9000
+#: a second untouched split, fixed after the development runs and before it ran: cheetah_anon seeds
+#: 9100-9110, one GROUND_CYCLE (every class once, 2 clean, 1 backlash), run once with the final code
+UNTOUCHED_ANON_FIRST_SEED = 9100
 
 
 @dataclasses.dataclass

@@ -31,7 +31,8 @@ def relocate(row: dict) -> dict:
         return [
             c
             for c in cells
-            if c["dof"] in pooled and c["excess"] > (D.LOC_EXCESS_ALL if c["phase"] == "all" else D.LOC_EXCESS_PHASE)
+            if c.get("refuted")  # where terms refuted on the held-out windows left a mismatch: no bar
+            or (c["dof"] in pooled and c["excess"] > (D.LOC_EXCESS_ALL if c["phase"] == "all" else D.LOC_EXCESS_PHASE))
         ]
 
     row = dict(row)
