@@ -11,7 +11,7 @@
 # Resumable: run the same command again (same hydra.sweep.dir) and every finished setting is
 # reused, a killed one resumes from its trial journal. A command-line override applies to every
 # cell (`method=se runs=5`). The 9-D and 50-D maps are built into the cache on first use
-# (dogbo-map controller=9d / 50d; 19 min / about 70 min on 2 cores).
+# (dogbo-map controller=9d / 50d; about 20 min / 65 min on 2 cores).
 defaults:
   - override /hydra/sweeper: grids
 
