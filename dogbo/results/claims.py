@@ -288,11 +288,18 @@ def wall_times(df: pd.DataFrame) -> pd.DataFrame:
     return out.reset_index()
 
 
+def _cell(v) -> str:
+    """A table cell: floats to 2 decimals, a missing number (NaN) as "–"."""
+    if isinstance(v, float):
+        return "–" if np.isnan(v) else f"{v:.2f}"
+    return str(v)
+
+
 def markdown(table: pd.DataFrame) -> str:
     cols = list(table.columns)
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for _, row in table.iterrows():
-        cells = [(f"{v:.2f}" if isinstance(v, float) and not np.isnan(v) else str(v)).replace("|", "\\|") for v in row]
+        cells = [_cell(v).replace("|", "\\|") for v in row]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -193,3 +193,10 @@ def test_the_selection_script_reads_only_the_selection_draw(tmp_path):
     text = (tmp_path / "recommend" / "selection.md").read_text()
     assert "| adjusted_dog[mismatch_space=phi] | 44/50 |" in text  # not the confirmation draw's 50
     assert "No candidate is complete and eligible yet." in text  # the other cells were not run
+
+
+def test_markdown_writes_missing_numbers_as_a_dash():
+    table = pd.DataFrame({"candidate": ["a", "b"], "total": [12.0, np.nan], "eligible": [True, False]})
+    text = claims.markdown(table)
+    assert "| a | 12.00 | True |" in text
+    assert "| b | – | False |" in text and "nan" not in text
