@@ -1,0 +1,37 @@
+"""The scorer's rules on stored rows: the cap beside unexplained structure, and inert twins."""
+
+from dogbo.diagnose import pipeline as D
+from dogbo.diagnose import scoring
+
+
+def _row(effects, unexplained, kind="damping", before=2.0, oracle=1.0):
+    return {
+        "effects": effects,
+        "unexplained": unexplained,
+        "located": list(unexplained),
+        "hidden": {"kind": kind, "target": "knee"},
+        "fit": {"heldout_one_step_nrmse": {"before": before, "oracle": oracle}},
+        "seed": 1,
+    }
+
+
+def test_a_name_beside_located_structure_is_capped_and_one_alone_is_not():
+    eff = [{"kind": "damping", "target": "knee", "confidence": 0.99}]
+    cell = {"dof": "knee", "phase": "all", "excess": 10 * D.LOC_EXCESS_ALL}
+    capped = scoring.relocate(_row(eff, [cell]))
+    assert capped["verdict"] == "named_and_unexplained"
+    assert capped["effects"][0]["confidence"] == D.UNEXPLAINED_CAP
+    alone = scoring.relocate(_row(eff, []))
+    assert alone["verdict"] == "named" and alone["effects"][0]["confidence"] == 0.99
+
+
+def test_a_refuted_cell_is_kept_below_the_location_bars():
+    cell = {"dof": "knee", "phase": "all", "excess": 0.0, "refuted": True}
+    row = scoring.relocate(_row([], [cell]))
+    assert row["verdict"] == "unexplained" and row["unexplained"] == [cell]
+
+
+def test_a_hidden_effect_that_changes_nothing_is_inert():
+    assert scoring.inert(_row([], [], before=2.0, oracle=2.0))
+    assert not scoring.inert(_row([], [], before=2.0, oracle=1.5))
+    assert not scoring.inert(_row([], [], kind="clean", before=2.0, oracle=2.0))
