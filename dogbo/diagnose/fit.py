@@ -66,6 +66,27 @@ WARMUP_S = 0.2  # the first 0.2 s of each recording is not fitted (actuator hist
 Z95 = 1.959964
 
 
+def structure_left(trace: list[dict]) -> float:
+    """The evidence (one-step units) of the strongest structure the search left unexplained.
+
+    The best evidence of the last, rejected screen; a search that ended on an acceptance (a budget
+    stopped it) has not measured it: 0. When that screen's best reached the bar but its nonlinear
+    refit found no improvement, its linearised evidence measured nothing real (a hopper knee's
+    damping at T = 689 beside a ground friction at T = 637 whose refit stayed at 0, with nothing
+    else above 6 on the windows); then what is left is what the window test verified — its best
+    gain in evidence units, as a window acceptance counts it — and, without a window test, the
+    linearised evidence stands.
+    """
+    if not trace or trace[-1].get("accepted"):
+        return 0.0
+    last = trace[-1]
+    verified = list(last.get("window_tests", {}).values()) + list(last.get("window_screen", {}).values())
+    if last.get("rejected_by_refit") and verified:
+        gains = [g for g in verified if np.isfinite(g)]
+        return float(max([0.0, *gains]) * ACCEPT_EVIDENCE / WINDOW_ACCEPT)
+    return float(last["evidence"])
+
+
 class Budget:
     """A deadline for the search: once it has passed, the search stops at its next checkpoint.
 
@@ -322,7 +343,7 @@ class Fitter:
         terms, sse_final = self.joint_refit(accepted)
         # what is left: the best evidence of the last (rejected) screen (a search the budget stopped
         # after an acceptance has not measured it: then only the completeness shrinks confidences)
-        left = trace[-1]["evidence"] if trace and not trace[-1].get("accepted") else 0.0
+        left = structure_left(trace)
         for t in terms:
             t.evidence = evidence.get(f"{t.cand.kind}:{t.cand.target}", t.evidence)
             # confidence: how far the term's evidence stands above the strongest structure still

@@ -1,5 +1,7 @@
 """The scorer's rules on stored rows: the cap beside unexplained structure, and inert twins."""
 
+import pytest
+
 from dogbo.diagnose import pipeline as D
 from dogbo.diagnose import scoring
 
@@ -35,3 +37,26 @@ def test_a_hidden_effect_that_changes_nothing_is_inert():
     assert scoring.inert(_row([], [], before=2.0, oracle=2.0))
     assert not scoring.inert(_row([], [], before=2.0, oracle=1.5))
     assert not scoring.inert(_row([], [], kind="clean", before=2.0, oracle=2.0))
+
+
+def test_structure_left_ignores_a_last_best_its_refit_found_nothing_in():
+    from dogbo.diagnose.fit import ACCEPT_EVIDENCE, WINDOW_ACCEPT, structure_left
+
+    accepted = {"best": "damping:knee", "evidence": 689.0, "accepted": True}
+    mirage = {
+        "best": "ground_friction:floor",
+        "evidence": 637.0,
+        "rejected_by_refit": True,
+        "window_tests": {"ground_friction:floor": -43.0, "armature:hip": 5.6},
+        "window_screen": {"mass:foot": 18.6},
+        "accepted": False,
+    }
+    # what the windows verified, in evidence units, not the refuted linearised T
+    assert structure_left([accepted, mirage]) == pytest.approx(18.6 * ACCEPT_EVIDENCE / WINDOW_ACCEPT)
+    # without a window test the linearised evidence stands; below the bar it is what is left
+    assert structure_left([accepted, {**mirage, "window_tests": {}, "window_screen": {}}]) == 637.0
+    below = {"best": "mass:torso", "evidence": 80.0, "accepted": False, "window_tests": {"mass:torso": 50.0}}
+    assert structure_left([accepted, below]) == 80.0
+    # a search that ended on an acceptance measured nothing after it
+    assert structure_left([accepted]) == 0.0
+    assert structure_left([]) == 0.0
