@@ -40,6 +40,13 @@ def main(argv: list[str] | None = None) -> None:
         + claims.markdown(table)
         + (f"\nChosen: `{chosen[0]}`.\n" if chosen else "\nNo candidate is complete and eligible yet.\n")
     )
+    if not table.empty:
+        text += (
+            "\n## Run by run against DoG and SE\n\n"
+            "The same 50 robots: runs only the candidate walked by the cell's trial / runs only the rival "
+            "walked (two-sided exact sign test of that split). Not part of the rule.\n\n"
+            + claims.markdown(claims.paired_table(df, table.candidate.tolist()))
+        )
     out = args.out or args.results / "recommend" / "selection.md"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)

@@ -17,6 +17,7 @@ Reading of the paper's words, fixed here and printed beside every verdict:
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -73,6 +74,29 @@ class Results:
             return None
         at = part[part.trial == trial]
         return int(at.walked_so_far.sum()), int(at.run.nunique())
+
+    def paired(
+        self,
+        controller: str,
+        simulator: str,
+        perturbation: float,
+        method: str,
+        rival: str,
+        trial: int,
+        seed: int = SELECTION_SEED,
+    ) -> tuple[int, int, float] | None:
+        """Run by run against ``rival`` on the same robots: (runs only ``method`` walked by ``trial``,
+        runs only ``rival`` walked, two-sided exact sign-test p of that split), or None if either
+        setting was not run that far."""
+        a, b = (self.setting(controller, simulator, perturbation, m, seed) for m in (method, rival))
+        if a.empty or b.empty or min(a.trial.max(), b.trial.max()) < trial:
+            return None
+        wa, wb = (x[x.trial == trial].set_index("run").walked_so_far.astype(bool) for x in (a, b))
+        wa, wb = wa.align(wb, join="inner")
+        won, lost = int((wa & ~wb).sum()), int((wb & ~wa).sum())
+        n, k = won + lost, min(won, lost)
+        p = 1.0 if n == 0 else min(1.0, 2.0 * sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n)
+        return won, lost, p
 
     def walked_area(
         self, controller: str, simulator: str, perturbation: float, method: str, seed: int = SELECTION_SEED
@@ -302,6 +326,23 @@ def markdown(table: pd.DataFrame) -> str:
         cells = [_cell(v).replace("|", "\\|") for v in row]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def paired_table(df: pd.DataFrame, candidates: list[str], rivals: tuple[str, ...] = ("dog", "se")) -> pd.DataFrame:
+    """Each candidate against each rival run by run in the cells of :data:`GOALS` (selection draw):
+    ``won / lost (p)`` — runs only the candidate walked by the cell's trial, runs only the rival
+    walked, and the exact sign test of that split. Shows how much of a difference in runs walked
+    the paired robots can tell from chance."""
+    r = Results(df)
+    rows = []
+    for m in candidates:
+        for rival in rivals:
+            row: dict = dict(candidate=m, against=rival)
+            for _, ctrl, sim, p, trial in GOALS:
+                got = r.paired(ctrl, sim, p, m, rival, trial)
+                row[f"{ctrl} {sim} ±{p:.0%} @{trial}"] = "–" if got is None else f"{got[0]} / {got[1]} (p {got[2]:.2f})"
+            rows.append(row)
+    return pd.DataFrame(rows)
 
 
 def select_recommended(df: pd.DataFrame, candidates: list[str] | None = None) -> pd.DataFrame:

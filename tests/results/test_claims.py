@@ -200,3 +200,19 @@ def test_markdown_writes_missing_numbers_as_a_dash():
     text = claims.markdown(table)
     assert "| a | 12.00 | True |" in text
     assert "| b | – | False |" in text and "nan" not in text
+
+
+def test_paired_counts_the_robots_each_method_alone_walked():
+    # runs 0-9 both walk, 10-14 only the candidate, 15-16 only DoG, the rest neither
+    cand = [3] * 15 + [None] * 35
+    dog = [3] * 10 + [None] * 5 + [4, 4] + [None] * 33
+    df = pd.concat([cell("9d", "hardware", 0.6, "x", cand, 20), cell("9d", "hardware", 0.6, "dog", dog, 20)])
+    r = claims.Results(df)
+    won, lost, p = r.paired("9d", "hardware", 0.6, "x", "dog", 10)
+    assert (won, lost) == (5, 2)
+    assert p == pytest.approx(2 * (1 + 7 + 21) / 2**7)  # exact two-sided sign test of 5 vs 2
+    assert r.paired("9d", "hardware", 0.6, "x", "dog", 2) == (0, 0, 1.0)  # nobody walked yet
+    assert r.paired("9d", "hardware", 0.6, "x", "dog", 21) is None  # not run that far
+    assert r.paired("9d", "hardware", 0.6, "x", "se", 10) is None  # no such setting
+    table = claims.paired_table(df, ["x"], rivals=("dog",))
+    assert table["9d hardware ±60% @10"].tolist() == ["5 / 2 (p 0.45)"]
