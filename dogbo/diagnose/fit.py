@@ -51,6 +51,9 @@ CONFIRM_TOP = 3
 WINDOW_SCREEN_TOP = 3
 WINDOW_SCREEN_MIN = 200.0
 WINDOW_ACCEPT = 400.0
+# prior cost of one front runner's window test, in one-step replays of the training set, until
+# this run has measured one (cheetah: about 2.2 s per front runner against 0.11 s per replay)
+WINDOW_TRIAL_REPLAYS = 20.0
 KAPPA_FLOOR = 1.0  # null level of the evidence: at least what white noise gives
 DISSIPATION = ("frictionloss", "damping", "damping_quadratic")  # refit as rivals on the same joint
 RESCREEN = 6  # front runners re-linearised in each later screen
@@ -97,18 +100,40 @@ class Budget:
     is listed in :attr:`skipped` (the report says it). ``seconds`` ``None``: no deadline.
     """
 
-    def __init__(self, seconds: float | None = None, clock: Callable[[], float] = time.perf_counter):
+    def __init__(
+        self,
+        seconds: float | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+        per_term: float = 0.0,
+        replay_s: float = 0.0,
+    ):
         self.clock = clock
         self.deadline = None if seconds is None else clock() + float(seconds)
         self.skipped: list[str] = []
         self.graced = False  # the one refit allowed past the deadline has been used
+        # the stages after the search cost more with every accepted term (joint refit, held-out
+        # need and windows): the deadline comes ``per_term`` seconds earlier per term accepted
+        self.per_term = float(per_term)
+        self.terms = 0
+        self.replay_s = float(replay_s)  # one one-step replay of the training set: the unit of priors
+        self.search_end: float | None = None  # when the search handed over to the joint refit
 
     @property
     def hit(self) -> bool:
         return bool(self.skipped)
 
+    def left(self) -> float:
+        """Seconds to the deadline, the accepted terms' finishing cost taken off (inf: no deadline)."""
+        if self.deadline is None:
+            return math.inf
+        return self.deadline - self.per_term * self.terms - self.clock()
+
     def over(self) -> bool:
-        return self.deadline is not None and self.clock() >= self.deadline
+        return self.left() <= 0.0
+
+    def fits(self, seconds: float) -> bool:
+        """Whether a step expected to take ``seconds`` ends before the deadline."""
+        return seconds < self.left()
 
     def skip(self, what: str) -> None:
         self.skipped.append(what)
@@ -171,6 +196,7 @@ class Fitter:
         at the next checkpoint and says what it skipped."""
         self.engine, self.cands = engine, cands
         self.budget = budget if budget is not None else Budget()
+        self._window_trial_s: float | None = None  # measured seconds per front runner of a window test
         self.confirm = confirm
         self.window_screen = window_screen
         self.held: dict[tuple[str, str], tuple[float, float]] = {}
@@ -237,6 +263,7 @@ class Fitter:
         trace: list[dict] = []
         sse_nominal = self.sse([])
         for it in range(MAX_TERMS + 1):  # the last screen only measures what is left
+            self.budget.terms = len(accepted)
             if self.budget.over():
                 self.budget.skip(f"screen {it + 1} and any later term ({len(accepted)} accepted by then)")
                 break
@@ -340,6 +367,8 @@ class Fitter:
             for t in trace
             if "window_share" in t and t.get("window_rival_term") not in names
         }
+        self.budget.terms = len(accepted)
+        self.budget.search_end = self.budget.clock()
         terms, sse_final = self.joint_refit(accepted)
         # what is left: the best evidence of the last (rejected) screen (a search the budget stopped
         # after an acceptance has not measured it: then only the completeness shrinks confidences)
@@ -406,12 +435,16 @@ class Fitter:
             )
             step["window_screen"] = {f"{c.kind}:{c.target}": float(d) for d, _, c in screened[: 2 * WINDOW_SCREEN_TOP]}
             trials += [(c, th) for d, th, c in screened[:WINDOW_SCREEN_TOP] if d > WINDOW_SCREEN_MIN]
-        if self.budget.over():
-            self.budget.skip(f"the window test of {len(trials)} front runner(s)")
+        # a window test is long (seconds per front runner): it starts only if it should end in time
+        expected = len(trials) * (self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s)
+        if not self.budget.fits(expected):
+            self.budget.skip(f"the window test of {len(trials)} front runner(s) (expected {expected:.0f} s)")
             return None
         if self.progress:
             self.progress(f"window test of {len(trials)} front runner(s)")
+        t0 = self.budget.clock()
         res = self.confirm(accepted, trials)
+        self._window_trial_s = (self.budget.clock() - t0) / len(trials)
         step["window_tests"] = {f"{c.kind}:{c.target}": float(r[0]) for (c, _), r in zip(trials, res)}
         # a window fit that ran off to a non-finite or unbounded value found no physical value
         # (windows that diverge all cost the same clipped residual): it is no evidence

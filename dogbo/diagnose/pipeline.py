@@ -72,6 +72,9 @@ VERDICTS = ("no_mismatch", "named", "named_and_unexplained", "unexplained")
 # (joint refit, completeness, held-out floor and evidence): the budget's search ends this early
 FINISH_REPLAYS = 30.0
 FINISH_FLOORS = 0.5  # ... plus this many training-set floor calibrations (the held-out floor)
+# ... plus this many replays per accepted term (the joint refit's sensitivities, the held-out need
+# and windows of each term; cheetah twins with 3-8 terms spent 9-15 replays per term there)
+FINISH_REPLAYS_PER_TERM = 12.0
 
 
 def check_budget(budget_s: float | None) -> None:
@@ -247,7 +250,11 @@ def diagnose_recordings(
     r0 = engine.residual()
     t_replay = time.perf_counter() - t_replay
     reserve = FINISH_REPLAYS * t_replay + FINISH_FLOORS * t_floor
-    budget = Budget(None if budget_s is None else budget_s - (time.perf_counter() - t0) - reserve)
+    budget = Budget(
+        None if budget_s is None else budget_s - (time.perf_counter() - t0) - reserve,
+        per_term=FINISH_REPLAYS_PER_TERM * t_replay,
+        replay_s=t_replay,
+    )
     ex0, z0 = cell_excess(r0, floor, phase, len(phases))
     located = _cells(ex0, z0, names, phases)
     cands = cand_mod.library(m, engine.qpos, engine.qvel, train[0].dt, extra=tuple(extra_terms))
@@ -440,7 +447,8 @@ def diagnose_recordings(
         "window_test": window_test,
         "budget": {
             "budget_s": budget_s,
-            "reserve_s": reserve if budget_s is not None else None,
+            "reserve_s": reserve + budget.per_term * budget.terms if budget_s is not None else None,
+            "finish_s": None if budget.search_end is None else time.perf_counter() - budget.search_end,
             "hit": budget.hit,
             "skipped": budget.skipped,
         },

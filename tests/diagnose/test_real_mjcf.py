@@ -259,6 +259,30 @@ class Ticks:
         return self.t
 
 
+class Still:
+    """A clock that stands until moved."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_each_accepted_term_brings_the_deadline_forward_by_its_finishing_cost():
+    clock = Still()
+    budget = Budget(10.0, clock=clock, per_term=2.0)
+    assert budget.left() == 10.0 and budget.fits(9.0) and not budget.fits(10.0)
+    budget.terms = 3  # the joint refit and held-out checks of three terms: 6 s of the 10
+    assert budget.left() == 4.0 and not budget.over()
+    assert budget.fits(3.5) and not budget.fits(4.5)  # a step expected to outlast the deadline
+    clock.t = 4.0
+    assert budget.over()
+    unlimited = Budget(None, clock=clock, per_term=2.0)
+    unlimited.terms = 8
+    assert not unlimited.over() and unlimited.fits(1e9)
+
+
 @pytest.mark.parametrize("bad", [-1.0, 0.0, float("nan"), float("inf")])
 def test_a_bad_budget_is_refused(anon, tmp_path, bad):
     path, _ = anon
