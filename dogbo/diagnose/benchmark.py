@@ -47,18 +47,13 @@ GROUND_CYCLE = (
     "backlash",
 )
 NO_GROUND_CYCLE = ("frictionloss", "damping", "armature", "mass", "actuator_gain", "clean", "clean", "backlash")
-#: development seeds of the widened benchmark (6000 + 3 cycles); the untouched hopper split is
-#: seeds 9000-9009 of the older 10-class cycle (GROUND_CYCLE without the second clean), fixed first
+#: development seeds of the widened benchmark (6000 + 3 cycles)
 DEV_FIRST_SEED = 6000
-UNTOUCHED_FIRST_SEED = 9000
-#: a second untouched split, fixed after the development runs and before it ran: cheetah_anon seeds
-#: 9100-9110, one GROUND_CYCLE (every class once, 2 clean, 1 backlash), run once with the final code
-UNTOUCHED_ANON_FIRST_SEED = 9100
-#: a third untouched split, fixed before it ran and after the rule for a refit-rejected last screen
-#: (``fit.structure_left``), which one row of the earlier splits informed (hopper 9001's trace):
-#: one cycle per model, hopper 9300-9310 and cheetah_anon 9400-9410 (GROUND_CYCLE), acrobot
-#: 9500-9507 (NO_GROUND_CYCLE), each run once with --budget-s 60
-UNTOUCHED_3_FIRST_SEED = {"hopper": 9300, "cheetah_anon": 9400, "acrobot": 9500}
+#: the untouched split, fixed before it ran: one cycle per model, hopper 9300-9310 and cheetah_anon
+#: 9400-9410 (GROUND_CYCLE), acrobot 9500-9507 (NO_GROUND_CYCLE), each run once with --budget-s 60
+#: and the final code. (Earlier splits, 9000-9009 and 9100-9110, were read after their runs: hopper
+#: 9001's trace gave ``fit.structure_left``.)
+UNTOUCHED_FIRST_SEED = {"hopper": 9300, "cheetah_anon": 9400, "acrobot": 9500}
 
 
 @dataclasses.dataclass
