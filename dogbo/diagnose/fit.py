@@ -76,7 +76,7 @@ def structure_left(trace: list[dict]) -> float:
     stopped it) has not measured it: 0. When that screen's best reached the bar but its nonlinear
     refit found no improvement, its linearised evidence measured nothing real (a hopper knee's
     damping at T = 689 beside a ground friction at T = 637 whose refit stayed at 0, with nothing
-    else above 6 on the windows); then what is left is what the window test verified — its best
+    above 19 on the windows); then what is left is what the window test verified — its best
     gain in evidence units, as a window acceptance counts it — and, without a window test, the
     linearised evidence stands.
     """

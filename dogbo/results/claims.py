@@ -17,11 +17,11 @@ Reading of the paper's words, fixed here and printed beside every verdict:
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable
 
 import numpy as np
 import pandas as pd
+from scipy.stats import binomtest
 
 #: share of runs walked that counts as "finds walking controllers"
 FINDS = 0.9
@@ -94,8 +94,7 @@ class Results:
         wa, wb = (x[x.trial == trial].set_index("run").walked_so_far.astype(bool) for x in (a, b))
         wa, wb = wa.align(wb, join="inner")
         won, lost = int((wa & ~wb).sum()), int((wb & ~wa).sum())
-        n, k = won + lost, min(won, lost)
-        p = 1.0 if n == 0 else min(1.0, 2.0 * sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n)
+        p = 1.0 if won + lost == 0 else float(binomtest(won, won + lost).pvalue)
         return won, lost, p
 
     def walked_area(
