@@ -14,7 +14,8 @@ The floor's mean residual (noise acting through nonlinear contacts) is subtracte
 Selection: the candidate with the largest ``T`` is accepted if ``T > ACCEPT_EVIDENCE``; it is
 refit by instrumental Gauss-Newton (timing terms: as both native models, integer transport delay
 and first-order lag, by sum of squares — commands are recorded exactly, so their sensitivities
-carry no input noise — the better one kept); the model is re-linearised at the accepted terms and
+carry no input noise — the better one kept; a group term, target ``all``, against its best single member, named unless
+the group fits better by a term's worth); the model is re-linearised at the accepted terms and
 the search repeats. Below the bar (or after a rejected refit), the window test: the front runners
 with ``T >= PRESCREEN_EVIDENCE`` and the best of the rest on a window screen are refit on open-loop
 windows, and the best accepted on a large enough drop (``WINDOW_ACCEPT``). A final joint
@@ -57,13 +58,23 @@ WINDOW_TRIAL_REPLAYS = 20.0
 KAPPA_FLOOR = 1.0  # null level of the evidence: at least what white noise gives
 DISSIPATION = ("frictionloss", "damping", "damping_quadratic")  # refit as rivals on the same joint
 RESCREEN = 6  # front runners re-linearised in each later screen
+# a group term (target "all") keeps its name only if it fits better than its best single member
+# by what a term of its own needs (the bar, in evidence units): otherwise the member is named.
+# Measured: an acrobot elbow armature (+0.070) screened as the all-joint armature at T = 36,762
+# beside the elbow alone at 36,663 — the passive shoulder's share is 100, one term's worth at most
+PARSIMONY_EVIDENCE = ACCEPT_EVIDENCE
 # kinds screened with secants of several reaches (multiples of the candidate's step), the best kept:
 # - a contact offset: a contact millimetres away in the model is untouched by a small step;
 # - ground friction: where the model's contacts stick, a small change of the friction coefficient
 #   changes nothing, while a much more slippery ground (the robot slides) changes a lot; the tangent
 #   at the nominal value misses it (docs/diagnosis.md)
 SECANTS = {"contact_offset": (1.0, -1.0, 2.5, -2.5), "ground_friction": (1.0, -1.0, 5.0, -5.0, -10.0, -15.0)}
-REFLOOR = ("contact_offset",)  # accepting these changes which contacts exist: the floor is recalibrated
+# accepting these changes which contacts exist or how noise passes through them (a contact offset
+# adds or removes contacts; a ground term turns sticking feet into sliding ones, or softens the
+# contact that amplifies position noise): the floor is recalibrated at the accepted model. Measured:
+# a cheetah on ground friction x 0.49, found at T = 25,805, left two thirds of the excess over the
+# nominal model's floor and so was not named; over its own floor it is complete
+REFLOOR = ("contact_offset", "ground_friction", "ground_stiffness", "ground_damping")
 BLOCK_S = 0.25  # blocks of the residuals' own spread in the intervals (longer than a contact event)
 WARMUP_S = 0.2  # the first 0.2 s of each recording is not fitted (actuator history, filter state)
 Z95 = 1.959964
@@ -321,6 +332,8 @@ class Fitter:
             if evidence >= ACCEPT_EVIDENCE:
                 sse_before = self.sse(accepted)
                 c, theta = self.refine(accepted, c, theta)
+                if c.group:
+                    c, theta = self._parsimony(accepted, c, theta, scores, step)
                 sse_after = self.sse(accepted + [(c, theta)])
                 step.update(refit=f"{c.kind}:{c.target}", refit_theta=theta)
                 if sse_after < sse_before:
@@ -592,6 +605,32 @@ class Fitter:
             _, _, cand, th = min(fits, key=lambda f: f[:2])  # ties: the screened kind
             return cand, th
         return c, self._gauss_newton(accepted, c, theta)
+
+    def _parsimony(self, accepted: Terms, c: Candidate, theta: float, scores: list, step: dict):
+        """The refit group term ``c``, or its best single member if the group does not fit better by
+        :data:`PARSIMONY_EVIDENCE` (the member with the highest evidence in ``scores``, refit as
+        :meth:`refine` refits it; the difference of their sums of squares over the group's null
+        level ``kappa``, in ``step["parsimony"]``)."""
+        taken = {(t.kind, t.target) for t, _ in accepted}
+        members = {
+            (x.kind, x.target)
+            for x in self.cands
+            if x.kind == c.kind and not x.group and set(x.index) <= set(c.index) and (x.kind, x.target) not in taken
+        }
+        ranked = [(th, x) for _, th, x in sorted(scores, key=lambda s: -s[0]) if (x.kind, x.target) in members]
+        if not ranked:
+            return c, theta
+        if self.budget.over():
+            self.budget.skip(f"the parsimony refit of {c.kind}:{c.target}'s best member (the group is named)")
+            return c, theta
+        th0, member = ranked[0]
+        m_cand, m_theta = self.refine(accepted, member, th0)
+        kappa = self.kappa.get((c.kind, c.target), KAPPA_FLOOR)
+        excess = (self.sse(accepted + [(m_cand, m_theta)]) - self.sse(accepted + [(c, theta)])) / kappa
+        step["parsimony"] = {"member": f"{m_cand.kind}:{m_cand.target}", "group_excess": float(excess)}
+        if excess < PARSIMONY_EVIDENCE:
+            return m_cand, m_theta
+        return c, theta
 
     def _gauss_newton(self, accepted: Terms, c: Candidate, theta: float) -> float:
         """Damped instrumental Gauss-Newton from the current value: the first step is the linear

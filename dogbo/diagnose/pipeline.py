@@ -172,6 +172,41 @@ def completeness(nr_after: float, sse_nominal: float, sse_final: float, sse_floo
     return value, {"rule": rule, "nrmse_rule": absolute, "left": left, "explained": explained}
 
 
+def decide(
+    effects: list[dict],
+    located: list[dict],
+    unexplained: list[dict],
+    refuted: bool,
+    weak: bool,
+    worst: tuple[str, float],
+) -> tuple[str, list[dict]]:
+    """The verdict and the unexplained cells; caps ``effects``' confidences beside unexplained ones.
+
+    ``located``: the nominal model's cells (``significant`` marks those over the bars);
+    ``unexplained``: the significant cells left after the named terms; ``refuted`` / ``weak``:
+    whether the search accepted terms (each over the bar) that the held-out windows refuted or
+    that ended below :data:`MIN_SHARE`; ``worst``: the non-root DoF with the largest pooled
+    excess and that excess, where such a mismatch is reported.
+    """
+    if effects and not unexplained:
+        return "named", unexplained
+    if effects:
+        for e in effects:
+            e["confidence"] = min(e["confidence"], UNEXPLAINED_CAP)
+        return "named_and_unexplained", unexplained
+    if unexplained:
+        return "unexplained", unexplained
+    cells = [{k: c[k] for k in ("dof", "phase", "excess")} for c in located if c["significant"]]
+    if cells:  # located before, nothing named, nothing left: report where it was
+        return "unexplained", cells
+    if refuted or weak:
+        # the search found structure far above the noise (terms over the bar) that no library term
+        # describes confidently (refuted on the held-out windows, or weak): a mismatch, reported
+        # where the excess is largest, never "no mismatch"
+        return "unexplained", [{"dof": worst[0], "phase": "all", "excess": worst[1], "refuted": refuted, "terms": True}]
+    return "no_mismatch", []
+
+
 def _nrmse(engine: OneStep, floor, phase: np.ndarray, model, timing) -> float:
     """RMS of the one-step residual in units of the floor (its cell's power): 1.0 = noise only."""
     r = engine.residual(model, timing)
@@ -352,7 +387,6 @@ def diagnose_recordings(
     unexplained = [
         {k: c[k] for k in ("dof", "phase", "excess")} for c in _cells(ex1, z1, names, phases) if c["significant"]
     ]
-    any_located = any(c["significant"] for c in located)
     h = float(m.opt.timestep)
     effects = []
     for t in named:
@@ -372,25 +406,11 @@ def diagnose_recordings(
         )
         if c.kind in cand_mod.OPTIONAL:
             effects[-1]["physics"] = c.kind
-    if not effects and not any_located and not unexplained:
-        verdict = "no_mismatch"
-    elif effects and not unexplained:
-        verdict = "named"
-    elif effects:
-        verdict = "named_and_unexplained"
-        for e in effects:
-            e["confidence"] = min(e["confidence"], UNEXPLAINED_CAP)
-    else:
-        verdict = "unexplained"
-        if not unexplained:  # located before, nothing named, nothing left: report where it was
-            unexplained = [{k: c[k] for k in ("dof", "phase", "excess")} for c in located if c["significant"]]
-    if refuted and not effects and not unexplained:
-        # the search found structure far above the noise (terms over the bar) that no library term
-        # describes on the held-out windows: a mismatch, reported where the excess is largest
-        movable = [d for d in range(m.nv) if not cand_mod.root_joint(m, int(m.dof_jntid[d]))] or list(range(m.nv))
-        d = max(movable, key=lambda i: ex0[-1, i])
-        unexplained = [{"dof": names[d], "phase": "all", "excess": float(ex0[-1, d]), "refuted": True}]
-        verdict = "unexplained"
+    movable = [d for d in range(m.nv) if not cand_mod.root_joint(m, int(m.dof_jntid[d]))] or list(range(m.nv))
+    worst = max(movable, key=lambda i: ex0[-1, i])
+    verdict, unexplained = decide(
+        effects, located, unexplained, bool(refuted), bool(weak), (names[worst], float(ex0[-1, worst]))
+    )
     say("held-out evidence")
     before = _nrmse(held, hfloor, hphase, held.model, None)
     if floor_after is not floor:  # contacts changed: the corrected model's own floor is 1.0

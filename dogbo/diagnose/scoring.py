@@ -31,7 +31,9 @@ def relocate(row: dict) -> dict:
         return [
             c
             for c in cells
-            if c.get("refuted")  # where terms refuted on the held-out windows left a mismatch: no bar
+            # where accepted terms, refuted on the held-out windows or weak, left a mismatch: no bar
+            if c.get("refuted")
+            or c.get("terms")
             or (c["dof"] in pooled and c["excess"] > (D.LOC_EXCESS_ALL if c["phase"] == "all" else D.LOC_EXCESS_PHASE))
         ]
 

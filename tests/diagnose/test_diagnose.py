@@ -635,6 +635,28 @@ def test_dissipation_rivals_are_refit(walker_xml, walker):
     assert cand == lin
 
 
+@pytest.mark.parametrize("truth", ["right_knee", "all"])
+def test_a_group_term_is_named_only_when_its_members_fit_worse(walker_xml, walker, truth):
+    """Screened as the all-joint armature, a residual made of one knee's armature is named as that
+    knee's; one made of every joint's armature keeps the group's name."""
+    nominal, _ = walker
+    fitter, cands = _clean_fitter(walker_xml, nominal)
+    group = next(c for c in cands if (c.kind, c.target) == ("armature", "all"))
+    true = next(c for c in cands if (c.kind, c.target) == ("armature", truth))
+    fitter.target = fitter.target - fitter.predict([]) + fitter.predict([(true, 20 * true.step)])
+    base, base_h = fitter.predict([]), fitter.predict([], instrument=True)
+    wr = fitter.w * (fitter.target - base)
+    pool = [c for c in cands if c.kind == "armature"]
+    scores = fitter.screen([], pool, base, base_h, wr, fresh=True)
+    c, theta = fitter.refine([], group, next(th for _, th, x in scores if x is group))
+    step: dict = {}
+    named, value = fitter._parsimony([], c, theta, scores, step)
+    assert (named.kind, named.target) == ("armature", truth)
+    assert value == pytest.approx(20 * true.step, rel=0.1)
+    assert step["parsimony"]["member"].startswith("armature:")
+    assert (step["parsimony"]["group_excess"] < 100) == (truth != "all")
+
+
 @pytest.mark.parametrize("ratio", [0.3, 0.15])
 def test_slippery_ground_is_named_though_the_model_sticks(tmp_path, ratio):
     """The biped on a floor at 0.3 x its friction slips; the nominal model's feet stick, so friction's

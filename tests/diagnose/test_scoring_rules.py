@@ -60,3 +60,33 @@ def test_structure_left_ignores_a_last_best_its_refit_found_nothing_in():
     # a search that ended on an acceptance measured nothing after it
     assert structure_left([accepted]) == 0.0
     assert structure_left([]) == 0.0
+
+
+def test_terms_over_the_bar_never_end_as_no_mismatch():
+    """A search that accepted terms which all ended weak (or refuted), with no cell over the
+    location bars, reports a mismatch where the excess is largest; with no such term, none."""
+    from dogbo.diagnose.pipeline import decide
+
+    for refuted, weak in ((False, True), (True, False)):
+        verdict, cells = decide([], [], [], refuted, weak, ("knee", 42.0))
+        assert verdict == "unexplained"
+        assert cells == [{"dof": "knee", "phase": "all", "excess": 42.0, "refuted": refuted, "terms": True}]
+    assert decide([], [], [], False, False, ("knee", 42.0)) == ("no_mismatch", [])
+    located = [{"dof": "hip", "phase": "stance", "excess": 9.0, "significant": True}]
+    assert decide([], located, [], False, True, ("knee", 42.0)) == (
+        "unexplained",
+        [{"dof": "hip", "phase": "stance", "excess": 9.0}],
+    )
+    effects = [{"kind": "damping", "confidence": 0.99}]
+    verdict, _ = decide(effects, [], [{"dof": "hip"}], False, False, ("knee", 1.0))
+    assert verdict == "named_and_unexplained" and effects[0]["confidence"] < 0.99
+
+
+def test_rescoring_keeps_a_mismatch_left_by_accepted_terms():
+    """The cell a weak or refuted term left is no location-bar cell: rescoring keeps it."""
+    from dogbo.diagnose.scoring import relocate
+
+    cell = {"dof": "knee", "phase": "all", "excess": 1.0, "refuted": False, "terms": True}
+    row = {"verdict": "unexplained", "effects": [], "unexplained": [cell], "located": []}
+    assert relocate(row)["verdict"] == "unexplained"
+    assert relocate({**row, "unexplained": [{**cell, "terms": False}]})["verdict"] == "no_mismatch"
