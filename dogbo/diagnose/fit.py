@@ -117,6 +117,7 @@ class Budget:
         clock: Callable[[], float] = time.perf_counter,
         per_term: float = 0.0,
         replay_s: float = 0.0,
+        refloor_s: float = 0.0,
     ):
         self.clock = clock
         self.deadline = None if seconds is None else clock() + float(seconds)
@@ -127,6 +128,11 @@ class Budget:
         self.per_term = float(per_term)
         self.terms = 0
         self.replay_s = float(replay_s)  # one one-step replay of the training set: the unit of priors
+        # once the search has recalibrated the floor (REFLOOR), the stages after it calibrate it again
+        # (at the joint refit's values, and the held-out floor on the corrected model): that much
+        # more is reserved from then on
+        self.refloor_s = float(refloor_s)
+        self.refloored = False
         self.search_end: float | None = None  # when the search handed over to the joint refit
 
     @property
@@ -137,7 +143,7 @@ class Budget:
         """Seconds to the deadline, the accepted terms' finishing cost taken off (inf: no deadline)."""
         if self.deadline is None:
             return math.inf
-        return self.deadline - self.per_term * self.terms - self.clock()
+        return self.deadline - self.per_term * self.terms - self.refloor_s * self.refloored - self.clock()
 
     def over(self) -> bool:
         return self.left() <= 0.0
@@ -341,6 +347,7 @@ class Fitter:
                     accepted.append((c, theta))
                     if c.kind in REFLOOR and self.refloor is not None:
                         self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
+                        self.budget.refloored = True
                         step["floor_recalibrated"] = True
                     self._prune(accepted, step)
                     continue
@@ -368,6 +375,7 @@ class Fitter:
                 self.held[(c.kind, c.target)] = (lo, hi)
             if c.kind in REFLOOR and self.refloor is not None:  # as for a one-step acceptance
                 self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
+                self.budget.refloored = True
                 step["floor_recalibrated"] = True
             self._prune(accepted, step)
             self.window_keys.append((c.kind, c.target))

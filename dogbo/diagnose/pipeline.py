@@ -75,6 +75,10 @@ FINISH_FLOORS = 0.5  # ... plus this many training-set floor calibrations (the h
 # ... plus this many replays per accepted term (the joint refit's sensitivities, the held-out need
 # and windows of each term; cheetah twins with 3-8 terms spent 9-15 replays per term there)
 FINISH_REPLAYS_PER_TERM = 12.0
+# ... plus this many training-set floor calibrations once a ground term or contact offset has been
+# accepted (the floor at the jointly refit values, and the held-out floor on the corrected model):
+# a cheetah twin on ground stiffness spent 9.0 s finishing against 6.5 s reserved without it
+FINISH_REFLOORS = 1.5
 
 
 def check_budget(budget_s: float | None) -> None:
@@ -289,6 +293,7 @@ def diagnose_recordings(
         None if budget_s is None else budget_s - (time.perf_counter() - t0) - reserve,
         per_term=FINISH_REPLAYS_PER_TERM * t_replay,
         replay_s=t_replay,
+        refloor_s=FINISH_REFLOORS * t_floor,
     )
     ex0, z0 = cell_excess(r0, floor, phase, len(phases))
     located = _cells(ex0, z0, names, phases)
@@ -467,7 +472,9 @@ def diagnose_recordings(
         "window_test": window_test,
         "budget": {
             "budget_s": budget_s,
-            "reserve_s": reserve + budget.per_term * budget.terms if budget_s is not None else None,
+            "reserve_s": reserve + budget.per_term * budget.terms + budget.refloor_s * budget.refloored
+            if budget_s is not None
+            else None,
             "finish_s": None if budget.search_end is None else time.perf_counter() - budget.search_end,
             "hit": budget.hit,
             "skipped": budget.skipped,

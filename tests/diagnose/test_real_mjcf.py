@@ -283,6 +283,15 @@ def test_each_accepted_term_brings_the_deadline_forward_by_its_finishing_cost():
     assert not unlimited.over() and unlimited.fits(1e9)
 
 
+def test_a_recalibrated_floor_brings_the_deadline_forward_by_its_recalibrations():
+    clock = Still()
+    budget = Budget(10.0, clock=clock, per_term=2.0, refloor_s=3.0)
+    budget.terms = 1
+    assert budget.left() == 8.0  # no floor recalibrated yet: the reserve is the term's only
+    budget.refloored = True  # a ground term accepted: the finish calibrates the floor again
+    assert budget.left() == 5.0 and not budget.fits(5.5)
+
+
 @pytest.mark.parametrize("bad", [-1.0, 0.0, float("nan"), float("inf")])
 def test_a_bad_budget_is_refused(anon, tmp_path, bad):
     path, _ = anon
