@@ -409,11 +409,13 @@ class Fitter:
         Several names can buy nearly the same window gain (measured: a walker leg mass +7 %,
         1,435, and an ankle armature, 1,516, which won); the one accepted first stays only if it
         still gains more than :data:`WINDOW_ACCEPT` given all the others, refit there (value and
-        interval); otherwise it was another name for what came later, and is dropped.
+        interval); otherwise it was another name for what came later, and is dropped (a dropped
+        ground term takes its floor with it: the floor is recalibrated at the terms left). A contact
+        offset is not tested: it changed which contacts the windows' whitening was measured on.
         """
         if self.confirm is None:
             return
-        for key in [k for k in self.window_keys if k[0] not in REFLOOR]:
+        for key in [k for k in self.window_keys if k[0] != "contact_offset"]:
             if self.budget.over():
                 self.budget.skip(f"the drop-one window test of {key[0]}:{key[1]}")
                 continue
@@ -430,6 +432,8 @@ class Fitter:
             self.held.pop(key, None)
             self.window_keys.remove(key)
             step.setdefault("dropped", []).append(f"{key[0]}:{key[1]}")
+            if key[0] in REFLOOR and self.refloor is not None:
+                self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
 
     def _window_test(self, accepted: Terms, scores: list, step: dict) -> tuple | None:
         """The window test of the front runners between the prescreen and the one-step bar:
