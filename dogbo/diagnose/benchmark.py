@@ -295,6 +295,11 @@ def run(
             "noise": dg["noise"],
             "trace": dg["selection"]["trace"],
             "weak_terms": dg["weak_terms"],
+            "completeness": {
+                "value": dg["selection"]["completeness"],
+                "train_nrmse": dg["selection"]["train_nrmse_after_all_terms"],
+                **dg["selection"]["completeness_detail"],
+            },
             "samples": int(sum(len(r) for r in recs[:3])),
             "seconds": dg["seconds"],
             "simulate_s": sim_s,

@@ -118,6 +118,7 @@ class Budget:
         per_term: float = 0.0,
         replay_s: float = 0.0,
         refloor_s: float = 0.0,
+        floor_s: float = 0.0,
     ):
         self.clock = clock
         self.deadline = None if seconds is None else clock() + float(seconds)
@@ -133,6 +134,7 @@ class Budget:
         # more is reserved from then on
         self.refloor_s = float(refloor_s)
         self.refloored = False
+        self.floor_s = float(floor_s)  # one calibration of the training set's floor (a REFLOOR acceptance)
         self.search_end: float | None = None  # when the search handed over to the joint refit
 
     @property
@@ -279,6 +281,7 @@ class Fitter:
         accepted: Terms = []
         trace: list[dict] = []
         sse_nominal = self.sse([])
+        floor0 = self.floor
         for it in range(MAX_TERMS + 1):  # the last screen only measures what is left
             self.budget.terms = len(accepted)
             if self.budget.over():
@@ -391,6 +394,12 @@ class Fitter:
         self.budget.terms = len(accepted)
         self.budget.search_end = self.budget.clock()
         terms, sse_final = self.joint_refit(accepted)
+        if self.floor is not floor0:
+            # the sums of squares compared (nominal, final, floor) are weighted by the same floor:
+            # the one recalibrated at the accepted terms (measured: a walker on ground damping
+            # x 0.71, at its floor on the one-step NRMSE, had 29 % of the excess 'explained' with
+            # the nominal model's sum weighted by the nominal floor)
+            sse_nominal = self.sse([])
         # what is left: the best evidence of the last (rejected) screen (a search the budget stopped
         # after an acceptance has not measured it: then only the completeness shrinks confidences)
         left = structure_left(trace)
@@ -460,8 +469,14 @@ class Fitter:
             )
             step["window_screen"] = {f"{c.kind}:{c.target}": float(d) for d, _, c in screened[: 2 * WINDOW_SCREEN_TOP]}
             trials += [(c, th) for d, th, c in screened[:WINDOW_SCREEN_TOP] if d > WINDOW_SCREEN_MIN]
-        # a window test is long (seconds per front runner): it starts only if it should end in time
-        expected = len(trials) * (self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s)
+        # a window test is long (seconds per front runner): it starts only if it should end in time,
+        # with what an acceptance costs after it (the rival's test, the term's finishing share, and
+        # for a ground term the floor's recalibration and its reserve; measured: a cheetah search
+        # ending 4 s past its deadline after a window-accepted ground term)
+        trial_s = self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s
+        expected = (len(trials) + 1) * trial_s + self.budget.per_term
+        if any(c.kind in REFLOOR for c, _ in trials) and self.refloor is not None:
+            expected += self.budget.floor_s + self.budget.refloor_s * (not self.budget.refloored)
         if not self.budget.fits(expected):
             self.budget.skip(f"the window test of {len(trials)} front runner(s) (expected {expected:.0f} s)")
             return None
@@ -499,13 +514,18 @@ class Fitter:
                     fits[x.kind] = (g, x, th, lo_x, hi_x)
             step["window_dissipation"] = {k: float(v[0]) for k, v in fits.items()}
             gain, best, theta, lo, hi = max(fits.values(), key=lambda v: v[0])
+        if best.group:
+            best, theta, gain, lo, hi = self._window_parsimony(
+                accepted, best, theta, gain, lo, hi, trials, res, scores, step
+            )
         rival = 0.0
         # the runner-up's gain with the winner in: what it adds beyond it (the winner's own
         # dissipation rivals are other names for it, already compared above)
         others = [
             trials[i]
-            for i in order[1:]
-            if not (
+            for i in order
+            if (trials[i][0].kind, trials[i][0].target) != (best.kind, best.target)
+            and not (
                 best.kind in DISSIPATION and trials[i][0].kind in DISSIPATION and trials[i][0].target == best.target
             )
         ]
@@ -643,6 +663,36 @@ class Fitter:
         if excess < PARSIMONY_EVIDENCE:
             return m_cand, m_theta
         return c, theta
+
+    def _window_parsimony(self, accepted: Terms, c: Candidate, theta, gain, lo, hi, trials, res, scores, step):
+        """The window-accepted group term ``c`` or its best single member, as :meth:`_parsimony`
+        decides on the one-step path, on the window gains: the member (the one with the highest
+        one-step evidence in ``scores``, refit on the windows unless it was a trial) is named unless
+        the group gains more by :data:`WINDOW_ACCEPT` (the window bar, a term's worth). Measured: an
+        acrobot elbow damping accepted as the all-joint damping at 637 beside the elbow's 636.
+        Returns ``(candidate, theta, gain, lo, hi)``."""
+        taken = {(t.kind, t.target) for t, _ in accepted}
+        members = [
+            (th, x)
+            for _, th, x in sorted(scores, key=lambda s: -s[0])
+            if x.kind == c.kind and not x.group and set(x.index) <= set(c.index) and (x.kind, x.target) not in taken
+        ]
+        if not members:
+            return c, theta, gain, lo, hi
+        th0, member = members[0]
+        tried = {(x.kind, x.target): r for (x, _), r in zip(trials, res)}
+        if (member.kind, member.target) in tried:
+            m_gain, m_theta, m_lo, m_hi = tried[(member.kind, member.target)]
+        elif self.budget.over():
+            self.budget.skip(f"the window parsimony test of {c.kind}:{c.target}'s best member (the group is named)")
+            return c, theta, gain, lo, hi
+        else:
+            [(m_gain, m_theta, m_lo, m_hi)] = self.confirm(accepted, [(member, th0)])
+        ok = np.isfinite(m_gain) and np.isfinite(m_theta) and not np.isinf(m_hi)
+        step["window_parsimony"] = {"member": f"{member.kind}:{member.target}", "member_gain": float(m_gain)}
+        if ok and gain - m_gain < WINDOW_ACCEPT:
+            return member, float(m_theta), float(m_gain), m_lo, m_hi
+        return c, theta, gain, lo, hi
 
     def _gauss_newton(self, accepted: Terms, c: Candidate, theta: float) -> float:
         """Damped instrumental Gauss-Newton from the current value: the first step is the linear
