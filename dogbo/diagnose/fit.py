@@ -118,7 +118,6 @@ class Budget:
         per_term: float = 0.0,
         replay_s: float = 0.0,
         refloor_s: float = 0.0,
-        floor_s: float = 0.0,
     ):
         self.clock = clock
         self.deadline = None if seconds is None else clock() + float(seconds)
@@ -134,7 +133,6 @@ class Budget:
         # more is reserved from then on
         self.refloor_s = float(refloor_s)
         self.refloored = False
-        self.floor_s = float(floor_s)  # one calibration of the training set's floor (a REFLOOR acceptance)
         self.search_end: float | None = None  # when the search handed over to the joint refit
 
     @property
@@ -469,14 +467,10 @@ class Fitter:
             )
             step["window_screen"] = {f"{c.kind}:{c.target}": float(d) for d, _, c in screened[: 2 * WINDOW_SCREEN_TOP]}
             trials += [(c, th) for d, th, c in screened[:WINDOW_SCREEN_TOP] if d > WINDOW_SCREEN_MIN]
-        # a window test is long (seconds per front runner): it starts only if it should end in time,
-        # with what an acceptance costs after it (the rival's test, the term's finishing share, and
-        # for a ground term the floor's recalibration and its reserve; measured: a cheetah search
-        # ending 4 s past its deadline after a window-accepted ground term)
-        trial_s = self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s
-        expected = (len(trials) + 1) * trial_s + self.budget.per_term
-        if any(c.kind in REFLOOR for c, _ in trials) and self.refloor is not None:
-            expected += self.budget.floor_s + self.budget.refloor_s * (not self.budget.refloored)
+        # a window test is long (seconds per front runner): it starts only if it should end in time
+        # (priced at its trials alone: charging what an acceptance costs after it as well skipped
+        # a walker ankle armature's window test, gain 7,354, that ended within the budget)
+        expected = len(trials) * (self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s)
         if not self.budget.fits(expected):
             self.budget.skip(f"the window test of {len(trials)} front runner(s) (expected {expected:.0f} s)")
             return None

@@ -406,9 +406,7 @@ def test_backlash_twin_of_a_joint_without_armature_can_be_stepped(tmp_path):
 
 def test_a_window_test_expected_to_outlast_the_deadline_is_not_started():
     """The first window test is priced at WINDOW_TRIAL_REPLAYS replays per front runner, a later one
-    at the seconds per front runner the last one took, with what an acceptance costs after it (the
-    rival's test; for a ground term a floor calibration and the finish's floor reserve); one that
-    would not end in time is skipped."""
+    at the seconds per front runner the last one took; one that would not end in time is skipped."""
     from types import SimpleNamespace
 
     from dogbo.diagnose.fit import WINDOW_TRIAL_REPLAYS, Fitter
@@ -425,25 +423,13 @@ def test_a_window_test_expected_to_outlast_the_deadline_is_not_started():
     f.budget = Budget(30.0, clock=clock, replay_s=0.1)
     f.confirm, f.window_screen, f.progress, f._window_trial_s = confirm, None, None, None
     scores = [(50.0, 0.1, SimpleNamespace(kind="mass", target=f"b{i}")) for i in range(3)]
-    assert 4 * WINDOW_TRIAL_REPLAYS * 0.1 < 30.0  # the prior lets the first one start
+    assert 3 * WINDOW_TRIAL_REPLAYS * 0.1 < 30.0  # the prior lets the first one start
     step: dict = {}
     assert f._window_test([], scores, step) is None and calls == [3]  # ran: 9 s, nothing passed
     assert f._window_trial_s == pytest.approx(3.0)
-    clock.t = 17.0  # 13 s left: three front runners and a rival at the measured 3 s each fit
+    clock.t = 20.0  # 10 s left: three front runners at the measured 3 s each fit
     f._window_test([], scores, {})
     assert calls == [3, 3]
-    clock.t = 19.0  # 11 s left: 12 s expected
+    clock.t = 22.0  # 8 s left: 9 s expected
     assert f._window_test([], scores, {}) is None and calls == [3, 3]
-    assert any("the window test of 3 front runner(s) (expected 12 s)" in s for s in f.budget.skipped)
-    # a ground term among the front runners: its acceptance recalibrates the floor (2 s) and takes
-    # the finish's floor reserve (3 s) from then on
-    clock.t = 0.0
-    f.budget = Budget(30.0, clock=clock, replay_s=0.1, floor_s=2.0, refloor_s=3.0)
-    f.refloor = lambda model: None
-    ground = scores[:2] + [(50.0, 0.1, SimpleNamespace(kind="ground_friction", target="floor"))]
-    clock.t = 13.0  # 17 s left, 17 s expected
-    assert f._window_test([], ground, {}) is None and calls == [3, 3]
-    assert any("(expected 17 s)" in s for s in f.budget.skipped)
-    clock.t = 12.5
-    f._window_test([], ground, {})
-    assert calls == [3, 3, 3]
+    assert any("the window test of 3 front runner(s) (expected 9 s)" in s for s in f.budget.skipped)
