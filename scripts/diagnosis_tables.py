@@ -4,8 +4,9 @@
     python scripts/diagnosis_tables.py --write    # replace them in docs/diagnosis.md
 
 Every number is recomputed from the JSONL rows in docs/results/diagnosis (development split),
-docs/results/diagnosis/dev2 (a split read after its runs) and docs/results/diagnosis/untouched
-(the split fixed in ``benchmark.UNTOUCHED_FIRST_SEED``), with ``dogbo.diagnose.scoring.score``.
+docs/results/diagnosis/dev2 and dev3 (splits read after their runs, pooled) and
+docs/results/diagnosis/untouched (the split fixed in ``benchmark.UNTOUCHED_FIRST_SEED``), with
+``dogbo.diagnose.scoring.score``.
 A twin without a row is a crash (the benchmark writes a row for every diagnosis that ends).
 """
 
@@ -23,7 +24,9 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results" / "diagnosis"
 DOC = ROOT / "docs" / "diagnosis.md"
 MODELS = {"hopper": B.GROUND_CYCLE, "cheetah_anon": B.GROUND_CYCLE, "acrobot": B.NO_GROUND_CYCLE}
-SPLITS = {"dev": ("", 3), "dev2": ("dev2", 1), "untouched": ("untouched", 1)}  # folder, cycles per model
+# split: its folders (rows pooled) and each folder's cycles per model; dev2 and dev3 were each scored
+# once as the untouched split, then read
+SPLITS = {"dev": (("",), 3), "dev2 + dev3": (("dev2", "dev3"), 1), "untouched": (("untouched",), 1)}
 CLASSES = [k for k in B.twins.CLASSES if k not in ("clean", "backlash")]
 BEGIN, END = "<!-- generality-tables: begin -->", "<!-- generality-tables: end -->"
 
@@ -37,12 +40,13 @@ def _pct(x) -> str:
 
 
 def column(model: str, split: str) -> tuple[dict, list[dict], int] | None:
-    folder, cycles = SPLITS[split]
-    path = RESULTS / folder / f"{model}_classes.jsonl"
-    if not path.exists():
+    folders, cycles = SPLITS[split]
+    paths = [RESULTS / folder / f"{model}_classes.jsonl" for folder in folders]
+    paths = [p for p in paths if p.exists()]
+    if not paths:
         return None
-    rows = B.load(path)
-    return scoring.score(rows), rows, len(MODELS[model]) * cycles
+    rows = [r for p in paths for r in B.load(p)]
+    return scoring.score(rows), rows, len(MODELS[model]) * cycles * len(paths)
 
 
 def cells(model: str, split: str) -> dict[str, str]:
