@@ -467,9 +467,9 @@ class Fitter:
             )
             step["window_screen"] = {f"{c.kind}:{c.target}": float(d) for d, _, c in screened[: 2 * WINDOW_SCREEN_TOP]}
             trials += [(c, th) for d, th, c in screened[:WINDOW_SCREEN_TOP] if d > WINDOW_SCREEN_MIN]
-        # a window test is long (seconds per front runner): it starts only if it should end in time
-        # (priced at its trials alone: charging what an acceptance costs after it as well skipped
-        # a walker ankle armature's window test, gain 7,354, that ended within the budget)
+        # a window test is long (seconds per front runner): it starts only if it should end in time,
+        # priced at its trials alone (what an acceptance costs after it — the rival's test, a ground
+        # term's floor calibrations — is not charged: it overran a cheetah's budget by 2-4 s)
         expected = len(trials) * (self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s)
         if not self.budget.fits(expected):
             self.budget.skip(f"the window test of {len(trials)} front runner(s) (expected {expected:.0f} s)")
