@@ -394,9 +394,9 @@ class Fitter:
         terms, sse_final = self.joint_refit(accepted)
         if self.floor is not floor0:
             # the sums of squares compared (nominal, final, floor) are weighted by the same floor:
-            # the one recalibrated at the accepted terms (measured: a walker on ground damping
-            # x 0.71, at its floor on the one-step NRMSE, had 29 % of the excess 'explained' with
-            # the nominal model's sum weighted by the nominal floor)
+            # the one recalibrated at the accepted terms (measured: a walker on ground friction
+            # x 0.51 had 24 % of the excess explained with the nominal model's sum weighted by the
+            # nominal floor, 61 % under its own, and is named)
             sse_nominal = self.sse([])
         # what is left: the best evidence of the last (rejected) screen (a search the budget stopped
         # after an acceptance has not measured it: then only the completeness shrinks confidences)

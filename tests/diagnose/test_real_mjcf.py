@@ -433,3 +433,40 @@ def test_a_window_test_expected_to_outlast_the_deadline_is_not_started():
     clock.t = 22.0  # 8 s left: 9 s expected
     assert f._window_test([], scores, {}) is None and calls == [3, 3]
     assert any("the window test of 3 front runner(s) (expected 9 s)" in s for s in f.budget.skipped)
+
+
+@pytest.mark.parametrize(("group_gain", "named"), [(637.0, "elbow"), (1500.0, "all")])
+def test_a_window_accepted_group_yields_to_its_member_unless_it_gains_a_window_bar_more(group_gain, named):
+    """The window test's group-member rule: an all-joint term accepted on the windows is named as
+    its best single member (the one with the highest one-step evidence) unless the group gains more
+    than WINDOW_ACCEPT beyond it; the member's window fit (value, interval) is what is reported."""
+    from types import SimpleNamespace
+
+    from dogbo.diagnose.fit import WINDOW_ACCEPT
+
+    group = SimpleNamespace(kind="damping", target="all", group=True, index=(0, 1))
+    elbow = SimpleNamespace(kind="damping", target="elbow", group=False, index=(1,))
+    shoulder = SimpleNamespace(kind="damping", target="shoulder", group=False, index=(0,))
+    fits = {"all": (group_gain, 0.2, 0.1, 0.3), "elbow": (636.0, 0.3, 0.25, 0.35), "shoulder": (405.0, 0.1, 0.0, 0.2)}
+    calls = []
+
+    def confirm(accepted, trials, stop=None):
+        calls.append([c.target for c, _ in trials])
+        return [
+            fits[c.target] if not accepted or c.target != accepted[-1][0].target else (1.1, 0.0, 0.0, 0.0)
+            for c, _ in trials
+        ]
+
+    f = Fitter.__new__(Fitter)  # only the window test's own state: no engine needed
+    f.budget = Budget(None)
+    f.confirm, f.window_screen, f.progress, f._window_trial_s = confirm, None, None, None
+    f.cands = []  # no dissipation rivals of another kind on the same joint
+    scores = [(60.0, 0.2, group), (55.0, 0.3, elbow), (40.0, 0.1, shoulder)]
+    assert WINDOW_ACCEPT < 636.0
+    step: dict = {}
+    cand, theta, gain, rival, lo, hi = f._window_test([], scores, step)
+    assert cand.target == named
+    assert step["window_parsimony"] == {"member": "damping:elbow", "member_gain": 636.0}
+    assert (theta, gain, lo, hi) == ((0.3, 636.0, 0.25, 0.35) if named == "elbow" else (0.2, group_gain, 0.1, 0.3))
+    assert calls[0] == ["all", "elbow", "shoulder"]  # the member was a front runner: not refit again
+    assert step["window_rival_term"] != f"damping:{named}"  # the rival is another term
