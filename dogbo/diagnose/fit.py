@@ -191,17 +191,18 @@ class Fitter:
         floor: Floor,
         progress=None,
         refloor: Callable[[mujoco.MjModel], Floor] | None = None,
-        confirm: Callable[[Terms, Terms], list[tuple[float, float, float, float]]] | None = None,
+        confirm: Callable[..., list[tuple[float, float, float, float] | None]] | None = None,
         window_screen: Callable[..., list[tuple[float, float, float]]] | None = None,
         budget: Budget | None = None,
     ):
         """``refloor(model)``: the noise floor calibrated on ``model``; called after accepting a
         term that changes which contacts exist (a contact offset), whose noise gain differs.
 
-        ``confirm(accepted, trials)``: the window test (:meth:`multistep.Windows.test`), a
-        ``(gain, theta, lo, hi)`` per trial term; front runners the one-step evidence leaves below
-        the bar are accepted on it (see :data:`WINDOW_ACCEPT`), and keep the window fit's value
-        and interval (the one-step joint refit holds them).
+        ``confirm(accepted, trials, stop=None)``: the window test (:meth:`multistep.Windows.test`),
+        a ``(gain, theta, lo, hi)`` per trial term (``None`` for those left once ``stop()`` is true);
+        front runners the one-step evidence leaves below the bar are accepted on it (see
+        :data:`WINDOW_ACCEPT`), and keep the window fit's value and interval (the one-step joint
+        refit holds them).
 
         ``window_screen(accepted, trials)``: the linearised window gain, its estimate and the drop
         measured there (``nan`` where not run) of each ``(candidate, step)``
@@ -467,18 +468,31 @@ class Fitter:
             )
             step["window_screen"] = {f"{c.kind}:{c.target}": float(d) for d, _, c in screened[: 2 * WINDOW_SCREEN_TOP]}
             trials += [(c, th) for d, th, c in screened[:WINDOW_SCREEN_TOP] if d > WINDOW_SCREEN_MIN]
-        # a window test is long (seconds per front runner): it starts only if it should end in time,
-        # priced at its trials alone (what an acceptance costs after it — the rival's test, a ground
-        # term's floor calibrations — is not charged: it overran a cheetah's budget by 2-4 s)
-        expected = len(trials) * (self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s)
-        if not self.budget.fits(expected):
-            self.budget.skip(f"the window test of {len(trials)} front runner(s) (expected {expected:.0f} s)")
+        # a window test is long (seconds per front runner): it starts only if its first front runner
+        # should end in time (at the seconds per front runner the last test took, or the prior), and
+        # stops before a front runner that would not; the ones left are skipped and said so
+        # (measured: an all-or-nothing test of six front runners, 28 s expected, skipped a walker
+        # ankle armature whose window gain is 7,354, on a loaded machine)
+        per = self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s
+        if not self.budget.fits(per):
+            self.budget.skip(f"the window test of {len(trials)} front runner(s) (expected {per:.0f} s for the first)")
             return None
         if self.progress:
             self.progress(f"window test of {len(trials)} front runner(s)")
         t0 = self.budget.clock()
-        res = self.confirm(accepted, trials)
-        self._window_trial_s = (self.budget.clock() - t0) / len(trials)
+        done = [0]
+
+        def stop() -> bool:
+            done[0] += 1
+            return not self.budget.fits((self.budget.clock() - t0) / done[0])
+
+        res = self.confirm(accepted, trials, stop=stop)
+        tested = [i for i, r in enumerate(res) if r is not None]
+        self._window_trial_s = (self.budget.clock() - t0) / max(len(tested), 1)
+        if len(tested) < len(trials):
+            left = [f"{c.kind}:{c.target}" for (c, _), r in zip(trials, res) if r is None]
+            self.budget.skip(f"the window test of {len(left)} of {len(trials)} front runner(s): {', '.join(left)}")
+        trials, res = [trials[i] for i in tested], [res[i] for i in tested]
         step["window_tests"] = {f"{c.kind}:{c.target}": float(r[0]) for (c, _), r in zip(trials, res)}
         # a window fit that ran off to a non-finite or unbounded value found no physical value
         # (windows that diverge all cost the same clipped residual): it is no evidence

@@ -322,9 +322,14 @@ class Windows:
         return held, cost
 
     def test(
-        self, accepted: list[tuple[Candidate, float]], trials: list[tuple[Candidate, float]]
-    ) -> list[tuple[float, float, float, float]]:
+        self,
+        accepted: list[tuple[Candidate, float]],
+        trials: list[tuple[Candidate, float]],
+        stop: Callable[[], bool] | None = None,
+    ) -> list[tuple[float, float, float, float] | None]:
         """Window likelihood-ratio of each trial term added to ``accepted``: ``(gain, theta, lo, hi)``.
+
+        ``stop``: asked after each trial; once it returns true the trials left are not run (``None``).
 
         ``gain`` is the drop of the whitened window sum of squares when the term, started at
         ``theta`` (its one-step or screened estimate), is refit on the windows, from ``accepted``
@@ -333,8 +338,13 @@ class Windows:
         """
         self.whiten(accepted)
         held, base = self.refit_held(accepted)
-        out = []
+        out: list[tuple[float, float, float, float] | None] = []
+        stopped = False
         for c, theta in trials:
+            stopped = stopped or bool(out and stop is not None and stop())
+            if stopped:
+                out.append(None)
+                continue
             terms = held + [(c, theta)]
             if c.kind == "actuator_delay":
                 out.append((base - self.cost(terms), theta, math.nan, math.nan))

@@ -381,12 +381,16 @@ def test_window_test_refits_dissipation_rivals(walker_xml, walker):
         quad = next(c for c in cands if (c.kind, c.target) == ("damping_quadratic", "right_knee"))
         step: dict = {}
         cand, theta, gain, _, lo, hi = fitter._window_test([], [(50.0, quad.step, quad)], step)
+        # a test told to stop runs its first trial and leaves the rest
+        first, *left = win.test([], [(quad, quad.step), (cand, theta)], stop=lambda: True)
     finally:
         win.close()
         engine.close()
     assert (cand.kind, cand.target) == ("damping", "right_knee")
     assert step["window_dissipation"]["damping"] == gain > step["window_dissipation"]["damping_quadratic"]
     assert abs(cand.value(theta, 0.002) - 0.6) < 0.15 and lo < theta < hi
+    assert first is not None and first[0] == pytest.approx(step["window_dissipation"]["damping_quadratic"], rel=1e-6)
+    assert left == [None]
 
 
 def test_window_screen_finds_a_small_armature_the_one_step_screen_ranks_low(walker_xml, walker):

@@ -404,9 +404,10 @@ def test_backlash_twin_of_a_joint_without_armature_can_be_stepped(tmp_path):
     assert len(rec.time) == 501 and np.abs(rec.qvel).max() < 50
 
 
-def test_a_window_test_expected_to_outlast_the_deadline_is_not_started():
-    """The first window test is priced at WINDOW_TRIAL_REPLAYS replays per front runner, a later one
-    at the seconds per front runner the last one took; one that would not end in time is skipped."""
+def test_a_window_test_stops_before_a_front_runner_that_would_outlast_the_deadline():
+    """The first front runner of a window test is priced at WINDOW_TRIAL_REPLAYS replays, later
+    ones at the seconds per front runner measured so far; the test starts only if its first front
+    runner should end in time and stops before one that would not, listing those it skipped."""
     from types import SimpleNamespace
 
     from dogbo.diagnose.fit import WINDOW_TRIAL_REPLAYS, Fitter
@@ -414,25 +415,30 @@ def test_a_window_test_expected_to_outlast_the_deadline_is_not_started():
     clock = Still()
     calls = []
 
-    def confirm(accepted, trials):
-        calls.append(len(trials))
-        clock.t += 3.0 * len(trials)  # 3 s per front runner
-        return [(0.0, 0.0, 0.0, 0.0)] * len(trials)
+    def confirm(accepted, trials, stop=None):
+        out = []
+        for i, _ in enumerate(trials):
+            if out and stop is not None and stop():
+                out += [None] * (len(trials) - i)
+                break
+            clock.t += 3.0  # 3 s per front runner
+            out.append((0.0, 0.0, 0.0, 0.0))
+        calls.append(sum(r is not None for r in out))
+        return out
 
     f = Fitter.__new__(Fitter)  # only the window test's own state: no engine needed
     f.budget = Budget(30.0, clock=clock, replay_s=0.1)
     f.confirm, f.window_screen, f.progress, f._window_trial_s = confirm, None, None, None
     scores = [(50.0, 0.1, SimpleNamespace(kind="mass", target=f"b{i}")) for i in range(3)]
-    assert 3 * WINDOW_TRIAL_REPLAYS * 0.1 < 30.0  # the prior lets the first one start
-    step: dict = {}
-    assert f._window_test([], scores, step) is None and calls == [3]  # ran: 9 s, nothing passed
+    assert WINDOW_TRIAL_REPLAYS * 0.1 < 30.0  # the prior lets the first one start
+    assert f._window_test([], scores, {}) is None and calls == [3]  # ran: 9 s, nothing passed
     assert f._window_trial_s == pytest.approx(3.0)
-    clock.t = 20.0  # 10 s left: three front runners at the measured 3 s each fit
-    f._window_test([], scores, {})
-    assert calls == [3, 3]
-    clock.t = 22.0  # 8 s left: 9 s expected
-    assert f._window_test([], scores, {}) is None and calls == [3, 3]
-    assert any("the window test of 3 front runner(s) (expected 9 s)" in s for s in f.budget.skipped)
+    clock.t = 24.0  # 6 s left: the first front runner (3 s) runs, the second would end at the deadline
+    assert f._window_test([], scores, {}) is None and calls == [3, 1]
+    assert "the window test of 2 of 3 front runner(s): mass:b1, mass:b2" in f.budget.skipped
+    clock.t = 27.5  # 2.5 s left: not even the first
+    assert f._window_test([], scores, {}) is None and calls == [3, 1]
+    assert any("the window test of 3 front runner(s) (expected 3 s for the first)" in s for s in f.budget.skipped)
 
 
 @pytest.mark.parametrize(("group_gain", "named"), [(637.0, "elbow"), (1500.0, "all")])
