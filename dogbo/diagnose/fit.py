@@ -171,6 +171,9 @@ class Term:
 
 @dataclasses.dataclass
 class Selection:
+    """The named terms, the search's trace and the completeness sums: raw whitened sums of squares
+    of the nominal and final models and the floor's mean one, weighted alike."""
+
     terms: list[Term]
     sse_nominal: float
     sse_final: float
@@ -240,6 +243,7 @@ class Fitter:
         self.target = self.engine.qvel_next - floor.bias
         self.floor_e = floor.e - floor.bias[None]
         self.sse_floor = float(np.mean([(self.w * e * e).sum() for e in self.floor_e]))
+        self.sse_floor_raw = float(np.mean([(self.w * e * e).sum() for e in floor.e]))
         self.kappa: dict[tuple[str, str], float] = {}
 
     def _secant_at(self, c: Candidate, theta: float) -> float:
@@ -258,6 +262,10 @@ class Fitter:
 
     def sse(self, terms: Terms) -> float:
         r = self.target - self.predict(terms)
+        return float((self.w * r * r).sum())
+
+    def sse_raw(self, terms: Terms) -> float:
+        r = self.engine.qvel_next - self.predict(terms)
         return float((self.w * r * r).sum())
 
     def columns(self, terms: Terms, c: Candidate, base: np.ndarray, base_h: np.ndarray, scale: float = 1.0):
@@ -279,8 +287,6 @@ class Fitter:
     def select(self) -> Selection:
         accepted: Terms = []
         trace: list[dict] = []
-        sse_nominal = self.sse([])
-        floor0 = self.floor
         for it in range(MAX_TERMS + 1):  # the last screen only measures what is left
             self.budget.terms = len(accepted)
             if self.budget.over():
@@ -392,13 +398,15 @@ class Fitter:
         }
         self.budget.terms = len(accepted)
         self.budget.search_end = self.budget.clock()
-        terms, sse_final = self.joint_refit(accepted)
-        if self.floor is not floor0:
-            # the sums of squares compared (nominal, final, floor) are weighted by the same floor:
-            # the one recalibrated at the accepted terms (measured: a walker on ground friction
-            # x 0.51 had 24 % of the excess explained with the nominal model's sum weighted by the
-            # nominal floor, 61 % under its own, and is named)
-            sse_nominal = self.sse([])
+        terms, _ = self.joint_refit(accepted)
+        # the completeness sums (nominal, final, floor) compare raw residuals with raw replicates,
+        # weighted by the floor in force (the one recalibrated at accepted ground terms). With the
+        # floor's mean subtracted (it is the mean around the smoothed states, not the true ones) a
+        # perfect model left 0.5-0.7 of the floor's sum above it on the walker and 0.2 on the hopper
+        # and cheetah, and true effects ended weak; raw, clean twins leave -0.05 to 0.04. The search
+        # keeps the subtraction: its evidence bar is calibrated so (on raw residuals a clean walker
+        # reached T = 107 against the bar of 100)
+        sse_nominal, sse_final = self.sse_raw([]), self.sse_raw([(t.cand, t.theta) for t in terms])
         # what is left: the best evidence of the last (rejected) screen (a search the budget stopped
         # after an acceptance has not measured it: then only the completeness shrinks confidences)
         left = structure_left(trace)
@@ -409,7 +417,7 @@ class Fitter:
             t.share = float(max(0.0, 1.0 - left / t.evidence)) if t.evidence > 0 else 0.0
             # a window-accepted term also stands only as far as above its window rivals
             t.share = min(t.share, window_share.get(f"{t.cand.kind}:{t.cand.target}", 1.0))
-        return Selection(terms, sse_nominal, sse_final, self.sse_floor, trace)
+        return Selection(terms, sse_nominal, sse_final, self.sse_floor_raw, trace)
 
     def _prune(self, accepted: Terms, step: dict) -> None:
         """Drop-one window test of the earlier window-accepted terms once a new term is in.

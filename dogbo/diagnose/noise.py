@@ -172,7 +172,11 @@ class Floor:
     """Noise-floor residuals and what is derived from them.
 
     ``e``: ``R x N x nv`` replicate residuals of a perfect model; ``bias``: their mean (noise acting
-    through the model's nonlinearity, e.g. contacts, leaves a mean residual); ``power``: mean
+    through the model's nonlinearity, e.g. contacts and joint limits, leaves a mean residual). The
+    mean around the smoothed states is not the mean around the true ones: on a clean walker twin
+    each carries ~19 % of the floor's power and they correlate at 0.24, so subtracting ``bias`` from
+    recorded residuals adds its power instead of removing it. Sums judged against the floor
+    (completeness, held-out need) therefore compare raw residuals with raw replicates; ``power``: mean
     square per phase (rows) and over all samples (last row); ``var``: ``N x nv`` variance of each
     sample's residual (replicates, smoothed over neighbouring samples, bounded below by a tenth of
     its cell's power): the regression weights are its inverse.

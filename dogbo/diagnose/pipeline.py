@@ -499,7 +499,7 @@ def heldout_need(held: OneStep, hfloor, terms: list, i: int, warmup_s: float = W
     """Signed held-out evidence that term ``i`` of ``terms`` is needed given the others.
 
     ``d`` is what the term changes in the held-out one-step predictions, ``r`` the held-out
-    residual without it (the floor's mean subtracted): ``T = sign(a) a² / (κ Σ w d²)`` with
+    residual without it (raw: see :class:`dogbo.diagnose.noise.Floor`): ``T = sign(a) a² / (κ Σ w d²)`` with
     ``a = Σ w d r`` and ``κ`` the same statistic's level on the held-out floor replicates (at least
     1), weights the floor's. χ²₁-like when the held-out data do not need the term (a term fitted to
     noise, or to structure of the training recordings only); about the held-out share of its
@@ -513,7 +513,7 @@ def heldout_need(held: OneStep, hfloor, terms: list, i: int, warmup_s: float = W
     keep = (held.t_index * held.recordings[0].dt >= warmup_s)[:, None]
     w = np.where(keep, 1.0 / hfloor.var, 0.0)
     d = pred_with - pred_wo
-    r = held.qvel_next - hfloor.bias - pred_wo
+    r = held.qvel_next - pred_wo
     dd = float((w * d * d).sum())
     if not (dd > 0 and np.isfinite(dd)):
         return 0.0
