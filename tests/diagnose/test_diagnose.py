@@ -585,6 +585,16 @@ def _clean_fitter(walker_xml, nominal):
     return Fitter(engine, cands, floor), cands
 
 
+def test_the_completeness_sums_put_a_perfect_model_at_the_floor(walker_xml, walker):
+    """The floor's mean residual is measured around smoothed states, not the true ones: subtracted
+    from the recorded residuals it adds its power (a perfect walker model sits 0.56-0.58 above the
+    floor's sum that way). The completeness sums compare raw residuals with raw replicates."""
+    nominal, _ = walker
+    fitter, _ = _clean_fitter(walker_xml, nominal)
+    assert abs(fitter.sse_raw([]) / fitter.sse_floor_raw - 1.0) < 0.15
+    assert fitter.sse([]) / fitter.sse_floor - 1.0 > 0.3  # the search's whitened target, bias subtracted
+
+
 def test_evidence_beyond_a_bound_is_not_evidence(walker_xml, walker):
     """A residual that is exactly a negative delay (a prediction) gets no evidence for a delay; the
     same residual with the opposite sign gets a large one."""
