@@ -242,8 +242,8 @@ class Fitter:
         self.w = np.where(self.valid[:, None], 1.0 / floor.var, 0.0)
         self.target = self.engine.qvel_next - floor.bias
         self.floor_e = floor.e - floor.bias[None]
-        self.sse_floor = float(np.mean([(self.w * e * e).sum() for e in self.floor_e]))
-        self.sse_floor_raw = float(np.mean([(self.w * e * e).sum() for e in floor.e]))
+        # the floor's mean whitened sum of squares, raw like the completeness sums it is compared with
+        self.sse_floor = float(np.mean([(self.w * e * e).sum() for e in floor.e]))
         self.kappa: dict[tuple[str, str], float] = {}
 
     def _secant_at(self, c: Candidate, theta: float) -> float:
@@ -403,7 +403,7 @@ class Fitter:
         # weighted by the floor in force (the one recalibrated at accepted ground terms). With the
         # floor's mean subtracted (it is the mean around the smoothed states, not the true ones) a
         # perfect model left 0.5-0.7 of the floor's sum above it on the walker and 0.2 on the hopper
-        # and cheetah, and true effects ended weak; raw, clean twins leave -0.05 to 0.04. The search
+        # and cheetah, and true effects ended weak; raw, clean twins leave -0.002 to 0.04. The search
         # keeps the subtraction: its evidence bar is calibrated so (on raw residuals a clean walker
         # reached T = 107 against the bar of 100)
         sse_nominal, sse_final = self.sse_raw([]), self.sse_raw([(t.cand, t.theta) for t in terms])
@@ -417,7 +417,7 @@ class Fitter:
             t.share = float(max(0.0, 1.0 - left / t.evidence)) if t.evidence > 0 else 0.0
             # a window-accepted term also stands only as far as above its window rivals
             t.share = min(t.share, window_share.get(f"{t.cand.kind}:{t.cand.target}", 1.0))
-        return Selection(terms, sse_nominal, sse_final, self.sse_floor_raw, trace)
+        return Selection(terms, sse_nominal, sse_final, self.sse_floor, trace)
 
     def _prune(self, accepted: Terms, step: dict) -> None:
         """Drop-one window test of the earlier window-accepted terms once a new term is in.

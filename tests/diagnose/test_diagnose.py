@@ -591,8 +591,10 @@ def test_the_completeness_sums_put_a_perfect_model_at_the_floor(walker_xml, walk
     floor's sum that way). The completeness sums compare raw residuals with raw replicates."""
     nominal, _ = walker
     fitter, _ = _clean_fitter(walker_xml, nominal)
-    assert abs(fitter.sse_raw([]) / fitter.sse_floor_raw - 1.0) < 0.15
-    assert fitter.sse([]) / fitter.sse_floor - 1.0 > 0.3  # the search's whitened target, bias subtracted
+    assert abs(fitter.sse_raw([]) / fitter.sse_floor - 1.0) < 0.15
+    # the search's target and null replicates, the floor's mean subtracted
+    subtracted_floor = np.mean([(fitter.w * e * e).sum() for e in fitter.floor_e])
+    assert fitter.sse([]) / subtracted_floor - 1.0 > 0.3
 
 
 def test_evidence_beyond_a_bound_is_not_evidence(walker_xml, walker):
