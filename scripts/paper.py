@@ -1,6 +1,6 @@
 """Write docs/paper.md: the paper's Figures 2 and 3 as dogbo measures them, its claims checked.
 
-    python scripts/paper.py                       # from docs/results/figure2 and figure3
+    python scripts/paper.py                       # from docs/results/figure2, figure3 and confirm
     python scripts/paper.py --results R --out P   # other tables, another page
 
 Every number on the page is recomputed here from the Parquet tables (:mod:`dogbo.results.claims`);
@@ -33,12 +33,13 @@ Regenerate a figure (resumable: the same command again continues where it stoppe
 ```text
 dogbo-run -m +experiment=figure2 results_dir=docs/results/figure2
 dogbo-run -m +experiment=figure3 results_dir=docs/results/figure3
+dogbo-run -m +experiment=confirm results_dir=docs/results/confirm   # runs 101-150 of the goals' cells
 python scripts/paper.py
 ```
 
 Locally in parallel: `hydra/launcher=joblib hydra.launcher.n_jobs=2 nthread=1`; on a SLURM
 cluster: `hydra/launcher=submitit_slurm` (one job per setting). One panel only:
-`+hydra.sweeper.where.controller=5d`. The confirmation draw (runs 101-150): `first_run_seed=101`.
+`+hydra.sweeper.where.controller=5d`.
 """
 
 
@@ -87,6 +88,8 @@ def page(results: Path, out_dir: Path) -> str:
     if not tables:
         return "".join(parts)
     df = pd.concat(tables, ignore_index=True)
+    confirm = load(results / "confirm", "confirm")  # the confirmation draw: goals and wall time only
+    everything = df if confirm is None else pd.concat([df, confirm], ignore_index=True)
     parts.append(
         "\n## The paper's claims (SPEC §7)\n\n"
         f'"Finds walking controllers in < N trials" is read as ≥ {claims.FINDS:.0%} of the runs walked by '
@@ -96,13 +99,14 @@ def page(results: Path, out_dir: Path) -> str:
     parts.append(claims.markdown(claims.claims_table(df)))
     parts.append(
         f"\n## dogbo's recommended method (`{claims.RECOMMENDED}`) against its goals\n\n"
-        "Chosen on runs 1-50, confirmed on runs 101-150 (never tuned on them); beside it `dog` and `se` "
-        f"in the same setting and draw, ✗ where the goal is missed, and where it is more than "
-        f"{claims.NOISE_RUNS} runs below either.\n\n"
+        "Chosen on runs 1-50 (docs/results/recommend/selection.md), confirmed on runs 101-150 "
+        "(`confirm/`, never used to choose or tune); beside it `dog`, `se` and the reference protocol's "
+        f"`adjusted_dog` in the same setting and draw, ✗ where the goal is missed, and where it is more "
+        f"than {claims.NOISE_RUNS} runs below `dog` or `se`.\n\n"
     )
-    parts.append(claims.markdown(claims.goals_table(df)))
+    parts.append(claims.markdown(claims.goals_table(everything)))
     parts.append("\n## What the figures cost\n\nWall time of the settings in the tables, as measured:\n\n")
-    parts.append(claims.markdown(claims.wall_times(df)))
+    parts.append(claims.markdown(claims.wall_times(everything)))
     parts.append(
         "\n`total_h`: one 2-core machine running the settings one after another; `longest_h`: a cluster with "
         "one job per setting.\n"

@@ -1,7 +1,8 @@
 # @package _global_
 # Figure 2 of the paper: parameter errors (SPEC §6-7). Hardware robots perturbed by ±20/40/60 %
 # (5-D, 9-D; 20 trials) and ±20/40/50 % (50-D VNMC; 30 trials), 50 runs each, on the hardware
-# level's feature maps; `dog` on unperturbed hardware is the "no mismatch" line of each panel.
+# level's feature maps; `dogbo` is dogbo's recommended method; `dog` on unperturbed hardware is
+# the "no mismatch" line of each panel.
 #
 #   dogbo-run -m +experiment=figure2                              one setting after another
 #   dogbo-run -m +experiment=figure2 hydra/launcher=joblib hydra.launcher.n_jobs=2 nthread=1
@@ -27,17 +28,17 @@ hydra:
       - controller: 5d
         map.source: shipped
         perturbation: 0.2,0.4,0.6
-        method: se,dog,adjusted_dog,random
+        method: se,dog,adjusted_dog,dogbo,random
         trials: 20
       - controller: 9d
         map.source: cache
         perturbation: 0.2,0.4,0.6
-        method: se,dog,adjusted_dog,random
+        method: se,dog,adjusted_dog,dogbo,random
         trials: 20
       - controller: 50d
         map.source: cache
         perturbation: 0.2,0.4,0.5
-        method: se,dog,adjusted_dog,random
+        method: se,dog,adjusted_dog,dogbo,random
         trials: 30
       # no mismatch: DoG on the robot its map was simulated on
       - {controller: 5d, map.source: shipped, perturbation: 0.0, method: dog, trials: 20}

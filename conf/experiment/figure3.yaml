@@ -31,4 +31,4 @@ hydra:
   sweeper:
     grids:
       - simulator: simple_gears,no_boom
-        method: adjusted_dog,ite,cost_prior,se,random
+        method: adjusted_dog,dogbo,ite,cost_prior,se,random

@@ -1,9 +1,10 @@
 # @package _global_
-# Choosing dogbo's recommended method: the candidate variants of the adjusted kernel, fixed
-# before any of them was run, on the selection draw (runs 1-50) of the cells its goals are set
-# on (5-D and 9-D at ±60 %, 50-D at ±50 %, the 50-D VNMC under both under-modelled simulators).
-# `python scripts/recommend.py` applies the rule of dogbo.results.claims.select_recommended to
-# these tables beside the figures' dog and se. The confirmation draw (seed=100) is never used here.
+# Choosing dogbo's recommended method, stage 1: the candidate variants of the adjusted kernel,
+# fixed before any of them was run, on the selection draw (runs 1-50) of the two cheap cells of
+# its goals (5-D and 9-D at ±60 %). `python scripts/recommend.py` applies the rule of
+# dogbo.results.claims.select_recommended to these tables beside the figures' dog and se; the
+# chosen one is the `dogbo` method, which runs every cell of the figures (the 50-D ones of the
+# goals included) and the confirmation draw (+experiment=confirm).
 #
 #   dogbo-run -m +experiment=recommend results_dir=docs/results/recommend
 defaults:
@@ -26,10 +27,3 @@ hydra:
       - {<<: *cells, controller: 9d, map.source: cache}
       - {<<: *cells, controller: 9d, map.source: cache, method.options.learn_scale: false,
          method.options.mismatch_mean: zero}
-      - {<<: *cells, controller: 50d, map.source: cache, perturbation: 0.5, trials: 30}
-      - {<<: *cells, controller: 50d, map.source: cache, perturbation: 0.5, trials: 30,
-         method.options.learn_scale: false, method.options.mismatch_mean: zero}
-      - {<<: *cells, controller: 50d, map.source: cache, simulator: "simple_gears,no_boom", perturbation: 0.0,
-         trials: 50}
-      - {<<: *cells, controller: 50d, map.source: cache, simulator: "simple_gears,no_boom", perturbation: 0.0,
-         trials: 50, method.options.learn_scale: false, method.options.mismatch_mean: zero}

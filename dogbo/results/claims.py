@@ -273,7 +273,8 @@ GOALS = (
 def goals_table(df: pd.DataFrame, method: str = RECOMMENDED) -> pd.DataFrame:
     """``method`` against its goals: ≥ 95 % walked by the cell's trial (every run under the
     under-modelled simulators) and never more than :data:`NOISE_RUNS` runs below ``dog`` or
-    ``se`` there; on the selection and the confirmation seeds."""
+    ``se`` there; on the selection and the confirmation seeds. The reference protocol's
+    ``adjusted_dog`` is shown beside, not compared."""
     r = Results(df)
     rows = []
     for figure, ctrl, sim, p, trial in GOALS:
@@ -287,9 +288,11 @@ def goals_table(df: pd.DataFrame, method: str = RECOMMENDED) -> pd.DataFrame:
             if own is None:
                 row[label] = NOT_RUN
                 continue
-            rivals = {m: r.walked(ctrl, sim, p, m, trial, seed) for m in ("dog", "se")}
+            rivals = {m: r.walked(ctrl, sim, p, m, trial, seed) for m in ("dog", "se", "adjusted_dog")}
             text = _pct(own) + (" ✓" if own[0] >= goal * own[1] else " ✗")
-            below = [m for m, kn in rivals.items() if kn is not None and own[0] < kn[0] - NOISE_RUNS]
+            below = [
+                m for m, kn in rivals.items() if m != "adjusted_dog" and kn is not None and own[0] < kn[0] - NOISE_RUNS
+            ]
             text += "; " + ", ".join(f"{m} {_pct(kn)}" for m, kn in rivals.items() if kn is not None)
             if below:
                 text += f" (below {', '.join(below)})"
@@ -344,15 +347,23 @@ def paired_table(df: pd.DataFrame, candidates: list[str], rivals: tuple[str, ...
     return pd.DataFrame(rows)
 
 
+#: the cells of :data:`GOALS` every candidate is run on (the cheap 5-D and 9-D cells): the rule
+#: chooses there; the chosen one alone runs the 50-D cells, as ``dogbo`` in the figures
+STAGE1 = GOALS[:2]
+
+
 def select_recommended(df: pd.DataFrame, candidates: list[str] | None = None) -> pd.DataFrame:
     """The rule that chooses dogbo's recommended method, on the selection draw only.
 
     Candidates (default: every ``adjusted_dog`` variant in the tables, the reference protocol
-    included) are scored on the cells of :data:`GOALS` by runs walked by each cell's trial. A
-    candidate missing a cell is not ranked; one more than :data:`NOISE_RUNS` runs below ``dog``
-    or ``se`` in any cell is not eligible. The chosen one has the most runs walked in all, ties
-    broken by the lower sum of mean best costs at the cells' trials. Returns one row per
-    candidate, best first, ``chosen`` marking the choice (none if no candidate qualifies).
+    included) are scored by runs walked by each cell's trial on the cells of :data:`STAGE1`; a
+    candidate missing one of them is not ranked. The chosen one has the most runs walked there in
+    all, ties broken by the lower sum of mean best costs at the cells' trials. The goals (≥ 95 %
+    walked, never more than :data:`NOISE_RUNS` runs below ``dog`` or ``se``) are not part of the
+    rule: they are what the chosen method is measured against (:func:`goals_table`, on both draws),
+    and a cell where a candidate is below ``dog`` or ``se`` is marked. The 50-D cells of
+    :data:`GOALS` are shown where a candidate has them, unscored. Returns one row per candidate,
+    best first, ``chosen`` marking the choice (none if no candidate has every stage-1 cell).
     """
     r = Results(df)
     if candidates is None:
@@ -361,29 +372,29 @@ def select_recommended(df: pd.DataFrame, candidates: list[str] | None = None) ->
     rows = []
     for m in candidates:
         row: dict = dict(candidate=m)
-        total, cost, complete, eligible = 0, 0.0, True, True
-        for _, ctrl, sim, p, trial in GOALS:
+        total, cost, complete = 0, 0.0, True
+        for goal in GOALS:
+            _, ctrl, sim, p, trial = goal
             own = r.walked(ctrl, sim, p, m, trial)
             col = f"{ctrl} {sim} ±{p:.0%} @{trial}"
             if own is None:
-                row[col], complete = "–", False
+                row[col] = "–"
+                complete &= goal not in STAGE1
                 continue
             rivals = [kn for kn in (r.walked(ctrl, sim, p, x, trial) for x in ("dog", "se")) if kn is not None]
             low = any(own[0] < kn[0] - NOISE_RUNS for kn in rivals)
-            eligible &= not low
             row[col] = f"{own[0]}/{own[1]}" + (" (below dog/se)" if low else "")
-            total += own[0]
-            part = r.setting(ctrl, sim, p, m, SELECTION_SEED)
-            cost += float(part[part.trial == trial].best_cost.mean())
-        row.update(
-            total=total if complete else np.nan, cost=cost if complete else np.nan, eligible=complete and eligible
-        )
+            if goal in STAGE1:
+                total += own[0]
+                part = r.setting(ctrl, sim, p, m, SELECTION_SEED)
+                cost += float(part[part.trial == trial].best_cost.mean())
+        row.update(total=total if complete else np.nan, cost=cost if complete else np.nan, ranked=complete)
         rows.append(row)
     out = pd.DataFrame(rows)
     if out.empty:
         return out
-    out = out.sort_values(["eligible", "total", "cost"], ascending=[False, False, True], na_position="last")
+    out = out.sort_values(["ranked", "total", "cost"], ascending=[False, False, True], na_position="last")
     out["chosen"] = False
-    if bool(out.iloc[0]["eligible"]):
+    if bool(out.iloc[0]["ranked"]):
         out.iloc[0, out.columns.get_loc("chosen")] = True
     return out.reset_index(drop=True)

@@ -71,7 +71,8 @@ def test_figure2_is_the_papers_grid(tmp_path):
         *(("50d", p, "30") for p in (0.0, 0.2, 0.4, 0.5)),
     }
     perturbed = [j for j in jobs if float(j["perturbation"]) > 0]
-    assert len(perturbed) == 9 * 4 and {j["method"] for j in perturbed} == {"se", "dog", "adjusted_dog", "random"}
+    methods = {"se", "dog", "adjusted_dog", "dogbo", "random"}
+    assert len(perturbed) == 9 * 5 and {j["method"] for j in perturbed} == methods
     assert {j["method"] for j in jobs if float(j["perturbation"]) == 0} == {"dog"}
     assert {j["map.source"] for j in jobs if j["controller"] == "5d"} == {"shipped"}
 
@@ -79,8 +80,24 @@ def test_figure2_is_the_papers_grid(tmp_path):
 def test_figure3_is_the_papers_grid(tmp_path):
     jobs = [dict(o.split("=", 1) for o in job) for job in dry_run(tmp_path, "+experiment=figure3")]
     assert {(j["simulator"], j["method"]) for j in jobs} == {
-        (s, m) for s in ("simple_gears", "no_boom") for m in ("adjusted_dog", "ite", "cost_prior", "se", "random")
+        (s, m)
+        for s in ("simple_gears", "no_boom")
+        for m in ("adjusted_dog", "dogbo", "ite", "cost_prior", "se", "random")
     }
+
+
+def test_the_confirmation_draw_runs_the_goals_cells_on_fresh_robots(tmp_path):
+    from dogbo.results import claims
+
+    jobs = [dict(o.split("=", 1) for o in job) for job in dry_run(tmp_path, "+experiment=confirm")]
+    cells = {(j["controller"], j.get("simulator", "hardware"), float(j["perturbation"]), j["method"]) for j in jobs}
+    goals = {(c, s, p) for _, c, s, p, _ in claims.GOALS}
+    assert {c[:3] for c in cells} == goals
+    for c, s, p in goals:  # the recommended method, SE and the reference protocol in every cell
+        assert {"dogbo", "se", "adjusted_dog"} <= {m for c2, s2, p2, m in cells if (c2, s2, p2) == (c, s, p)}
+    assert all((c, s, p, "dog") in cells for c, s, p in goals if s == "hardware")
+    under_modelled = [j for j in jobs if j.get("simulator") in ("simple_gears", "no_boom")]
+    assert {j["trials"] for j in under_modelled} == {"50"} and {j["controller"] for j in under_modelled} == {"50d"}
 
 
 def sweep(tmp_path, name):

@@ -27,7 +27,7 @@ def toy():
     return SettingData(grid=grid, phi_sim=phi, cost_sim=cost(grid), nruns=R), evaluate
 
 
-@pytest.mark.parametrize("method", ["se", "dog", "adjusted_dog", "adjusted_dog_1d", "cost_prior", "random"])
+@pytest.mark.parametrize("method", ["se", "dog", "adjusted_dog", "adjusted_dog_1d", "dogbo", "cost_prior", "random"])
 def test_methods_run_and_are_reproducible(method):
     data, evaluate = toy()
     cfg = engine.EngineConfig(method=method, nruns=R, ntrials=6, seed=3)
@@ -41,6 +41,19 @@ def test_methods_run_and_are_reproducible(method):
     for _, run in a.groupby("run"):
         assert np.array_equal(run.best_cost.to_numpy(), np.minimum.accumulate(run.cost.to_numpy()))
     assert a.walked_so_far.equals(a.best_cost < 50)
+
+
+def test_the_recommended_method_is_the_chosen_adjusted_dog_variant_trial_for_trial():
+    data, evaluate = toy()
+    ours = engine.run_setting(engine.EngineConfig(method="dogbo", nruns=R, ntrials=6, seed=3), data, evaluate)
+    chosen = {"mismatch_space": "phi", "mismatch_mean": "zero"}
+    cfg = engine.EngineConfig(method="adjusted_dog", nruns=R, ntrials=6, seed=3, method_options=chosen)
+    theirs = engine.run_setting(cfg, data, evaluate)
+    cfg = engine.EngineConfig(method="adjusted_dog", nruns=R, ntrials=6, seed=3)
+    reference = engine.run_setting(cfg, data, evaluate)
+    cols = ["run", "trial", "grid_index", "cost"]
+    assert ours[cols].equals(theirs[cols])
+    assert not ours[cols].equals(reference[cols])  # the options make a difference the test can see
 
 
 def test_bo_beats_random_on_toy():

@@ -105,12 +105,15 @@ def test_goals_of_the_recommended_method_on_both_draws():
         cell("5d", "hardware", 0.6, "dog", early(47), 20),
         cell("5d", "hardware", 0.6, claims.RECOMMENDED, early(45), 20, seed=claims.CONFIRMATION_SEED),
         cell("5d", "hardware", 0.6, "se", early(48), 20, seed=claims.CONFIRMATION_SEED),
+        cell("5d", "hardware", 0.6, "adjusted_dog", early(50), 20, seed=claims.CONFIRMATION_SEED),
     ]
     g = claims.goals_table(pd.concat(parts, ignore_index=True)).set_index("setting")
     row = g.loc["5d, map hardware, ±60%"]
     assert row["selection (runs 1-50)"].startswith("98% (49/50) ✓")
     conf = row["confirmation (runs 101-150)"]
     assert conf.startswith("90% (45/50) ✗") and "(below se)" in conf
+    # the reference protocol is shown beside, never a rival the goal is checked against
+    assert "adjusted_dog 100% (50/50)" in conf and "adjusted_dog)" not in conf and "adjusted_dog," not in conf
     assert g.loc["9d, map hardware, ±60%", "selection (runs 1-50)"] == claims.NOT_RUN
 
 
@@ -156,23 +159,31 @@ def test_the_page_is_written_from_the_tables(tmp_path):
     assert "No tables in `figure3/` yet." in text
 
 
-def test_the_selection_rule_picks_the_complete_eligible_candidate_with_most_runs_walked():
-    goals = [(c, s, p, t) for _, c, s, p, t in claims.GOALS]
-    walks = {"adjusted_dog": 40, "adjusted_dog[mismatch_space=phi]": 47, "adjusted_dog[learn_scale=True]": 49}
+def test_the_selection_rule_picks_the_candidate_with_most_runs_walked_in_the_stage1_cells():
+    stage1 = {(c, s, p, t) for _, c, s, p, t in claims.STAGE1}
+    walks = {"adjusted_dog": 40, "adjusted_dog[mismatch_space=phi]": 47, "adjusted_dog[learn_scale=True]": 46}
     parts = []
-    for ctrl, sim, p, trial in goals:
+    for _, ctrl, sim, p, trial in claims.GOALS:
         parts.append(cell(ctrl, sim, p, "dog", early(45), trial))
         for m, k in walks.items():
-            k = 42 if (m == "adjusted_dog[learn_scale=True]" and ctrl == "9d") else k  # 3 below dog there
+            if (ctrl, sim, p, trial) not in stage1 and m != "adjusted_dog":
+                continue  # the 50-D cells: only the reference protocol has them here
+            k = 50 if (m == "adjusted_dog" and (ctrl, sim, p, trial) not in stage1) else k  # unscored
+            k = 42 if (m == "adjusted_dog[mismatch_space=phi]" and ctrl == "9d") else k  # 3 below dog there
             parts.append(cell(ctrl, sim, p, m, early(k), trial))
     parts.append(cell("5d", "hardware", 0.6, "adjusted_dog[mismatch_mean=zero]", early(50), 10))  # one cell only
     t = claims.select_recommended(pd.concat(parts, ignore_index=True))
-    assert t.candidate.tolist()[0] == "adjusted_dog[mismatch_space=phi]" and t.chosen.tolist()[0]
+    # learn_scale walks 46 + 46 = 92 in the stage-1 cells, mismatch_space=phi 47 + 42 = 89 (and is
+    # 3 below dog at 9-D: a goal missed is reported there, it does not filter)
+    assert t.candidate.tolist()[0] == "adjusted_dog[learn_scale=True]" and t.chosen.tolist()[0]
     assert t.chosen.sum() == 1
     row = t.set_index("candidate").loc
-    assert not row["adjusted_dog[learn_scale=True]"].eligible  # more runs in all, but below dog in one cell
-    assert np.isnan(row["adjusted_dog[mismatch_mean=zero]"].total)  # incomplete: not ranked
-    assert row["adjusted_dog"].total == 40 * len(goals)
+    assert row["adjusted_dog[learn_scale=True]"].total == 92
+    assert "(below dog/se)" in row["adjusted_dog[mismatch_space=phi]"]["9d hardware ±60% @10"]
+    assert row["adjusted_dog[mismatch_space=phi]"].ranked  # below dog, still ranked
+    assert np.isnan(row["adjusted_dog[mismatch_mean=zero]"].total)  # missing a stage-1 cell: not ranked
+    assert row["adjusted_dog"].total == 40 * len(stage1)  # its 50-D cells (50/50) are shown, not scored
+    assert row["adjusted_dog"]["50d hardware ±50% @20"] == "50/50"
 
 
 def test_the_selection_script_reads_only_the_selection_draw(tmp_path):
@@ -192,7 +203,7 @@ def test_the_selection_script_reads_only_the_selection_draw(tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     text = (tmp_path / "recommend" / "selection.md").read_text()
     assert "| adjusted_dog[mismatch_space=phi] | 44/50 |" in text  # not the confirmation draw's 50
-    assert "No candidate is complete and eligible yet." in text  # the other cells were not run
+    assert "No candidate has every stage-1 cell yet." in text  # the 9-D cell was not run
 
 
 def test_markdown_writes_missing_numbers_as_a_dash():

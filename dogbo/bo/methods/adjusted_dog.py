@@ -70,3 +70,23 @@ class AdjustedDoG(Method):
 class AdjustedDoG1D(AdjustedDoG):
     name = "adjusted_dog_1d"
     variant = "difference"
+
+
+@register
+class Recommended(AdjustedDoG):
+    """dogbo's recommended method: the adjusted kernel with the mismatch GP on φ_sim and a zero
+    prior mean (the selection rule's choice on runs 1-50, :func:`dogbo.results.claims.select_recommended`;
+    docs/results/recommend/selection.md). Any option can still be overridden."""
+
+    name = "dogbo"
+
+    def __init__(
+        self,
+        data,
+        episode_ratio: float = 5.0 / 30.0,
+        scale: float = 10.0,
+        learn_scale: bool = False,
+        mismatch_mean: str = "zero",
+        mismatch_space: str = "phi",
+    ):
+        super().__init__(data, episode_ratio, scale, learn_scale, mismatch_mean, mismatch_space)
