@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The main job: set up .venv, then a small slice of the paper's Figure 2 on the shipped 5-D
-# maps — adjusted DoG, DoG, SE and random search on hardware robots perturbed by ±60 %, 10 runs
-# x 10 trials each (the first 10 robots of Figure 2's cell) — and its figure and table
-# (outputs/main/report.png, outputs/main/report.md).
+# maps — dogbo's recommended method, adjusted DoG, DoG, SE and random search on hardware robots
+# perturbed by ±60 %, 10 runs x 10 trials each (the first 10 robots of Figure 2's cell) — and its
+# figure and table (outputs/main/report.png, outputs/main/report.md).
 set -euo pipefail
 
 cd "$(dirname "${BASH_SOURCE[0]}")/.."

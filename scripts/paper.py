@@ -70,8 +70,10 @@ def page(results: Path, out_dir: Path) -> str:
     counts = {v: int((verdicts == v).sum()) for v in (claims.REPRODUCED, claims.NOT_REPRODUCED)}
     counts[claims.NOT_RUN] = len(claims.CLAIMS) - sum(counts.values())
     answer = (
-        f"**So far:** of the paper's {len(claims.CLAIMS)} claims, {counts[claims.REPRODUCED]} are reproduced, "
-        f"{counts[claims.NOT_REPRODUCED]} are not and {counts[claims.NOT_RUN]} wait for cells "
+        f"**So far:** of the paper's {len(claims.CLAIMS)} claims, {counts[claims.REPRODUCED]} "
+        f"{'is' if counts[claims.REPRODUCED] == 1 else 'are'} reproduced, "
+        f"{counts[claims.NOT_REPRODUCED]} {'is' if counts[claims.NOT_REPRODUCED] == 1 else 'are'} not and "
+        f"{counts[claims.NOT_RUN]} wait{'s' if counts[claims.NOT_RUN] == 1 else ''} for cells "
         f"not run yet; {done['2']} of Figure 2's {planned_settings('2')} settings and "
         f"{done['3']} of Figure 3's {planned_settings('3')} are run.\n"
     )
