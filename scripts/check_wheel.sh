@@ -178,7 +178,7 @@ EOF
 
 step "the figures' sweeps from the installed package (the grids sweeper, the experiment configs)"
 jobs=$(env -u PYTHONPATH "$(dirname "$VPY")/dogbo-run" -m +experiment=figure2 hydra.sweeper.dry_run=true | grep -c '^#')
-[ "$jobs" = 39 ] || { echo "dogbo-run -m +experiment=figure2 lists $jobs jobs, not 39"; exit 1; }
+[ "$jobs" = 48 ] || { echo "dogbo-run -m +experiment=figure2 lists $jobs jobs, not 48"; exit 1; }
 echo "+experiment=figure2: $jobs settings"
 
 step "wheel check passed"
