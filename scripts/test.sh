@@ -7,5 +7,5 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/setup.sh
 # shellcheck disable=SC1091
 . .venv/bin/activate
-echo "==> python -m pytest -q -m \"not slow\" $*"
-exec python -m pytest -q -m "not slow" "$@"
+echo "==> python -m pytest -q -m \"not slow\" --durations=20 $*"
+exec python -m pytest -q -m "not slow" --durations=20 "$@"
