@@ -23,7 +23,8 @@ hardware_episode_s: 30.0
 nthread: 2                     # MuJoCo threads of the hardware simulation
 torch_threads: 1               # torch threads of the GP fits and acquisition
 map:
-  source: shipped              # shipped (assets/maps) | cache (build with dogbo-map if missing)
+  source: shipped              # shipped (assets/maps) | cache (shipped if its key matches, else the cache,
+                               # built with dogbo-map if missing)
   grid_size: ${controller.grid_size}
   episode_s: 5.0
   cache_dir: ${oc.env:DOGBO_CACHE,${oc.env:HOME}/.cache/dogbo}/maps

@@ -37,7 +37,7 @@ def load_feature_map(cfg: DictConfig) -> experiment.SimulationMap:
         spec = maps.MapSpec(
             controller=controller, level=level, grid_size=int(cfg.map.grid_size), episode_s=float(cfg.map.episode_s)
         )
-        return maps.build_map(spec, Path(cfg.map.cache_dir).expanduser(), nthread=cfg.nthread)
+        return maps.map_for(spec, Path(cfg.map.cache_dir).expanduser(), nthread=cfg.nthread)
     raise ValueError(f"unknown map.source {cfg.map.source!r}; allowed: shipped, cache")
 
 

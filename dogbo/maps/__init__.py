@@ -7,10 +7,20 @@ The names a user needs are here::
     from dogbo import maps
     data = maps.shipped_map("5d", "hardware")            # a feature map, checked for staleness
     emap = maps.shipped_elites("5d", "no_boom")          # a behaviour map
+    data = maps.map_for(maps.MapSpec("9d", "hardware", 100_000), "~/.cache/dogbo/maps")  # shipped, cached or built
 """
 
 from dogbo.maps.elites import EliteMap, EliteSpec, build_elites, load_elites, shipped_elites
-from dogbo.maps.features import FeatureMapData, MapSpec, build_map, export_map, load_map, shipped_map, sobol_grid
+from dogbo.maps.features import (
+    FeatureMapData,
+    MapSpec,
+    build_map,
+    export_map,
+    load_map,
+    map_for,
+    shipped_map,
+    sobol_grid,
+)
 
 __all__ = [
     "EliteMap",
@@ -22,6 +32,7 @@ __all__ = [
     "export_map",
     "load_elites",
     "load_map",
+    "map_for",
     "shipped_elites",
     "shipped_map",
     "sobol_grid",

@@ -23,6 +23,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import datetime as _dt
+import hashlib
 import json
 import logging
 import math
@@ -256,8 +257,14 @@ class FeatureMapData:
             )
         return self
 
-    def to_frame(self) -> pd.DataFrame:
-        cols: dict[str, Any] = {f"u_{k}": self.grid[:, k] for k in range(self.dim)}
+    def grid_sha256(self) -> str:
+        """sha256 of the grid's float64 bytes: what a compact export checks its regenerated grid by."""
+        return hashlib.sha256(np.ascontiguousarray(self.grid, dtype=np.float64).tobytes()).hexdigest()
+
+    def to_frame(self, grid: bool = True) -> pd.DataFrame:
+        """The map as a table: ``u_0..u_(d-1)`` (unless ``grid=False``), ``dog``, ``dog4_0..3``,
+        ``cost``, ``status``, ``fall_reason``."""
+        cols: dict[str, Any] = {f"u_{k}": self.grid[:, k] for k in range(self.dim)} if grid else {}
         cols["dog"] = self.dog
         cols.update({f"dog4_{k}": self.dog4[:, k] for k in range(4)})
         cols["cost"] = self.cost
@@ -267,17 +274,23 @@ class FeatureMapData:
 
     @classmethod
     def from_frame(cls, df: pd.DataFrame, meta: dict[str, Any], path: Path | None = None) -> FeatureMapData:
+        """A map from its table. A table without grid columns (a compact export) gets the Sobol grid
+        of its spec back, checked against the ``grid_sha256`` of its meta data."""
         where = f" in {path}" if path is not None else ""
         ucols = sorted((c for c in df.columns if c.startswith("u_")), key=lambda c: int(c[2:]))
-        if not ucols or ucols != [f"u_{k}" for k in range(len(ucols))]:
+        if ucols and ucols != [f"u_{k}" for k in range(len(ucols))]:
             raise ValueError(f"map grid columns must be u_0..u_(d-1); got {ucols}{where}")
+        if ucols:
+            grid = df[ucols].to_numpy(np.float64)
+        else:
+            grid = _regenerated_grid(meta, len(df), where)
         need = ["dog", *(f"dog4_{k}" for k in range(4)), "cost", "status"]
         missing = [c for c in need if c not in df.columns]
         if missing:
             raise ValueError(f"map lacks column(s) {', '.join(missing)}{where}")
         fall = df["fall_reason"].astype(str).to_numpy() if "fall_reason" in df.columns else np.full(len(df), "")
         return cls(
-            grid=df[ucols].to_numpy(np.float64),
+            grid=grid,
             dog=df["dog"].to_numpy(np.float64),
             dog4=df[[f"dog4_{k}" for k in range(4)]].to_numpy(np.float64),
             cost=df["cost"].to_numpy(np.float64),
@@ -288,13 +301,46 @@ class FeatureMapData:
         )
 
 
+def _regenerated_grid(meta: dict[str, Any], n: int, where: str) -> np.ndarray:
+    """The Sobol grid of a compact map's spec, checked against the sha256 its export recorded."""
+    try:
+        spec = MapSpec.from_dict(meta["spec"])
+    except (KeyError, TypeError, ValueError) as err:
+        why = f"map has no grid columns u_0..u_(d-1) and no valid spec to regenerate them ({err}){where}"
+        raise ValueError(why) from err
+    expected = meta.get("grid_sha256")
+    if expected is None:
+        raise ValueError(f"map has no grid columns u_0..u_(d-1) and no grid_sha256 to check a regenerated grid{where}")
+    if spec.grid_size != n:
+        raise ValueError(f"map has {n} rows but its meta data says grid_size={spec.grid_size}{where}")
+    grid = spec.grid()
+    got = hashlib.sha256(grid.tobytes()).hexdigest()
+    if got != expected:
+        raise ValueError(
+            f"the Sobol grid regenerated from the map's spec ({spec.describe()}) differs from the one it was "
+            f"built on (sha256 {got[:12]}… vs {expected[:12]}…; another scipy version?){where}: rebuild it with "
+            f"`{rebuild_command(spec)}`"
+        )
+    return grid
+
+
 # --- files ---------------------------------------------------------------------------------------
 
 
-def _write_parquet(data: FeatureMapData, path: Path) -> None:
-    table = pa.Table.from_pandas(data.to_frame(), preserve_index=False)
+def _file_meta(data: FeatureMapData, grid: bool) -> dict[str, Any]:
+    """The meta data a map file carries: without grid columns, the grid's sha256 instead."""
+    meta = dict(data.meta)
+    if not grid:
+        meta["grid_sha256"] = data.grid_sha256()
+        meta["columns"] = [c for c in meta.get("columns", []) if not c.startswith("u_")]
+    return meta
+
+
+def _write_parquet(data: FeatureMapData, path: Path, grid: bool = True) -> None:
+    meta = _file_meta(data, grid)
+    table = pa.Table.from_pandas(data.to_frame(grid=grid), preserve_index=False)
     schema_meta = dict(table.schema.metadata or {})
-    schema_meta[_PARQUET_META_KEY] = json.dumps(data.meta, sort_keys=True).encode()
+    schema_meta[_PARQUET_META_KEY] = json.dumps(meta, sort_keys=True).encode()
     table = table.replace_schema_metadata(schema_meta)
     store.atomic_write(path, lambda f: pq.write_table(table, f))
 
@@ -330,16 +376,22 @@ def load_map(path_or_dir: str | Path) -> FeatureMapData:
     return FeatureMapData.from_frame(table.to_pandas(), meta, path=file)
 
 
-def export_map(data: FeatureMapData, dest_dir: str | Path, name: str | None = None) -> Path:
+def export_map(data: FeatureMapData, dest_dir: str | Path, name: str | None = None, grid: bool | None = None) -> Path:
     """Write ``dest_dir/<name>.parquet`` and ``<name>.json`` (default name ``<controller>_<level>``).
 
-    ``dest_dir=assets/maps`` makes it a shipped map (:func:`shipped_map`). Returns the parquet path.
+    ``dest_dir=assets/maps`` makes it a shipped map (:func:`shipped_map`). ``grid=None`` (default)
+    leaves the grid columns out when the grid is its spec's Sobol grid (a 200,000-point 50-D map:
+    about 10 MB instead of 90 MB); :func:`load_map` regenerates it and checks it by its sha256.
+    Returns the parquet path.
     """
     dest = Path(dest_dir)
     dest.mkdir(parents=True, exist_ok=True)
     name = name or f"{data.controller}_{data.level}"
-    store.atomic_write(dest / f"{name}.json", lambda f: f.write(store.json_bytes(data.meta)))
-    _write_parquet(data, dest / f"{name}.parquet")
+    if grid is None:
+        grid = not np.array_equal(data.grid, data.spec.grid())
+    meta = _file_meta(data, grid)
+    store.atomic_write(dest / f"{name}.json", lambda f: f.write(store.json_bytes(meta)))
+    _write_parquet(data, dest / f"{name}.parquet", grid=grid)
     return dest / f"{name}.parquet"
 
 
@@ -389,6 +441,21 @@ def shipped_map(
             f"`{rebuild_command(spec, export=str(path.parent))}`"
         )
     return data
+
+
+def map_for(spec: MapSpec, cache_dir: str | Path, nthread: int = 2, progress: bool = True) -> FeatureMapData:
+    """The map of ``spec``: the shipped one if it has ``spec``'s key, else the cache's, simulated
+    into ``cache_dir`` first if it is not there (:func:`build_map`)."""
+    key = spec.key()
+    path = store.shipped_path(f"{spec.controller}_{spec.level}.parquet")
+    if path is not None and not (Path(cache_dir).expanduser() / key / MAP_FILE).is_file():
+        side = path.with_suffix(".json")
+        if not side.is_file() or json.loads(side.read_text()).get("key") == key:
+            shipped = load_map(path)
+            if shipped.key == key:
+                log.info("map %s (%s) is shipped: %s", key, spec.describe(), path)
+                return shipped
+    return build_map(spec, cache_dir, nthread=nthread, progress=progress)
 
 
 # --- building ------------------------------------------------------------------------------------

@@ -258,12 +258,53 @@ def test_load_directory_file_and_embedded_meta(ref, tmp_path):
     assert same(maps.load_map(ref.path.parent), ref) and same(maps.load_map(ref.path), ref)
     dest = maps.export_map(ref, tmp_path / "maps")
     assert dest == tmp_path / "maps" / "5d_hardware.parquet" and dest.with_suffix(".json").is_file()
-    assert same(maps.load_map(dest), ref) and maps.load_map(dest).meta == ref.meta
+    loaded = maps.load_map(dest)
+    assert same(loaded, ref) and {k: v for k, v in loaded.meta.items() if k not in ("columns", "grid_sha256")} == {
+        k: v for k, v in ref.meta.items() if k != "columns"
+    }
     dest.with_suffix(".json").write_text(json.dumps({**ref.meta, "key": "0123456789abcdef"}))
     with pytest.raises(ValueError, match="does not belong"):
         maps.load_map(dest)
     dest.with_suffix(".json").unlink()  # the copy of the meta data inside the parquet file
     assert maps.load_map(dest).key == ref.key
+
+
+def test_export_leaves_out_a_sobol_grid_and_loading_regenerates_it(ref, tmp_path):
+    import pyarrow.parquet as pq
+
+    compact = maps.export_map(ref, tmp_path / "compact")
+    full = maps.export_map(ref, tmp_path / "full", grid=True)
+    assert not any(c.startswith("u_") for c in pq.read_schema(compact).names)
+    assert [c for c in pq.read_schema(full).names if c.startswith("u_")] == [f"u_{k}" for k in range(5)]
+    meta = json.loads(compact.with_suffix(".json").read_text())
+    assert meta["grid_sha256"] == ref.grid_sha256() and "u_0" not in meta["columns"]
+    assert same(maps.load_map(compact), ref) and same(maps.load_map(full), ref)
+    # a grid that is not the spec's Sobol grid is kept whatever is asked
+    moved = dataclasses.replace(ref, grid=ref.grid[::-1].copy())
+    assert "u_0" in pq.read_schema(maps.export_map(moved, tmp_path / "moved")).names
+    # a regenerated grid that differs from the built one (another scipy?) is refused, with the rebuild
+    compact.with_suffix(".json").unlink()  # the meta data inside the parquet file decides
+    table = pq.read_table(compact)
+    tampered = {**json.loads(table.schema.metadata[b"dogbo.map"]), "grid_sha256": "0" * 64}
+    pq.write_table(table.replace_schema_metadata({b"dogbo.map": json.dumps(tampered).encode()}), compact)
+    with pytest.raises(ValueError, match="regenerated from the map's spec .* differs.*dogbo-map controller=5d"):
+        maps.load_map(compact)
+    del tampered["grid_sha256"]
+    pq.write_table(table.replace_schema_metadata({b"dogbo.map": json.dumps(tampered).encode()}), compact)
+    with pytest.raises(ValueError, match="no grid columns u_0..u_.d-1. and no grid_sha256"):
+        maps.load_map(compact)
+
+
+def test_map_for_takes_a_shipped_map_of_the_same_key_else_builds(ref, tmp_path, monkeypatch):
+    maps.export_map(ref, tmp_path / "maps")
+    monkeypatch.setattr(maps.store, "shipped_path", lambda name: tmp_path / "maps" / name)
+    calls = CountingSimulate()
+    monkeypatch.setattr(rollout, "simulate", calls)
+    got = maps.map_for(TINY, tmp_path / "cache", nthread=1, progress=False)
+    assert same(got, ref) and got.path == tmp_path / "maps" / "5d_hardware.parquet" and calls.calls == []
+    other = dataclasses.replace(TINY, grid_size=8)  # the shipped map is of another spec: simulate it
+    built = maps.map_for(other, tmp_path / "cache", nthread=1, progress=False)
+    assert len(built) == 8 and calls.calls and built.path.parent.parent == tmp_path / "cache"
 
 
 # --- shipped maps --------------------------------------------------------------------------------
