@@ -451,10 +451,14 @@ def map_for(spec: MapSpec, cache_dir: str | Path, nthread: int = 2, progress: bo
     if path is not None and not (Path(cache_dir).expanduser() / key / MAP_FILE).is_file():
         side = path.with_suffix(".json")
         if not side.is_file() or json.loads(side.read_text()).get("key") == key:
-            shipped = load_map(path)
-            if shipped.key == key:
-                log.info("map %s (%s) is shipped: %s", key, spec.describe(), path)
-                return shipped
+            try:
+                shipped = load_map(path)
+            except ValueError as err:  # e.g. a grid this scipy regenerates differently: build it here
+                log.warning("shipped map %s is not usable here (%s); building %s", path, err, key)
+            else:
+                if shipped.key == key:
+                    log.info("map %s (%s) is shipped: %s", key, spec.describe(), path)
+                    return shipped
     return build_map(spec, cache_dir, nthread=nthread, progress=progress)
 
 

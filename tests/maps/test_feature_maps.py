@@ -305,6 +305,12 @@ def test_map_for_takes_a_shipped_map_of_the_same_key_else_builds(ref, tmp_path, 
     other = dataclasses.replace(TINY, grid_size=8)  # the shipped map is of another spec: simulate it
     built = maps.map_for(other, tmp_path / "cache", nthread=1, progress=False)
     assert len(built) == 8 and calls.calls and built.path.parent.parent == tmp_path / "cache"
+    # a shipped map this machine cannot use (its grid regenerates differently) is built instead
+    side = tmp_path / "maps" / "5d_hardware.json"
+    side.write_text(json.dumps({**json.loads(side.read_text()), "grid_sha256": "0" * 64}))
+    n_calls = len(calls.calls)
+    again = maps.map_for(TINY, tmp_path / "cache", nthread=1, progress=False)
+    assert same(again, ref) and again.path.parent.parent == tmp_path / "cache" and len(calls.calls) > n_calls
 
 
 # --- shipped maps --------------------------------------------------------------------------------
