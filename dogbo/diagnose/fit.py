@@ -55,6 +55,10 @@ WINDOW_ACCEPT = 400.0
 # prior cost of one front runner's window test, in one-step replays of the training set, until
 # this run has measured one (cheetah: about 2.2 s per front runner against 0.11 s per replay)
 WINDOW_TRIAL_REPLAYS = 20.0
+# prior cost of one refit of a screened front runner, in one-step replays, until this run has
+# measured one: a Gauss-Newton fit takes 2-6 iterations of 5-9 replays, and a joint's dissipation
+# or an actuator's transfer is refit as three rivals
+REFIT_PRIOR_REPLAYS = 45.0
 KAPPA_FLOOR = 1.0  # null level of the evidence: at least what white noise gives
 DISSIPATION = ("frictionloss", "damping", "damping_quadratic")  # refit as rivals on the same joint
 RESCREEN = 6  # front runners re-linearised in each later screen
@@ -78,6 +82,15 @@ REFLOOR = ("contact_offset", "ground_friction", "ground_stiffness", "ground_damp
 BLOCK_S = 0.25  # blocks of the residuals' own spread in the intervals (longer than a contact event)
 WARMUP_S = 0.2  # the first 0.2 s of each recording is not fitted (actuator history, filter state)
 Z95 = 1.959964
+
+
+def _refit_kind(c: Candidate) -> str:
+    """The budget's name for the refit of ``c``: dissipation and actuator terms refit three rivals."""
+    if c.kind in DISSIPATION:
+        return "refit:dissipation"
+    if c.kind in TIMING or c.kind == "actuator_gain":
+        return "refit:actuator"
+    return "refit:group" if c.group else "refit"
 
 
 def structure_left(trace: list[dict]) -> float:
@@ -106,9 +119,12 @@ class Budget:
 
     Checkpoints: before each screen, between the candidates of a screen (the rest stay unscreened),
     before a refit, the window screen (and between its candidates), the window test and the
-    drop-one tests. One refit of a front runner above the one-step bar is still done past the
-    deadline (it costs a handful of replays; the search was spent finding it). What was skipped
-    is listed in :attr:`skipped` (the report says it). ``seconds`` ``None``: no deadline.
+    drop-one tests. A step is started only if its expected cost (:meth:`expect`: the longest one of
+    its kind this search has measured, else a prior in one-step replays) ends before the deadline.
+    One refit of a front runner above the one-step bar is still done once the deadline is near (it
+    costs a handful of replays; the search was spent finding it): the search keeps that refit's
+    expected cost in reserve (:meth:`grace_s`) and closes after it. What was skipped is listed in
+    :attr:`skipped` (the report says it). ``seconds`` ``None``: no deadline.
     """
 
     def __init__(
@@ -118,11 +134,13 @@ class Budget:
         per_term: float = 0.0,
         replay_s: float = 0.0,
         refloor_s: float = 0.0,
+        floor_s: float = 0.0,
     ):
         self.clock = clock
         self.deadline = None if seconds is None else clock() + float(seconds)
         self.skipped: list[str] = []
-        self.graced = False  # the one refit allowed past the deadline has been used
+        self.graced = False  # the one refit kept in reserve has been used
+        self.closed = False  # the search is over (after the graced refit): every checkpoint stops
         # the stages after the search cost more with every accepted term (joint refit, held-out
         # need and windows): the deadline comes ``per_term`` seconds earlier per term accepted
         self.per_term = float(per_term)
@@ -133,17 +151,32 @@ class Budget:
         # more is reserved from then on
         self.refloor_s = float(refloor_s)
         self.refloored = False
+        self.floor_s = float(floor_s)  # one floor calibration on the training set (a search's refloor)
+        self.costs: dict[str, float] = {}  # the longest measured step of each kind (seconds)
         self.search_end: float | None = None  # when the search handed over to the joint refit
 
     @property
     def hit(self) -> bool:
         return bool(self.skipped)
 
+    def grace_s(self) -> float:
+        """Seconds kept for the one last refit while the search runs: the longest refit measured so
+        far (before any, :data:`REFIT_PRIOR_REPLAYS` replays), its floor recalibration included."""
+        if self.graced or self.search_end is not None or self.deadline is None:
+            return 0.0
+        refits = [v for k, v in self.costs.items() if k.startswith("refit")]
+        refit = max(refits) if refits else REFIT_PRIOR_REPLAYS * self.replay_s
+        return refit + self.expect("refloor", self.floor_s)
+
     def left(self) -> float:
-        """Seconds to the deadline, the accepted terms' finishing cost taken off (inf: no deadline)."""
+        """Seconds to the deadline, the accepted terms' finishing cost and the last refit's reserve
+        taken off (inf: no deadline)."""
         if self.deadline is None:
             return math.inf
-        return self.deadline - self.per_term * self.terms - self.refloor_s * self.refloored - self.clock()
+        if self.closed:
+            return 0.0
+        reserve = self.per_term * self.terms + self.refloor_s * self.refloored + self.grace_s()
+        return self.deadline - reserve - self.clock()
 
     def over(self) -> bool:
         return self.left() <= 0.0
@@ -151,6 +184,14 @@ class Budget:
     def fits(self, seconds: float) -> bool:
         """Whether a step expected to take ``seconds`` ends before the deadline."""
         return seconds < self.left()
+
+    def expect(self, kind: str, prior: float) -> float:
+        """The expected seconds of a step of ``kind``: the longest measured, else ``prior``."""
+        return self.costs.get(kind, prior)
+
+    def record(self, kind: str, seconds: float) -> None:
+        """Measured: a step of ``kind`` took ``seconds``."""
+        self.costs[kind] = max(self.costs.get(kind, 0.0), float(seconds))
 
     def skip(self, what: str) -> None:
         self.skipped.append(what)
@@ -326,16 +367,22 @@ class Fitter:
             if it == MAX_TERMS:
                 step["accepted"] = False
                 break
-            # past the deadline, one front runner above the bar is still refit (a handful of
-            # replays): what the budget was spent finding is not thrown away; nothing else starts
-            grace = evidence >= ACCEPT_EVIDENCE and not self.budget.graced
-            if self.budget.over() and grace:
+            # near the deadline, one front runner above the bar is still refit in the time kept for it
+            # (what the budget was spent finding is not thrown away); nothing else starts after it
+            above = evidence >= ACCEPT_EVIDENCE
+            kind = _refit_kind(c)
+            cost = self.budget.expect(kind, REFIT_PRIOR_REPLAYS * self.budget.replay_s)
+            if c.kind in REFLOOR and self.refloor is not None:
+                cost += self.budget.expect("refloor", self.budget.floor_s)
+            late = self.budget.over() or (above and not self.budget.fits(cost))
+            grace = above and not self.budget.graced
+            if late and grace:
                 self.budget.graced = True
                 self.budget.skip(
-                    f"screen {it + 1}'s best, {c.kind}:{c.target} (T = {evidence:.0f}), was refit past the deadline; "
-                    "nothing later was started"
+                    f"screen {it + 1}'s best, {c.kind}:{c.target} (T = {evidence:.0f}), was refit in the time "
+                    "kept for a last refit; nothing later was started"
                 )
-            elif self.budget.over():
+            elif late:
                 self.budget.skip(
                     f"the refit or window test of screen {it + 1}'s best, {c.kind}:{c.target} (T = {evidence:.0f}), "
                     "and any later term"
@@ -343,22 +390,25 @@ class Fitter:
                 step["accepted"] = False
                 step["budget"] = True
                 break
-            if evidence >= ACCEPT_EVIDENCE:
+            if above:
+                t_refit = self.budget.clock()
                 sse_before = self.sse(accepted)
                 c, theta = self.refine(accepted, c, theta)
                 if c.group:
                     c, theta = self._parsimony(accepted, c, theta, scores, step)
                 sse_after = self.sse(accepted + [(c, theta)])
+                self.budget.record(kind, self.budget.clock() - t_refit)
                 step.update(refit=f"{c.kind}:{c.target}", refit_theta=theta)
                 if sse_after < sse_before:
                     step["accepted"] = True
                     accepted.append((c, theta))
                     if c.kind in REFLOOR and self.refloor is not None:
-                        self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
-                        self.budget.refloored = True
+                        self._refloor(accepted)
                         step["floor_recalibrated"] = True
+                    self.budget.closed = self.budget.graced
                     self._prune(accepted, step)
                     continue
+                self.budget.closed = self.budget.graced
                 step["rejected_by_refit"] = True  # the nonlinear refit found no improvement
             # below the one-step bar, or rejected by its refit: the window test may still accept
             window = self._window_test(accepted, scores, step) if self.confirm is not None else None
@@ -382,8 +432,7 @@ class Fitter:
             if c.kind != "actuator_delay":
                 self.held[(c.kind, c.target)] = (lo, hi)
             if c.kind in REFLOOR and self.refloor is not None:  # as for a one-step acceptance
-                self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
-                self.budget.refloored = True
+                self._refloor(accepted)
                 step["floor_recalibrated"] = True
             self._prune(accepted, step)
             self.window_keys.append((c.kind, c.target))
@@ -419,6 +468,13 @@ class Fitter:
             t.share = min(t.share, window_share.get(f"{t.cand.kind}:{t.cand.target}", 1.0))
         return Selection(terms, sse_nominal, sse_final, self.sse_floor, trace)
 
+    def _refloor(self, accepted: Terms) -> None:
+        """Recalibrate the floor at the accepted model (a ground term or contact offset), timed."""
+        t0 = self.budget.clock()
+        self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
+        self.budget.record("refloor", self.budget.clock() - t0)
+        self.budget.refloored = True
+
     def _prune(self, accepted: Terms, step: dict) -> None:
         """Drop-one window test of the earlier window-accepted terms once a new term is in.
 
@@ -432,7 +488,8 @@ class Fitter:
         if self.confirm is None:
             return
         for key in [k for k in self.window_keys if k[0] != "contact_offset"]:
-            if self.budget.over():
+            cost = self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s
+            if not self.budget.fits(cost):
                 self.budget.skip(f"the drop-one window test of {key[0]}:{key[1]}")
                 continue
             i = next(j for j, (c, _) in enumerate(accepted) if (c.kind, c.target) == key)
@@ -449,7 +506,7 @@ class Fitter:
             self.window_keys.remove(key)
             step.setdefault("dropped", []).append(f"{key[0]}:{key[1]}")
             if key[0] in REFLOOR and self.refloor is not None:
-                self.set_floor(self.refloor(apply(self.nominal, accepted)[0]))
+                self._refloor(accepted)
 
     def _window_test(self, accepted: Terms, scores: list, step: dict) -> tuple | None:
         """The window test of the front runners between the prescreen and the one-step bar:

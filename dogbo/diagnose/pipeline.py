@@ -294,6 +294,7 @@ def diagnose_recordings(
         per_term=FINISH_REPLAYS_PER_TERM * t_replay,
         replay_s=t_replay,
         refloor_s=FINISH_REFLOORS * t_floor,
+        floor_s=t_floor,
     )
     ex0, z0 = cell_excess(r0, floor, phase, len(phases))
     located = _cells(ex0, z0, names, phases)

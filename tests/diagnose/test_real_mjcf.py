@@ -292,6 +292,59 @@ def test_a_recalibrated_floor_brings_the_deadline_forward_by_its_recalibrations(
     assert budget.left() == 5.0 and not budget.fits(5.5)
 
 
+def test_the_search_keeps_the_last_refit_in_reserve_and_closes_after_it():
+    """While the search runs, the longest refit measured so far (before any, a prior in replays) and
+    a floor recalibration are kept off the time left; the graced refit gets them back, and once it
+    is done every checkpoint stops. After the search (the finish stages) nothing is kept."""
+    from dogbo.diagnose.fit import REFIT_PRIOR_REPLAYS
+
+    clock = Still()
+    budget = Budget(20.0, clock=clock, replay_s=0.1, floor_s=1.0)
+    assert budget.left() == pytest.approx(20.0 - REFIT_PRIOR_REPLAYS * 0.1 - 1.0)
+    budget.record("refit:dissipation", 3.0)
+    budget.record("refit", 2.0)
+    budget.record("refloor", 1.5)
+    assert budget.expect("refit", 9.0) == 2.0 and budget.expect("refit:actuator", 9.0) == 9.0
+    assert budget.left() == pytest.approx(20.0 - 3.0 - 1.5)  # the longest refit, the measured refloor
+    clock.t = 16.0
+    assert budget.over() and not budget.graced
+    budget.graced = True  # the last refit takes its reserve
+    assert budget.left() == pytest.approx(4.0) and budget.fits(3.0 + 0.5)
+    budget.closed = True
+    assert budget.over() and not budget.fits(0.0)
+    fresh = Budget(20.0, clock=clock, replay_s=0.1, floor_s=1.0)
+    fresh.search_end = clock()
+    assert fresh.left() == pytest.approx(20.0)  # the finish stages keep no refit in reserve
+
+
+def test_a_refit_that_would_outlast_the_deadline_is_the_graced_one_and_ends_in_time(anon):
+    """The first front runner's refit, priced at REFIT_PRIOR_REPLAYS replays (9 s), does not fit in
+    the 6 s left once that reserve is kept: it is the graced refit, run on the reserve, done by the
+    deadline, the term kept, and nothing starts after it."""
+    path, nominal = anon
+    recs = _recs(path, nominal, twins.Hidden("damping", "right_knee", 0.1, 3.0), n=1, duration=1.0)
+    engine = OneStep(nominal, recs, nthread=1)
+    phase, phases = engine.phases()
+    floor = calibrate_floor(engine, phase, len(phases), 1e-4, 5e-3, replicates=4)
+    cands = C.library(engine.model, engine.qpos, engine.qvel, REC_DT)
+    clock = Still()  # only refits take time: 6 s each
+    fitter = Fitter(engine, cands, floor, budget=Budget(15.0, clock=clock, replay_s=0.2))
+    refine = fitter.refine
+
+    def slow_refine(*args):
+        clock.t += 6.0
+        return refine(*args)
+
+    fitter.refine = slow_refine
+    sel = fitter.select()
+    engine.close()
+    budget = fitter.budget
+    assert budget.graced and budget.closed and 0 < clock.t <= 15.0, (clock.t, budget.skipped)
+    assert "was refit in the time kept for a last refit" in budget.skipped[0], budget.skipped
+    assert budget.skipped[1:] == ["screen 2 and any later term (1 accepted by then)"]
+    assert [(t.cand.kind, t.cand.target) for t in sel.terms] == [("damping", "right_knee")]
+
+
 @pytest.mark.parametrize("bad", [-1.0, 0.0, float("nan"), float("inf")])
 def test_a_bad_budget_is_refused(anon, tmp_path, bad):
     path, _ = anon
@@ -319,7 +372,7 @@ def test_the_screen_stops_at_the_deadline_and_says_so(anon):
     screened = int(budget.skipped[0].split(": ")[1].split(" of ")[0])
     assert 0 < screened < len(cands)
     # past the deadline one front runner above the bar may still be refit, nothing after it
-    graced = [s for s in budget.skipped if "was refit past the deadline" in s]
+    graced = [s for s in budget.skipped if "was refit in the time kept for a last refit" in s]
     assert len(sel.terms) <= len(graced) <= 1, (sel.terms, budget.skipped)
     assert any("screen 2 and any later term" in s or "refit or window test" in s for s in budget.skipped)
     assert len(sel.trace) == 1
@@ -410,7 +463,7 @@ def test_a_window_test_stops_before_a_front_runner_that_would_outlast_the_deadli
     runner should end in time and stops before one that would not, listing those it skipped."""
     from types import SimpleNamespace
 
-    from dogbo.diagnose.fit import WINDOW_TRIAL_REPLAYS, Fitter
+    from dogbo.diagnose.fit import REFIT_PRIOR_REPLAYS, WINDOW_TRIAL_REPLAYS, Fitter
 
     clock = Still()
     calls = []
@@ -427,7 +480,8 @@ def test_a_window_test_stops_before_a_front_runner_that_would_outlast_the_deadli
         return out
 
     f = Fitter.__new__(Fitter)  # only the window test's own state: no engine needed
-    f.budget = Budget(30.0, clock=clock, replay_s=0.1)
+    # 30 s once the last refit's reserve (no refit measured yet: REFIT_PRIOR_REPLAYS replays) is kept
+    f.budget = Budget(30.0 + REFIT_PRIOR_REPLAYS * 0.1, clock=clock, replay_s=0.1)
     f.confirm, f.window_screen, f.progress, f._window_trial_s = confirm, None, None, None
     scores = [(50.0, 0.1, SimpleNamespace(kind="mass", target=f"b{i}")) for i in range(3)]
     assert WINDOW_TRIAL_REPLAYS * 0.1 < 30.0  # the prior lets the first one start
