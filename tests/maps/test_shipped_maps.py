@@ -1,20 +1,39 @@
-"""The shipped 5-D maps are current and their values are what the simulator produces."""
+"""The shipped maps are current and their values are what the simulator produces."""
+
+from pathlib import Path
 
 import numpy as np
 import pytest
+from omegaconf import OmegaConf
 
 from dogbo.maps import elites
 from dogbo.maps import features as maps
 from dogbo.sim import rollout
+from dogbo.sim.controllers import registry
 from dogbo.sim.robot import LEVELS
 
+REPO = Path(__file__).resolve().parents[2]
 
-@pytest.mark.parametrize("level", LEVELS)
-def test_shipped_map_matches_a_fresh_simulation(level):
-    fmap = maps.shipped_map("5d", level)  # raises if the simulator code changed since it was built
-    assert fmap.grid.shape == (20000, 5) and fmap.meta["key"] == fmap.spec.key()
+
+SHIPPED_FEATURE_MAPS = sorted(
+    tuple(p.stem.split("_", 1))
+    for p in maps._robot.asset_path("maps").glob("*.parquet")
+    if not p.name.startswith("elites_")
+)
+
+
+def test_the_figures_maps_are_shipped():
+    assert {("5d", lvl) for lvl in LEVELS} | {("9d", "hardware")} <= set(SHIPPED_FEATURE_MAPS)
+
+
+@pytest.mark.parametrize("controller,level", SHIPPED_FEATURE_MAPS)
+def test_shipped_map_matches_a_fresh_simulation(controller, level):
+    fmap = maps.shipped_map(controller, level)  # raises if the simulator code changed since it was built
+    space = registry.space(controller)
+    grid_size = OmegaConf.load(REPO / "conf" / "controller" / f"{controller}.yaml").grid_size  # the figures' size
+    assert fmap.grid.shape == (grid_size, space.dim) and fmap.meta["key"] == fmap.spec.key()
     rows = np.random.default_rng(7).choice(len(fmap), 12, replace=False)
-    r = rollout.simulate(level, "5d", fmap.x()[rows], duration_s=fmap.spec.episode_s, seeds=rows)
+    r = rollout.simulate(level, controller, fmap.x()[rows], duration_s=fmap.spec.episode_s, seeds=rows)
     np.testing.assert_array_equal(r.outcome.dog, fmap.dog[rows])
     np.testing.assert_array_equal(r.outcome.dog4, fmap.dog4[rows])
     np.testing.assert_array_equal(r.outcome.cost, fmap.cost[rows])
