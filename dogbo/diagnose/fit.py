@@ -56,8 +56,8 @@ WINDOW_ACCEPT = 400.0
 # this run has measured one (cheetah: about 2.2 s per front runner against 0.11 s per replay)
 WINDOW_TRIAL_REPLAYS = 20.0
 # prior cost of one refit of a screened front runner, in one-step replays, until this run has
-# measured one: a Gauss-Newton fit takes 2-6 iterations of 5-9 replays, and a joint's dissipation
-# or an actuator's transfer is refit as three rivals
+# measured one of its kind: a Gauss-Newton fit takes 2-6 iterations of 5-9 replays, and a joint's
+# dissipation or an actuator's transfer is refit as three rivals
 REFIT_PRIOR_REPLAYS = 45.0
 KAPPA_FLOOR = 1.0  # null level of the evidence: at least what white noise gives
 DISSIPATION = ("frictionloss", "damping", "damping_quadratic")  # refit as rivals on the same joint
@@ -120,11 +120,11 @@ class Budget:
     Checkpoints: before each screen, between the candidates of a screen (the rest stay unscreened),
     before a refit, the window screen (and between its candidates), the window test and the
     drop-one tests. A step is started only if its expected cost (:meth:`expect`: the longest one of
-    its kind this search has measured, else a prior in one-step replays) ends before the deadline.
-    One refit of a front runner above the one-step bar is still done once the deadline is near (it
-    costs a handful of replays; the search was spent finding it): the search keeps that refit's
-    expected cost in reserve (:meth:`grace_s`) and closes after it. What was skipped is listed in
-    :attr:`skipped` (the report says it). ``seconds`` ``None``: no deadline.
+    its kind this search has measured, else a prior in one-step replays), and what accepting its
+    term costs later, end before the deadline. A front runner above the one-step bar whose refit
+    would not is tried at its screened value (two replays; the joint refit refines it): what the
+    search was spent finding is kept if it fits better, and the search closes. What was skipped is
+    listed in :attr:`skipped` (the report says it). ``seconds`` ``None``: no deadline.
     """
 
     def __init__(
@@ -139,8 +139,7 @@ class Budget:
         self.clock = clock
         self.deadline = None if seconds is None else clock() + float(seconds)
         self.skipped: list[str] = []
-        self.graced = False  # the one refit kept in reserve has been used
-        self.closed = False  # the search is over (after the graced refit): every checkpoint stops
+        self.closed = False  # the search is over (a last term tried unrefit): every checkpoint stops
         # the stages after the search cost more with every accepted term (joint refit, held-out
         # need and windows): the deadline comes ``per_term`` seconds earlier per term accepted
         self.per_term = float(per_term)
@@ -159,24 +158,14 @@ class Budget:
     def hit(self) -> bool:
         return bool(self.skipped)
 
-    def grace_s(self) -> float:
-        """Seconds kept for the one last refit while the search runs: the longest refit measured so
-        far (before any, :data:`REFIT_PRIOR_REPLAYS` replays), its floor recalibration included."""
-        if self.graced or self.search_end is not None or self.deadline is None:
-            return 0.0
-        refits = [v for k, v in self.costs.items() if k.startswith("refit")]
-        refit = max(refits) if refits else REFIT_PRIOR_REPLAYS * self.replay_s
-        return refit + self.expect("refloor", self.floor_s)
-
     def left(self) -> float:
-        """Seconds to the deadline, the accepted terms' finishing cost and the last refit's reserve
-        taken off (inf: no deadline)."""
+        """Seconds to the deadline, the accepted terms' finishing cost taken off (inf: no deadline;
+        0 once the search is closed)."""
         if self.deadline is None:
             return math.inf
         if self.closed:
             return 0.0
-        reserve = self.per_term * self.terms + self.refloor_s * self.refloored + self.grace_s()
-        return self.deadline - reserve - self.clock()
+        return self.deadline - self.per_term * self.terms - self.refloor_s * self.refloored - self.clock()
 
     def over(self) -> bool:
         return self.left() <= 0.0
@@ -367,22 +356,7 @@ class Fitter:
             if it == MAX_TERMS:
                 step["accepted"] = False
                 break
-            # near the deadline, one front runner above the bar is still refit in the time kept for it
-            # (what the budget was spent finding is not thrown away); nothing else starts after it
-            above = evidence >= ACCEPT_EVIDENCE
-            kind = _refit_kind(c)
-            cost = self.budget.expect(kind, REFIT_PRIOR_REPLAYS * self.budget.replay_s)
-            if c.kind in REFLOOR and self.refloor is not None:
-                cost += self.budget.expect("refloor", self.budget.floor_s)
-            late = self.budget.over() or (above and not self.budget.fits(cost))
-            grace = above and not self.budget.graced
-            if late and grace:
-                self.budget.graced = True
-                self.budget.skip(
-                    f"screen {it + 1}'s best, {c.kind}:{c.target} (T = {evidence:.0f}), was refit in the time "
-                    "kept for a last refit; nothing later was started"
-                )
-            elif late:
+            if self.budget.over():
                 self.budget.skip(
                     f"the refit or window test of screen {it + 1}'s best, {c.kind}:{c.target} (T = {evidence:.0f}), "
                     "and any later term"
@@ -390,25 +364,49 @@ class Fitter:
                 step["accepted"] = False
                 step["budget"] = True
                 break
-            if above:
-                t_refit = self.budget.clock()
-                sse_before = self.sse(accepted)
-                c, theta = self.refine(accepted, c, theta)
-                if c.group:
-                    c, theta = self._parsimony(accepted, c, theta, scores, step)
-                sse_after = self.sse(accepted + [(c, theta)])
-                self.budget.record(kind, self.budget.clock() - t_refit)
-                step.update(refit=f"{c.kind}:{c.target}", refit_theta=theta)
+            if evidence >= ACCEPT_EVIDENCE:
+                # priced: the refit (the longest of its kind so far), then what accepting costs (the
+                # term's share of the finish, a floor recalibration at a ground term)
+                kind = _refit_kind(c)
+                after = self.budget.per_term
+                if c.kind in REFLOOR and self.refloor is not None:
+                    after += self.budget.expect("refloor", self.budget.floor_s)
+                cost = self.budget.expect(kind, REFIT_PRIOR_REPLAYS * self.budget.replay_s)
+                if self.budget.fits(cost + after):
+                    t_refit = self.budget.clock()
+                    sse_before = self.sse(accepted)
+                    c, theta = self.refine(accepted, c, theta)
+                    if c.group:
+                        c, theta = self._parsimony(accepted, c, theta, scores, step)
+                    sse_after = self.sse(accepted + [(c, theta)])
+                    self.budget.record(kind, self.budget.clock() - t_refit)
+                    step.update(refit=f"{c.kind}:{c.target}", refit_theta=theta)
+                elif self.budget.fits(2 * self.budget.replay_s + after):
+                    # no time for its refit: what the budget was spent finding is kept at its screened
+                    # value if that fits better (the joint refit refines it); nothing starts after it
+                    self.budget.skip(
+                        f"the refit of screen {it + 1}'s best, {c.kind}:{c.target} (T = {evidence:.0f}, expected "
+                        f"{cost:.0f} s): tried at its screened value; nothing later was started"
+                    )
+                    self.budget.closed = True
+                    sse_before, sse_after = self.sse(accepted), self.sse(accepted + [(c, theta)])
+                    step.update(refit=f"{c.kind}:{c.target}", refit_theta=theta, refit_skipped=True)
+                else:
+                    self.budget.skip(
+                        f"the refit of screen {it + 1}'s best, {c.kind}:{c.target} (T = {evidence:.0f}, expected "
+                        f"{cost:.0f} s), and any later term"
+                    )
+                    step["accepted"] = False
+                    step["budget"] = True
+                    break
                 if sse_after < sse_before:
                     step["accepted"] = True
                     accepted.append((c, theta))
                     if c.kind in REFLOOR and self.refloor is not None:
                         self._refloor(accepted)
                         step["floor_recalibrated"] = True
-                    self.budget.closed = self.budget.graced
                     self._prune(accepted, step)
                     continue
-                self.budget.closed = self.budget.graced
                 step["rejected_by_refit"] = True  # the nonlinear refit found no improvement
             # below the one-step bar, or rejected by its refit: the window test may still accept
             window = self._window_test(accepted, scores, step) if self.confirm is not None else None
@@ -539,7 +537,7 @@ class Fitter:
         # (measured: an all-or-nothing test of six front runners, 28 s expected, skipped a walker
         # ankle armature whose window gain is 7,354, on a loaded machine)
         per = self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s
-        if not self.budget.fits(per):
+        if not self.budget.fits(per + self.budget.per_term):
             self.budget.skip(f"the window test of {len(trials)} front runner(s) (expected {per:.0f} s for the first)")
             return None
         if self.progress:
@@ -549,7 +547,7 @@ class Fitter:
 
         def stop() -> bool:
             done[0] += 1
-            return not self.budget.fits((self.budget.clock() - t0) / done[0])
+            return not self.budget.fits((self.budget.clock() - t0) / done[0] + self.budget.per_term)
 
         res = self.confirm(accepted, trials, stop=stop)
         tested = [i for i, r in enumerate(res) if r is not None]

@@ -292,43 +292,36 @@ def test_a_recalibrated_floor_brings_the_deadline_forward_by_its_recalibrations(
     assert budget.left() == 5.0 and not budget.fits(5.5)
 
 
-def test_the_search_keeps_the_last_refit_in_reserve_and_closes_after_it():
-    """While the search runs, the longest refit measured so far (before any, a prior in replays) and
-    a floor recalibration are kept off the time left; the graced refit gets them back, and once it
-    is done every checkpoint stops. After the search (the finish stages) nothing is kept."""
-    from dogbo.diagnose.fit import REFIT_PRIOR_REPLAYS
-
+def test_a_step_is_priced_at_the_longest_of_its_kind_and_a_closed_search_stops():
     clock = Still()
     budget = Budget(20.0, clock=clock, replay_s=0.1, floor_s=1.0)
-    assert budget.left() == pytest.approx(20.0 - REFIT_PRIOR_REPLAYS * 0.1 - 1.0)
+    assert budget.expect("refit", 4.5) == 4.5  # nothing measured yet: the prior
     budget.record("refit:dissipation", 3.0)
-    budget.record("refit", 2.0)
+    budget.record("refit:dissipation", 2.0)
     budget.record("refloor", 1.5)
-    assert budget.expect("refit", 9.0) == 2.0 and budget.expect("refit:actuator", 9.0) == 9.0
-    assert budget.left() == pytest.approx(20.0 - 3.0 - 1.5)  # the longest refit, the measured refloor
-    clock.t = 16.0
-    assert budget.over() and not budget.graced
-    budget.graced = True  # the last refit takes its reserve
-    assert budget.left() == pytest.approx(4.0) and budget.fits(3.0 + 0.5)
-    budget.closed = True
+    assert budget.expect("refit:dissipation", 9.0) == 3.0 and budget.expect("refit:actuator", 9.0) == 9.0
+    assert budget.expect("refloor", budget.floor_s) == 1.5
+    assert budget.left() == 20.0 and budget.fits(19.0)
+    budget.closed = True  # a last term was tried unrefit: every checkpoint stops
     assert budget.over() and not budget.fits(0.0)
-    fresh = Budget(20.0, clock=clock, replay_s=0.1, floor_s=1.0)
-    fresh.search_end = clock()
-    assert fresh.left() == pytest.approx(20.0)  # the finish stages keep no refit in reserve
 
 
-def test_a_refit_that_would_outlast_the_deadline_is_the_graced_one_and_ends_in_time(anon):
-    """The first front runner's refit, priced at REFIT_PRIOR_REPLAYS replays (9 s), does not fit in
-    the 6 s left once that reserve is kept: it is the graced refit, run on the reserve, done by the
-    deadline, the term kept, and nothing starts after it."""
+@pytest.mark.parametrize(("budget_s", "refit"), [(8.0, False), (15.0, True)])
+def test_a_front_runner_whose_refit_would_outlast_the_deadline_is_kept_at_its_screened_value(anon, budget_s, refit):
+    """The first front runner's refit is priced at REFIT_PRIOR_REPLAYS replays (9 s). With 15 s left
+    it runs (6 s here) and the search goes on; with 8 s it is not started: the term is tried at its
+    screened value, kept because it fits better, and nothing starts after it."""
+    from dogbo.diagnose.fit import REFIT_PRIOR_REPLAYS
+
     path, nominal = anon
     recs = _recs(path, nominal, twins.Hidden("damping", "right_knee", 0.1, 3.0), n=1, duration=1.0)
     engine = OneStep(nominal, recs, nthread=1)
     phase, phases = engine.phases()
     floor = calibrate_floor(engine, phase, len(phases), 1e-4, 5e-3, replicates=4)
     cands = C.library(engine.model, engine.qpos, engine.qvel, REC_DT)
-    clock = Still()  # only refits take time: 6 s each
-    fitter = Fitter(engine, cands, floor, budget=Budget(15.0, clock=clock, replay_s=0.2))
+    clock = Still()  # only refits take time
+    fitter = Fitter(engine, cands, floor, budget=Budget(budget_s, clock=clock, replay_s=0.2))
+    assert REFIT_PRIOR_REPLAYS * 0.2 == 9.0
     refine = fitter.refine
 
     def slow_refine(*args):
@@ -339,10 +332,16 @@ def test_a_refit_that_would_outlast_the_deadline_is_the_graced_one_and_ends_in_t
     sel = fitter.select()
     engine.close()
     budget = fitter.budget
-    assert budget.graced and budget.closed and 0 < clock.t <= 15.0, (clock.t, budget.skipped)
-    assert "was refit in the time kept for a last refit" in budget.skipped[0], budget.skipped
-    assert budget.skipped[1:] == ["screen 2 and any later term (1 accepted by then)"]
     assert [(t.cand.kind, t.cand.target) for t in sel.terms] == [("damping", "right_knee")]
+    assert sel.trace[0]["accepted"] and sel.trace[0].get("refit_skipped", False) is not refit
+    assert clock.t <= budget_s, (clock.t, budget.skipped)
+    if refit:
+        assert budget.costs["refit:dissipation"] >= 6.0 and not budget.closed
+        assert not any("screened value" in s for s in budget.skipped)
+    else:
+        assert clock.t == 0.0 and budget.closed
+        assert "tried at its screened value; nothing later was started" in budget.skipped[0], budget.skipped
+        assert budget.skipped[1:] == ["screen 2 and any later term (1 accepted by then)"]
 
 
 @pytest.mark.parametrize("bad", [-1.0, 0.0, float("nan"), float("inf")])
@@ -372,7 +371,7 @@ def test_the_screen_stops_at_the_deadline_and_says_so(anon):
     screened = int(budget.skipped[0].split(": ")[1].split(" of ")[0])
     assert 0 < screened < len(cands)
     # past the deadline one front runner above the bar may still be refit, nothing after it
-    graced = [s for s in budget.skipped if "was refit in the time kept for a last refit" in s]
+    graced = [s for s in budget.skipped if "tried at its screened value" in s]
     assert len(sel.terms) <= len(graced) <= 1, (sel.terms, budget.skipped)
     assert any("screen 2 and any later term" in s or "refit or window test" in s for s in budget.skipped)
     assert len(sel.trace) == 1
@@ -463,7 +462,7 @@ def test_a_window_test_stops_before_a_front_runner_that_would_outlast_the_deadli
     runner should end in time and stops before one that would not, listing those it skipped."""
     from types import SimpleNamespace
 
-    from dogbo.diagnose.fit import REFIT_PRIOR_REPLAYS, WINDOW_TRIAL_REPLAYS, Fitter
+    from dogbo.diagnose.fit import WINDOW_TRIAL_REPLAYS, Fitter
 
     clock = Still()
     calls = []
@@ -480,8 +479,7 @@ def test_a_window_test_stops_before_a_front_runner_that_would_outlast_the_deadli
         return out
 
     f = Fitter.__new__(Fitter)  # only the window test's own state: no engine needed
-    # 30 s once the last refit's reserve (no refit measured yet: REFIT_PRIOR_REPLAYS replays) is kept
-    f.budget = Budget(30.0 + REFIT_PRIOR_REPLAYS * 0.1, clock=clock, replay_s=0.1)
+    f.budget = Budget(30.0, clock=clock, replay_s=0.1)
     f.confirm, f.window_screen, f.progress, f._window_trial_s = confirm, None, None, None
     scores = [(50.0, 0.1, SimpleNamespace(kind="mass", target=f"b{i}")) for i in range(3)]
     assert WINDOW_TRIAL_REPLAYS * 0.1 < 30.0  # the prior lets the first one start
