@@ -356,9 +356,9 @@ class Fitter:
             if it == MAX_TERMS:
                 step["accepted"] = False
                 break
-            if self.budget.over():
+            if evidence < ACCEPT_EVIDENCE and self.budget.over():
                 self.budget.skip(
-                    f"the refit or window test of screen {it + 1}'s best, {c.kind}:{c.target} (T = {evidence:.0f}), "
+                    f"the window test of screen {it + 1}'s best, {c.kind}:{c.target} (T = {evidence:.0f}), "
                     "and any later term"
                 )
                 step["accepted"] = False
@@ -465,6 +465,11 @@ class Fitter:
             # a window-accepted term also stands only as far as above its window rivals
             t.share = min(t.share, window_share.get(f"{t.cand.kind}:{t.cand.target}", 1.0))
         return Selection(terms, sse_nominal, sse_final, self.sse_floor, trace)
+
+    def _try_s(self) -> float:
+        """Seconds to try a front runner at its screened value and keep it: two replays and the
+        accepted term's share of the finish."""
+        return 2 * self.budget.replay_s + self.budget.per_term
 
     def _refloor(self, accepted: Terms) -> None:
         """Recalibrate the floor at the accepted model (a ground term or contact offset), timed."""
@@ -616,14 +621,15 @@ class Fitter:
         """``(evidence, theta, candidate)`` of each candidate against the current residual.
 
         ``fresh``: compute the candidates' columns at ``accepted`` (and keep them); otherwise reuse
-        the kept columns (the first screen's linearisation). Past the budget's deadline no more
-        columns are computed: the candidates left are skipped (and said so under ``name``).
+        the kept columns (the first screen's linearisation). No more columns are computed once the
+        budget has only the time to try the screen's best at its screened value (:meth:`_try_s`):
+        the candidates left are skipped (and said so under ``name``).
         """
         scores = []
         unscreened = 0
         for c in pool:
             key = (c.kind, c.target)
-            if (fresh or key not in self._cols) and (unscreened or self.budget.over()):
+            if (fresh or key not in self._cols) and (unscreened or not self.budget.fits(self._try_s())):
                 unscreened += 1
                 continue
             if fresh or key not in self._cols:

@@ -373,7 +373,10 @@ def test_the_screen_stops_at_the_deadline_and_says_so(anon):
     # past the deadline one front runner above the bar may still be refit, nothing after it
     graced = [s for s in budget.skipped if "tried at its screened value" in s]
     assert len(sel.terms) <= len(graced) <= 1, (sel.terms, budget.skipped)
-    assert any("screen 2 and any later term" in s or "refit or window test" in s for s in budget.skipped)
+    assert any(
+        "screen 2 and any later term" in s or "the refit of screen 1's best" in s or "window test of screen 1" in s
+        for s in budget.skipped
+    )
     assert len(sel.trace) == 1
 
 
