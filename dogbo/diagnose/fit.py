@@ -93,6 +93,14 @@ def _refit_kind(c: Candidate) -> str:
     return "refit:group" if c.group else "refit"
 
 
+def _stamp(trace: list[dict], clock: Callable[[], float], since: float) -> float:
+    """Write the seconds the last trace step took (screen, refit, window tests), once; the time now."""
+    now = clock()
+    if trace and "seconds" not in trace[-1]:
+        trace[-1]["seconds"] = now - since
+    return now
+
+
 def structure_left(trace: list[dict]) -> float:
     """The evidence (one-step units) of the strongest structure the search left unexplained.
 
@@ -153,6 +161,7 @@ class Budget:
         self.floor_s = float(floor_s)  # one floor calibration on the training set (a search's refloor)
         self.costs: dict[str, float] = {}  # the longest measured step of each kind (seconds)
         self.search_end: float | None = None  # when the search handed over to the joint refit
+        self.slack: float | None = None  # seconds left at the search's end (negative: past the deadline)
 
     @property
     def hit(self) -> bool:
@@ -317,7 +326,9 @@ class Fitter:
     def select(self) -> Selection:
         accepted: Terms = []
         trace: list[dict] = []
+        t_step = self.budget.clock()
         for it in range(MAX_TERMS + 1):  # the last screen only measures what is left
+            t_step = _stamp(trace, self.budget.clock, t_step)
             self.budget.terms = len(accepted)
             if self.budget.over():
                 self.budget.skip(f"screen {it + 1} and any later term ({len(accepted)} accepted by then)")
@@ -434,6 +445,7 @@ class Fitter:
                 step["floor_recalibrated"] = True
             self._prune(accepted, step)
             self.window_keys.append((c.kind, c.target))
+        _stamp(trace, self.budget.clock, t_step)
         evidence = {f"{t.get('refit', t['best'])}": t["evidence"] for t in trace}
         # a window-accepted term's rival caps its confidence only if the rival was not accepted too
         # (then it was a second effect, not another name for the same one)
@@ -444,6 +456,9 @@ class Fitter:
             if "window_share" in t and t.get("window_rival_term") not in names
         }
         self.budget.terms = len(accepted)
+        closed, self.budget.closed = self.budget.closed, False  # the slack: time to the deadline itself
+        self.budget.slack = self.budget.left()  # negative: the search ended past its deadline
+        self.budget.closed = closed
         self.budget.search_end = self.budget.clock()
         terms, _ = self.joint_refit(accepted)
         # the completeness sums (nominal, final, floor) compare raw residuals with raw replicates,

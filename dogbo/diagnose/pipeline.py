@@ -477,6 +477,8 @@ def diagnose_recordings(
             if budget_s is not None
             else None,
             "finish_s": None if budget.search_end is None else time.perf_counter() - budget.search_end,
+            "search_slack_s": None if budget.slack is None or math.isinf(budget.slack) else budget.slack,
+            "step_costs_s": dict(budget.costs),
             "hit": budget.hit,
             "skipped": budget.skipped,
         },

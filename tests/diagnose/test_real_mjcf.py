@@ -389,9 +389,13 @@ def test_a_short_budget_finishes_with_a_report_of_what_was_skipped(anon, tmp_pat
     files = [write_recording(tmp_path / f"{r.name}.csv", r) for r in recs]
     full = diagnose(path, files[:3], tmp_path / "full", heldout=files[3:], nthread=1, report=False)
     assert not full["budget"]["hit"] and full["budget"]["budget_s"] is None
+    assert full["budget"]["search_slack_s"] is None  # no deadline
+    steps = full["selection"]["trace"]
+    assert steps and all(s["seconds"] >= 0 for s in steps) and sum(s["seconds"] for s in steps) < full["seconds"]
     cut = diagnose(path, files[:3], tmp_path / "cut", heldout=files[3:], nthread=1, budget_s=1e-3)
     assert cut["budget"]["skipped"] == ["screen 1 and any later term (0 accepted by then)"]
     assert cut["budget"]["hit"] and not cut["effects"]
+    assert cut["budget"]["search_slack_s"] < 0  # the deadline had passed before the first screen
     assert cut["seconds"] < full["seconds"]
     assert cut["fit"]["heldout_one_step_nrmse"]["before"] > 0
     report = (tmp_path / "cut" / "report.md").read_text()
