@@ -11,9 +11,8 @@
 #
 # Resumable: run the same command again (same hydra.sweep.dir) and every finished setting is
 # reused, a killed one resumes from its trial journal. A command-line override applies to every
-# cell (`method=se runs=5`). map.source=cache takes the shipped map of the same key (5-D, 9-D),
-# else the cache's; the 50-D maps are built into the cache on first use (dogbo-map
-# controller=50d; about 65 min on 2 cores).
+# cell (`method=se runs=5`). map.source=cache takes the shipped map of the same key (5-D, 9-D and
+# 50-D hardware), else the cache's, else builds it into the cache (dogbo-map).
 defaults:
   - override /hydra/sweeper: grids
 

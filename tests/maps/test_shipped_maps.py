@@ -23,7 +23,7 @@ SHIPPED_FEATURE_MAPS = sorted(
 
 
 def test_the_figures_maps_are_shipped():
-    assert {("5d", lvl) for lvl in LEVELS} | {("9d", "hardware")} <= set(SHIPPED_FEATURE_MAPS)
+    assert {("5d", lvl) for lvl in LEVELS} | {("9d", "hardware"), ("50d", "hardware")} <= set(SHIPPED_FEATURE_MAPS)
 
 
 @pytest.mark.parametrize("controller,level", SHIPPED_FEATURE_MAPS)
