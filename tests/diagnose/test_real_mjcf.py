@@ -306,6 +306,16 @@ def test_a_step_is_priced_at_the_longest_of_its_kind_and_a_closed_search_stops()
     assert budget.over() and not budget.fits(0.0)
 
 
+def _knee_damping_search(anon):
+    """One second of a right-knee damping twin: its one-step engine, library and noise floor."""
+    path, nominal = anon
+    recs = _recs(path, nominal, twins.Hidden("damping", "right_knee", 0.1, 3.0), n=1, duration=1.0)
+    engine = OneStep(nominal, recs, nthread=1)
+    phase, phases = engine.phases()
+    floor = calibrate_floor(engine, phase, len(phases), 1e-4, 5e-3, replicates=4)
+    return engine, C.library(engine.model, engine.qpos, engine.qvel, REC_DT), floor
+
+
 @pytest.mark.parametrize(("budget_s", "refit"), [(8.0, False), (15.0, True)])
 def test_a_front_runner_whose_refit_would_outlast_the_deadline_is_kept_at_its_screened_value(anon, budget_s, refit):
     """The first front runner's refit is priced at REFIT_PRIOR_REPLAYS replays (9 s). With 15 s left
@@ -313,12 +323,7 @@ def test_a_front_runner_whose_refit_would_outlast_the_deadline_is_kept_at_its_sc
     screened value, kept because it fits better, and nothing starts after it."""
     from dogbo.diagnose.fit import REFIT_PRIOR_REPLAYS
 
-    path, nominal = anon
-    recs = _recs(path, nominal, twins.Hidden("damping", "right_knee", 0.1, 3.0), n=1, duration=1.0)
-    engine = OneStep(nominal, recs, nthread=1)
-    phase, phases = engine.phases()
-    floor = calibrate_floor(engine, phase, len(phases), 1e-4, 5e-3, replicates=4)
-    cands = C.library(engine.model, engine.qpos, engine.qvel, REC_DT)
+    engine, cands, floor = _knee_damping_search(anon)
     clock = Still()  # only refits take time
     fitter = Fitter(engine, cands, floor, budget=Budget(budget_s, clock=clock, replay_s=0.2))
     assert REFIT_PRIOR_REPLAYS * 0.2 == 9.0
@@ -356,12 +361,7 @@ def test_a_bad_budget_is_refused(anon, tmp_path, bad):
 def test_the_screen_stops_at_the_deadline_and_says_so(anon):
     """A deadline passing inside the first screen leaves the rest of the library unscreened, named,
     and no later screen runs."""
-    path, nominal = anon
-    recs = _recs(path, nominal, twins.Hidden("damping", "right_knee", 0.1, 3.0), n=1, duration=1.0)
-    engine = OneStep(nominal, recs, nthread=1)
-    phase, phases = engine.phases()
-    floor = calibrate_floor(engine, phase, len(phases), 1e-4, 5e-3, replicates=4)
-    cands = C.library(engine.model, engine.qpos, engine.qvel, REC_DT)
+    engine, cands, floor = _knee_damping_search(anon)
     clock = Ticks()
     budget = Budget(10.0, clock=clock)  # the deadline passes at the 10th reading
     sel = Fitter(engine, cands, floor, budget=budget).select()
