@@ -259,7 +259,7 @@ class FeatureMapData:
 
     def grid_sha256(self) -> str:
         """sha256 of the grid's float64 bytes: what a compact export checks its regenerated grid by."""
-        return hashlib.sha256(np.ascontiguousarray(self.grid, dtype=np.float64).tobytes()).hexdigest()
+        return _grid_sha256(self.grid)
 
     def to_frame(self, grid: bool = True) -> pd.DataFrame:
         """The map as a table: ``u_0..u_(d-1)`` (unless ``grid=False``), ``dog``, ``dog4_0..3``,
@@ -301,6 +301,10 @@ class FeatureMapData:
         )
 
 
+def _grid_sha256(grid: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(grid, dtype=np.float64).tobytes()).hexdigest()
+
+
 def _regenerated_grid(meta: dict[str, Any], n: int, where: str) -> np.ndarray:
     """The Sobol grid of a compact map's spec, checked against the sha256 its export recorded."""
     try:
@@ -314,7 +318,7 @@ def _regenerated_grid(meta: dict[str, Any], n: int, where: str) -> np.ndarray:
     if spec.grid_size != n:
         raise ValueError(f"map has {n} rows but its meta data says grid_size={spec.grid_size}{where}")
     grid = spec.grid()
-    got = hashlib.sha256(grid.tobytes()).hexdigest()
+    got = _grid_sha256(grid)
     if got != expected:
         raise ValueError(
             f"the Sobol grid regenerated from the map's spec ({spec.describe()}) differs from the one it was "
@@ -380,8 +384,8 @@ def export_map(data: FeatureMapData, dest_dir: str | Path, name: str | None = No
     """Write ``dest_dir/<name>.parquet`` and ``<name>.json`` (default name ``<controller>_<level>``).
 
     ``dest_dir=assets/maps`` makes it a shipped map (:func:`shipped_map`). ``grid=None`` (default)
-    leaves the grid columns out when the grid is its spec's Sobol grid (a 200,000-point 50-D map:
-    about 10 MB instead of 90 MB); :func:`load_map` regenerates it and checks it by its sha256.
+    leaves the grid columns out when the grid is its spec's Sobol grid (the 200,000-point 50-D
+    map: 6.5 MB instead of about 90 MB); :func:`load_map` regenerates it and checks it by its sha256.
     Returns the parquet path.
     """
     dest = Path(dest_dir)
@@ -444,21 +448,21 @@ def shipped_map(
 
 
 def map_for(spec: MapSpec, cache_dir: str | Path, nthread: int = 2, progress: bool = True) -> FeatureMapData:
-    """The map of ``spec``: the shipped one if it has ``spec``'s key, else the cache's, simulated
-    into ``cache_dir`` first if it is not there (:func:`build_map`)."""
+    """The map of ``spec``: the cache's if ``cache_dir`` holds it, else the shipped one if it has
+    ``spec``'s key and loads here, else simulated into ``cache_dir`` (:func:`build_map`)."""
     key = spec.key()
     path = store.shipped_path(f"{spec.controller}_{spec.level}.parquet")
     if path is not None and not (Path(cache_dir).expanduser() / key / MAP_FILE).is_file():
         side = path.with_suffix(".json")
-        if not side.is_file() or json.loads(side.read_text()).get("key") == key:
-            try:
-                shipped = load_map(path)
-            except ValueError as err:  # e.g. a grid this scipy regenerates differently: build it here
-                log.warning("shipped map %s is not usable here (%s); building %s", path, err, key)
-            else:
-                if shipped.key == key:
-                    log.info("map %s (%s) is shipped: %s", key, spec.describe(), path)
-                    return shipped
+        try:  # the sidecar's key first: a shipped map of another spec is not read whole
+            other = side.is_file() and json.loads(side.read_text()).get("key") != key
+            shipped = None if other else load_map(path)
+        except ValueError as err:  # e.g. a grid this scipy regenerates differently: build it here
+            log.warning("shipped map %s is not usable here (%s); building %s", path, err, key)
+        else:
+            if shipped is not None and shipped.key == key:
+                log.info("map %s (%s) is shipped: %s", key, spec.describe(), path)
+                return shipped
     return build_map(spec, cache_dir, nthread=nthread, progress=progress)
 
 

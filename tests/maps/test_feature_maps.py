@@ -311,6 +311,11 @@ def test_map_for_takes_a_shipped_map_of_the_same_key_else_builds(ref, tmp_path, 
     n_calls = len(calls.calls)
     again = maps.map_for(TINY, tmp_path / "cache", nthread=1, progress=False)
     assert same(again, ref) and again.path.parent.parent == tmp_path / "cache" and len(calls.calls) > n_calls
+    # ... and so is one whose sidecar is not JSON
+    side.write_text("{")
+    n_calls = len(calls.calls)
+    fresh = maps.map_for(TINY, tmp_path / "cache2", nthread=1, progress=False)
+    assert same(fresh, ref) and fresh.path.parent.parent == tmp_path / "cache2" and len(calls.calls) > n_calls
 
 
 # --- shipped maps --------------------------------------------------------------------------------
