@@ -126,10 +126,12 @@ class Budget:
     """A deadline for the search: once it has passed, the search stops at its next checkpoint.
 
     Checkpoints: before each screen, between the candidates of a screen (the rest stay unscreened),
-    before a refit, the window screen (and between its candidates), the window test and the
-    drop-one tests. A step is started only if its expected cost (:meth:`expect`: the longest one of
-    its kind this search has measured, else a prior in one-step replays), and what accepting its
-    term costs later, end before the deadline. A front runner above the one-step bar whose refit
+    before a refit, the window screen (and between its candidates), the window test (and between
+    its front runners), its dissipation, parsimony and rival refits, and the drop-one tests. A step
+    is started only if its expected cost (:meth:`expect`: the longest one of its kind this search
+    has measured, else a prior in one-step replays; a window step: one front runner's window fit),
+    and what accepting its term costs later, end before the deadline. A rival test priced out is
+    replaced by the runner-up's own window gain. A front runner above the one-step bar whose refit
     would not is tried at its screened value (two replays; the joint refit refines it): what the
     search was spent finding is kept if it fits better, and the search closes. What was skipped is
     listed in :attr:`skipped` (the report says it). ``seconds`` ``None``: no deadline.
@@ -532,7 +534,13 @@ class Fitter:
         trials = [(c, th) for ev, th, c in scores[:CONFIRM_TOP] if ev >= PRESCREEN_EVIDENCE]
         if not trials:
             return None
-        if self.window_screen is not None and self.budget.over():
+        # every step below is priced at one front runner's window fit (the seconds per front runner
+        # the last window test measured, else the prior) and the accepted term's share of the finish;
+        # the screen stops while the first front runner's test still fits (measured: a cheetah search
+        # whose unpriced window screen, dissipation refits and rival test ended 4 s past its deadline)
+        per = self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s
+        step_s = per + self.budget.per_term
+        if self.window_screen is not None and not self.budget.fits(2 * step_s):
             self.budget.skip("the window screen of the library")
         elif self.window_screen is not None:
             keys = {(c.kind, c.target) for c, _ in trials}
@@ -540,7 +548,7 @@ class Fitter:
             if self.progress:
                 self.progress(f"window screen of {len(rest)} candidates")
             steps = [(c, self._secant_at(c, th) * (1.0 if c.kind == "actuator_delay" else c.step)) for c, th in rest]
-            res = self.window_screen(accepted, steps, stop=self.budget.over)
+            res = self.window_screen(accepted, steps, stop=lambda: not self.budget.fits(step_s))
             unscreened = sum(1 for r in res if r is None)
             if unscreened:
                 self.budget.skip(f"the window screen of {unscreened} of {len(steps)} candidates")
@@ -556,8 +564,7 @@ class Fitter:
         # stops before a front runner that would not; the ones left are skipped and said so
         # (measured: an all-or-nothing test of six front runners, 28 s expected, skipped a walker
         # ankle armature whose window gain is 7,354, on a loaded machine)
-        per = self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s
-        if not self.budget.fits(per + self.budget.per_term):
+        if not self.budget.fits(step_s):
             self.budget.skip(f"the window test of {len(trials)} front runner(s) (expected {per:.0f} s for the first)")
             return None
         if self.progress:
@@ -572,6 +579,7 @@ class Fitter:
         res = self.confirm(accepted, trials, stop=stop)
         tested = [i for i, r in enumerate(res) if r is not None]
         self._window_trial_s = (self.budget.clock() - t0) / max(len(tested), 1)
+        step_s = self._window_trial_s + self.budget.per_term
         if len(tested) < len(trials):
             left = [f"{c.kind}:{c.target}" for (c, _), r in zip(trials, res) if r is None]
             self.budget.skip(f"the window test of {len(left)} of {len(trials)} front runner(s): {', '.join(left)}")
@@ -598,7 +606,7 @@ class Fitter:
                     and x.kind != best.kind
                     and (x.kind, x.target) not in taken
                 ):
-                    if self.budget.over():
+                    if not self.budget.fits(step_s):
                         self.budget.skip(f"the window refit of {x.kind}:{x.target} as a dissipation rival")
                         continue
                     [(g, th, lo_x, hi_x)] = self.confirm(accepted, [(x, start.get((x.kind, x.target), 0.0))])
@@ -607,25 +615,32 @@ class Fitter:
             gain, best, theta, lo, hi = max(fits.values(), key=lambda v: v[0])
         if best.group:
             best, theta, gain, lo, hi = self._window_parsimony(
-                accepted, best, theta, gain, lo, hi, trials, res, scores, step
+                accepted, best, theta, gain, lo, hi, trials, res, scores, step, step_s
             )
         rival = 0.0
         # the runner-up's gain with the winner in: what it adds beyond it (the winner's own
         # dissipation rivals are other names for it, already compared above)
         others = [
-            trials[i]
+            i
             for i in order
             if (trials[i][0].kind, trials[i][0].target) != (best.kind, best.target)
             and not (
                 best.kind in DISSIPATION and trials[i][0].kind in DISSIPATION and trials[i][0].target == best.target
             )
         ]
-        if others and self.budget.over():
-            # not compared with its runner-up: not confident (its window share is 0)
-            self.budget.skip(f"the window rival test of {best.kind}:{best.target} (not named: share unmeasured)")
-            rival = float(gain)
+        if others and not self.budget.fits(step_s):
+            # no time to refit the runner-up beside the winner: its gain without the winner stands in
+            # (no lower than what it adds beside the winner when the two are names for one effect, as
+            # a rival matters; about the same when it is a second effect), so the share is not inflated
+            runner = trials[others[0]]
+            rival = min(max(float(res[others[0]][0]), 0.0), float(gain))
+            self.budget.skip(
+                f"the window rival test of {best.kind}:{best.target} (its runner-up's own window gain stands in)"
+            )
+            step["window_rival_term"] = f"{runner[0].kind}:{runner[0].target}"
+            step["window_rival_unrefit"] = True
         elif others:
-            runner = others[0]
+            runner = trials[others[0]]
             rival = max(float(self.confirm(accepted + [(best, theta)], [runner])[0][0]), 0.0)
             step["window_rival_term"] = f"{runner[0].kind}:{runner[0].target}"
         return best, theta, float(gain), rival, lo, hi
@@ -756,7 +771,9 @@ class Fitter:
             return m_cand, m_theta
         return c, theta
 
-    def _window_parsimony(self, accepted: Terms, c: Candidate, theta, gain, lo, hi, trials, res, scores, step):
+    def _window_parsimony(
+        self, accepted: Terms, c: Candidate, theta, gain, lo, hi, trials, res, scores, step, step_s: float = 0.0
+    ):
         """The window-accepted group term ``c`` or its best single member, as :meth:`_parsimony`
         decides on the one-step path, on the window gains: the member (the one with the highest
         one-step evidence in ``scores``, refit on the windows unless it was a trial) is named unless
@@ -775,7 +792,7 @@ class Fitter:
         tried = {(x.kind, x.target): r for (x, _), r in zip(trials, res)}
         if (member.kind, member.target) in tried:
             m_gain, m_theta, m_lo, m_hi = tried[(member.kind, member.target)]
-        elif self.budget.over():
+        elif not self.budget.fits(step_s):
             self.budget.skip(f"the window parsimony test of {c.kind}:{c.target}'s best member (the group is named)")
             return c, theta, gain, lo, hi
         else:

@@ -8,6 +8,7 @@ the 2 ms recording step.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import mujoco
@@ -498,6 +499,64 @@ def test_a_window_test_stops_before_a_front_runner_that_would_outlast_the_deadli
     clock.t = 27.5  # 2.5 s left: not even the first
     assert f._window_test([], scores, {}) is None and calls == [3, 1]
     assert any("the window test of 3 front runner(s) (expected 3 s for the first)" in s for s in f.budget.skipped)
+
+
+@pytest.mark.parametrize("start", [0.0, 20.0, 25.0])
+def test_a_window_rival_test_priced_out_takes_the_runner_ups_own_gain(start):
+    """The rival test (the runner-up refit beside the winner) is priced at one front runner's window
+    fit; when it would not end in time the runner-up's gain without the winner stands in, so the
+    winner is still named, with the confidence that comparison allows; the window screen starts
+    only if a front runner's test can follow it."""
+    from types import SimpleNamespace
+
+    from dogbo.diagnose.fit import WINDOW_ACCEPT
+
+    clock = Still()
+    gains = {"b0": 900.0, "b1": 500.0, "b2": 100.0}
+    beside = []
+
+    def confirm(accepted, trials, stop=None):
+        out = []
+        for i, (c, _) in enumerate(trials):
+            if out and stop is not None and stop():
+                out += [None] * (len(trials) - i)
+                break
+            clock.t += 3.0  # 3 s per front runner
+            if accepted:
+                beside.append(c.target)
+            out.append((50.0 if accepted else gains[c.target], 0.1, 0.05, 0.15))
+        return out
+
+    screened = []
+
+    def window_screen(accepted, steps, stop=None):
+        screened.append(len(steps))
+        return [(0.0, 0.0, math.nan) for _ in steps]  # nothing more to test
+
+    f = Fitter.__new__(Fitter)  # only the window test's own state: no engine needed
+    f.budget = Budget(30.0, clock=clock, replay_s=0.1)  # deadline at t = 30 s
+    clock.t = start
+    f.confirm, f.window_screen, f.progress, f._window_trial_s = confirm, window_screen, None, 3.0
+    f.cands = []
+    mass = dict(kind="mass", group=False, index=(0,), step=0.01)
+    scores = [(50.0, 0.1, SimpleNamespace(target=t, **mass)) for t in gains]
+    scores.append((10.0, 0.1, SimpleNamespace(target="b3", **mass)))  # below the prescreen: screened
+    f._secant_at = lambda c, th: 1.0
+    assert min(gains["b0"], gains["b1"]) > WINDOW_ACCEPT
+    step: dict = {}
+    cand, _, gain, rival, _, _ = f._window_test([], scores, step)
+    assert (cand.target, gain) == ("b0", 900.0)
+    if start == 0.0:  # time for everything: the runner-up is refit beside the winner
+        assert screened == [1] and beside == ["b1"] and rival == 50.0
+        assert step["window_rival_term"] == "mass:b1" and "window_rival_unrefit" not in step
+        assert not f.budget.skipped
+    elif start == 20.0:  # 10 s left: the screen and three front runners fit (9 s), the rival test does not
+        assert screened == [1] and beside == [] and rival == 500.0
+        assert step["window_rival_term"] == "mass:b1" and step["window_rival_unrefit"] is True
+        assert any("the window rival test of mass:b0" in s for s in f.budget.skipped)
+    else:  # 5 s left: no window screen (it must leave a front runner's test 3 s); one front runner
+        assert screened == [] and "the window screen of the library" in f.budget.skipped
+        assert beside == [] and "window_tests" in step and list(step["window_tests"]) == ["mass:b0"]
 
 
 @pytest.mark.parametrize(("group_gain", "named"), [(637.0, "elbow"), (1500.0, "all")])

@@ -1,0 +1,132 @@
+"""Re-run the benchmark rows at a budget's edge after a change to the budget rule, and merge them.
+
+    # the rows whose search hit the budget or took over 45 s, in two shards (one per core)
+    python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev2,/dev3,/dev4,/untouched}/*_classes.jsonl \\
+        --shard 0/2 --scratch /tmp/rerun &
+    python scripts/diagnose_rerun.py ... --shard 1/2 --scratch /tmp/rerun &
+    # then: replace those rows in place (atomically) and print old against new
+    python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev2,/dev3,/dev4,/untouched}/*_classes.jsonl \\
+        --scratch /tmp/rerun --merge
+
+A row is re-drawn from its seed with its file's class cycle (``*_classes``: the widened
+benchmark's cycle of its model, stratified) and diagnosed with ``--budget-s``; the re-drawn hidden
+effect must equal the row's, or the script stops. Re-runs are appended per row to the scratch
+folder (a killed run resumes). Every other row is the same computation and is not re-run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from dogbo.diagnose import benchmark as B
+
+#: the class cycle each model's ``*_classes.jsonl`` was drawn with (stratified by seed)
+CYCLES = {"acrobot": B.NO_GROUND_CYCLE, "walker": B.GROUND_CYCLE[:8], "biped": B.GROUND_CYCLE[:8]}
+
+
+def at_edge(row: dict, over_s: float) -> bool:
+    """Whether ``row``'s search hit its budget or took more than ``over_s`` seconds."""
+    return bool((row.get("budget") or {}).get("hit")) or float(row["seconds"]) > over_s
+
+
+def _scratch(scratch: Path, path: Path) -> Path:
+    rel = Path(os.path.relpath(path.resolve(), Path.cwd())).as_posix().replace("/", "__").replace("..", "up")
+    return scratch / rel
+
+
+def _names(row: dict) -> str:
+    return ", ".join(f"{e['kind']}:{e['target']} {e['confidence']:.2f}" for e in row["effects"]) or "-"
+
+
+def _same_hidden(a: dict, b: dict) -> bool:
+    if a["kind"] != b["kind"] or a.get("target") != b.get("target"):
+        return False
+    va, vb = a.get("value"), b.get("value")
+    return va == vb or (isinstance(va, float) and isinstance(vb, float) and math.isclose(va, vb, rel_tol=1e-9))
+
+
+def rerun(paths: list[Path], scratch: Path, over_s: float, budget_s: float, nthread: int, shard: tuple[int, int]):
+    todo = [(p, r) for p in paths for r in B.load(p) if at_edge(r, over_s)]
+    k, n = shard
+    todo = todo[k::n]
+    print(f"{len(todo)} rows to re-run (shard {k}/{n})", flush=True)
+    subjects: dict[str, B.Subject] = {}
+    for path, row in todo:
+        name = row["subject"]
+        if name not in subjects:
+            subjects[name] = B.biped_subject(scratch / "models") if name == "biped" else B.suite_subject(name)
+        out = _scratch(scratch, path)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        [new] = B.run(
+            subjects[name],
+            1,
+            out,
+            first_seed=row["seed"],
+            nthread=nthread,
+            classes=CYCLES.get(name, B.GROUND_CYCLE),
+            stratified=True,
+            budget_s=budget_s,
+        )
+        if not _same_hidden(new["hidden"], row["hidden"]):
+            raise SystemExit(
+                f"{path} seed {row['seed']}: re-drawn hidden effect {new['hidden']} differs from the row's "
+                f"{row['hidden']} (wrong class cycle for {name}?)"
+            )
+        print(f"{path} {row['seed']}: {row['seconds']:.1f} s -> {new['seconds']:.1f} s; {_names(new)}", flush=True)
+
+
+def merge(paths: list[Path], scratch: Path) -> None:
+    for path in paths:
+        src = _scratch(scratch, path)
+        if not src.exists():
+            continue
+        new = {r["seed"]: r for r in B.load(src)}
+        old = B.load(path)
+        for r in old:
+            if r["seed"] in new:
+                n = new[r["seed"]]
+                print(
+                    f"{path.parent.name or '.'}/{path.name} {r['seed']} {r['hidden']['kind']}: "
+                    f"{r['seconds']:.1f} -> {n['seconds']:.1f} s | {r['verdict']}: {_names(r)} -> "
+                    f"{n['verdict']}: {_names(n)}"
+                )
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".jsonl")
+        with os.fdopen(fd, "w") as fh:
+            for r in old:
+                fh.write(json.dumps(new.get(r["seed"], r), default=float) + "\n")
+        os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("files", nargs="+", type=Path, help="benchmark results (JSONL)")
+    ap.add_argument("--scratch", type=Path, required=True, help="folder of the re-run rows")
+    ap.add_argument("--over-s", type=float, default=45.0, help="re-run rows that took longer than this")
+    ap.add_argument("--budget-s", type=float, default=60.0)
+    ap.add_argument("--nthread", type=int, default=1)
+    ap.add_argument("--shard", default="0/1", help="k/n: re-run every n-th row from the k-th")
+    ap.add_argument("--merge", action="store_true", help="replace the rows with their re-runs")
+    args = ap.parse_args(argv)
+    missing = [str(p) for p in args.files if not p.exists()]
+    if missing:
+        ap.error(f"no such results: {', '.join(missing)}")
+    try:
+        k, n = (int(x) for x in args.shard.split("/"))
+        assert 0 <= k < n
+    except (ValueError, AssertionError):
+        ap.error(f"--shard must be k/n with 0 <= k < n; got {args.shard!r}")
+    if args.merge:
+        merge(args.files, args.scratch)
+    else:
+        rerun(args.files, args.scratch, args.over_s, args.budget_s, args.nthread, (k, n))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

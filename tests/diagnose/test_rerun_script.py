@@ -1,0 +1,59 @@
+"""scripts/diagnose_rerun.py: which rows are at the budget's edge, and the merge of their re-runs."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+spec = importlib.util.spec_from_file_location("diagnose_rerun", REPO / "scripts" / "diagnose_rerun.py")
+rerun = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(rerun)
+
+
+def _row(seed, seconds, hit=False, verdict="named"):
+    return {
+        "subject": "hopper",
+        "seed": seed,
+        "hidden": {"kind": "mass", "target": "torso", "value": 1.0},
+        "verdict": verdict,
+        "effects": [],
+        "seconds": seconds,
+        "budget": {"hit": hit},
+    }
+
+
+def test_rows_at_the_edge_are_budget_hits_or_slow_ones():
+    assert rerun.at_edge(_row(1, 10.0, hit=True), 45.0)
+    assert rerun.at_edge(_row(1, 50.0), 45.0)
+    assert not rerun.at_edge(_row(1, 44.0), 45.0)
+    assert not rerun.at_edge({**_row(1, 44.0), "budget": None}, 45.0)
+
+
+def test_merge_replaces_only_the_rerun_rows(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    results = tmp_path / "res" / "hopper_classes.jsonl"
+    results.parent.mkdir()
+    rows = [_row(3, 20.0), _row(1, 61.0, hit=True), _row(2, 30.0)]
+    results.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    scratch = tmp_path / "scratch"
+    src = rerun._scratch(scratch, results)
+    src.parent.mkdir(parents=True)
+    src.write_text(json.dumps(_row(1, 55.0, verdict="unexplained")) + "\n")
+    rerun.merge([results], scratch)
+    got = [json.loads(line) for line in results.read_text().splitlines()]
+    assert [r["seed"] for r in got] == [1, 2, 3]  # as the benchmark loads them: by seed
+    assert got[0]["seconds"] == 55.0 and got[0]["verdict"] == "unexplained"
+    assert got[1] == rows[2] and got[2] == rows[0]
+    assert "61.0 -> 55.0 s" in capsys.readouterr().out
+    assert list(results.parent.iterdir()) == [results]  # no temporary file left beside it
+
+
+@pytest.mark.parametrize("shard", ["2/2", "a/b", "1"])
+def test_a_bad_shard_is_refused(tmp_path, shard, capsys):
+    f = tmp_path / "r.jsonl"
+    f.write_text("")
+    with pytest.raises(SystemExit):
+        rerun.main([str(f), "--scratch", str(tmp_path), "--shard", shard])
+    assert "--shard must be k/n" in capsys.readouterr().err
