@@ -228,6 +228,9 @@ Terms = list[tuple[Candidate, float]]
 class Fitter:
     """Fits terms of ``cands`` to ``engine``'s one-step residuals against ``floor``."""
 
+    prepare: Callable[[Terms], object] | None = None
+    _ready_at: tuple | None = None  # the terms the windows were last made ready at
+
     def __init__(
         self,
         engine: OneStep,
@@ -238,6 +241,7 @@ class Fitter:
         confirm: Callable[..., list[tuple[float, float, float, float] | None]] | None = None,
         window_screen: Callable[..., list[tuple[float, float, float]]] | None = None,
         budget: Budget | None = None,
+        prepare: Callable[[Terms], object] | None = None,
     ):
         """``refloor(model)``: the noise floor calibrated on ``model``; called after accepting a
         term that changes which contacts exist (a contact offset), whose noise gain differs.
@@ -255,12 +259,17 @@ class Fitter:
         takes ``stop``, a callable that ends its loop early (the budget).
 
         ``budget``: the search's deadline (:class:`Budget`); past it the search stops gracefully
-        at the next checkpoint and says what it skipped."""
+        at the next checkpoint and says what it skipped.
+
+        ``prepare(terms)``: make the windows ready at ``terms`` (:meth:`multistep.Windows.prepare`:
+        the whitening and the window refit of their terms, cached), called, timed and priced before
+        a window step at terms the windows were not ready at (a drop-one or rival test)."""
         self.engine, self.cands = engine, cands
         self.budget = budget if budget is not None else Budget()
         self._window_trial_s: float | None = None  # measured seconds per front runner of a window test
         self.confirm = confirm
         self.window_screen = window_screen
+        self.prepare = prepare
         self.held: dict[tuple[str, str], tuple[float, float]] = {}
         self.window_keys: list[tuple[str, str]] = []  # window-accepted terms, in order
         self.nominal = engine.model
@@ -488,6 +497,35 @@ class Fitter:
         accepted term's share of the finish."""
         return 2 * self.budget.replay_s + self.budget.per_term
 
+    def _window_s(self) -> float:
+        """Seconds of one front runner's window fit: as the last window test measured, else the prior."""
+        return self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s
+
+    def _ready(self, terms: Terms, then: float, what: str) -> bool:
+        """Make the windows ready at ``terms`` (:attr:`prepare`) if that and a step of ``then``
+        seconds after it end in time; else skip ``what`` and say so.
+
+        Priced per continuous term refit (the longest measured, else a front runner's window fit
+        each). Measured: priced as one trial, the step of an acrobot search that accepted an
+        eighth term and then ran a drop-one test (seven terms refit on the windows first) took
+        13 s, 4 s of them the term's refit, and ended 8 s past the deadline."""
+        key = tuple((c.kind, c.target, float(th)) for c, th in terms)
+        k = max(sum(c.kind != "actuator_delay" for c, _ in terms), 1)
+        cost = (
+            0.0
+            if self.prepare is None or key == self._ready_at
+            else k * self.budget.expect("window_ready_per_term", self._window_s())
+        )
+        if not self.budget.fits(cost + then):
+            self.budget.skip(what)
+            return False
+        if cost:
+            t0 = self.budget.clock()
+            self.prepare(terms)
+            self.budget.record("window_ready_per_term", (self.budget.clock() - t0) / k)
+            self._ready_at = key
+        return True
+
     def _refloor(self, accepted: Terms) -> None:
         """Recalibrate the floor at the accepted model (a ground term or contact offset), timed."""
         t0 = self.budget.clock()
@@ -508,12 +546,13 @@ class Fitter:
         if self.confirm is None:
             return
         for key in [k for k in self.window_keys if k[0] != "contact_offset"]:
-            cost = self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s
-            if not self.budget.fits(cost):
-                self.budget.skip(f"the drop-one window test of {key[0]}:{key[1]}")
-                continue
             i = next(j for j, (c, _) in enumerate(accepted) if (c.kind, c.target) == key)
             rest = accepted[:i] + accepted[i + 1 :]
+            # the windows refit the other terms first; the new term's finish share is not yet reserved
+            if not self._ready(
+                rest, self._window_s() + self.budget.per_term, f"the drop-one window test of {key[0]}:{key[1]}"
+            ):
+                continue
             [(gain, theta, lo, hi)] = self.confirm(rest, [accepted[i]])
             step.setdefault("window_drop_one", {})[f"{key[0]}:{key[1]}"] = float(gain)
             if gain > WINDOW_ACCEPT:
@@ -538,8 +577,11 @@ class Fitter:
         # the last window test measured, else the prior) and the accepted term's share of the finish;
         # the screen stops while the first front runner's test still fits (measured: a cheetah search
         # whose unpriced window screen, dissipation refits and rival test ended 4 s past its deadline)
-        per = self._window_trial_s or WINDOW_TRIAL_REPLAYS * self.budget.replay_s
+        per = self._window_s()
         step_s = per + self.budget.per_term
+        skipped = f"the window test of {len(trials)} front runner(s) (expected {per:.0f} s for the first)"
+        if not self._ready(accepted, step_s, skipped):
+            return None
         if self.window_screen is not None and not self.budget.fits(2 * step_s):
             self.budget.skip("the window screen of the library")
         elif self.window_screen is not None:
@@ -628,21 +670,20 @@ class Fitter:
                 best.kind in DISSIPATION and trials[i][0].kind in DISSIPATION and trials[i][0].target == best.target
             )
         ]
-        if others and not self.budget.fits(step_s):
-            # no time to refit the runner-up beside the winner: its gain without the winner stands in
-            # (no lower than what it adds beside the winner when the two are names for one effect, as
-            # a rival matters; about the same when it is a second effect), so the share is not inflated
+        if others:
             runner = trials[others[0]]
-            rival = min(max(float(res[others[0]][0]), 0.0), float(gain))
-            self.budget.skip(
-                f"the window rival test of {best.kind}:{best.target} (its runner-up's own window gain stands in)"
-            )
             step["window_rival_term"] = f"{runner[0].kind}:{runner[0].target}"
-            step["window_rival_unrefit"] = True
-        elif others:
-            runner = trials[others[0]]
-            rival = max(float(self.confirm(accepted + [(best, theta)], [runner])[0][0]), 0.0)
-            step["window_rival_term"] = f"{runner[0].kind}:{runner[0].target}"
+            with_best = accepted + [(best, theta)]
+            what = f"the window rival test of {best.kind}:{best.target} (its runner-up's own window gain stands in)"
+            if self._ready(with_best, step_s, what):
+                rival = max(float(self.confirm(with_best, [runner])[0][0]), 0.0)
+            else:
+                # no time to refit the runner-up beside the winner: its gain without the winner stands
+                # in (no lower than what it adds beside the winner when the two are names for one
+                # effect, as a rival matters; about the same when it is a second effect), so the
+                # share is not inflated
+                rival = min(max(float(res[others[0]][0]), 0.0), float(gain))
+                step["window_rival_unrefit"] = True
         return best, theta, float(gain), rival, lo, hi
 
     def screen(

@@ -271,8 +271,7 @@ class Windows:
         (:meth:`refit_held`). Cheap enough for the whole library; :meth:`test` then refits.
         ``stop()``: once true, the trials left are not run (``None`` in their place).
         """
-        self.whiten(accepted)
-        accepted = self.refit_held(accepted)[0]  # as the window test compares (see refit_held)
+        accepted = self.prepare(accepted)  # as the window test compares (see refit_held)
         r0 = self.residual(accepted)
         base = float(r0 @ r0)
         out: list[tuple[float, float, float] | None] = []
@@ -301,6 +300,13 @@ class Windows:
             if math.isnan(d) and g > 0:
                 out[i] = (g, theta, base - self.cost(list(accepted) + [(trials[i][0], theta)]))
         return out
+
+    def prepare(self, accepted: list[tuple[Candidate, float]]) -> list[tuple[Candidate, float]]:
+        """Make the windows ready to compare trials added to ``accepted``: the whitening measured
+        there and its continuous terms refit on the windows (:meth:`refit_held`); both are cached,
+        so a screen or test at the same terms starts at once. Returns the refit terms."""
+        self.whiten(accepted)
+        return self.refit_held(accepted)[0]
 
     def refit_held(self, accepted: list[tuple[Candidate, float]]) -> tuple[list[tuple[Candidate, float]], float]:
         """``accepted`` with its continuous terms refit together on the windows, and its cost.
@@ -336,8 +342,8 @@ class Windows:
         refit there first and then held (nested fits, :meth:`refit_held`); the whitening is
         measured at ``accepted``; ``lo, hi`` the refit's 95 % interval (``nan`` for a delay).
         """
-        self.whiten(accepted)
-        held, base = self.refit_held(accepted)
+        held = self.prepare(accepted)
+        base = self.refit_held(accepted)[1]
         out: list[tuple[float, float, float, float] | None] = []
         stopped = False
         for c, theta in trials:

@@ -311,6 +311,7 @@ def diagnose_recordings(
         refloor=lambda model: calibrate_floor(engine, phase, len(phases), sq, sv, model=model),
         confirm=windows.test if windows is not None else None,
         window_screen=windows.screen if windows is not None else None,
+        prepare=windows.prepare if windows is not None else None,
         budget=budget,
     )
     try:

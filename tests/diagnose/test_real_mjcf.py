@@ -559,6 +559,44 @@ def test_a_window_rival_test_priced_out_takes_the_runner_ups_own_gain(start):
         assert beside == [] and "window_tests" in step and list(step["window_tests"]) == ["mass:b0"]
 
 
+@pytest.mark.parametrize("left", [20.0, 8.0])
+def test_a_drop_one_test_is_priced_with_the_window_refit_of_the_other_terms(left):
+    """Before a drop-one test the windows refit the other accepted terms (``prepare``): that is
+    priced per term (a front runner's window fit each, then as measured), so a test whose refit
+    would outlast the deadline is skipped and said so instead of started; a ready one is timed."""
+    from types import SimpleNamespace
+
+    clock = Still()
+    prepared, tested = [], []
+
+    def prepare(terms):
+        clock.t += 2.0 * len(terms)  # 2 s per term refit on the windows
+        prepared.append([c.target for c, _ in terms])
+
+    def confirm(accepted, trials, stop=None):
+        clock.t += 1.0
+        tested.append([c.target for c, _ in trials])
+        return [(5000.0, 0.2, 0.1, 0.3)]
+
+    f = Fitter.__new__(Fitter)  # only the drop-one test's own state: no engine needed
+    f.budget = Budget(30.0, clock=clock, replay_s=0.1)
+    clock.t = 30.0 - left
+    f.confirm, f.prepare, f.progress, f._window_trial_s = confirm, prepare, None, 1.0
+    f.refloor, f.held = None, {}
+    terms = [SimpleNamespace(kind="mass", target=t) for t in ("a", "b", "c")]
+    accepted = [(c, 0.1) for c in terms]
+    f.window_keys = [("mass", "a")]
+    if left == 8.0:  # a window refit measured earlier at 5 s a term: 2 x 5 s + 1 s does not fit in 8 s
+        f.budget.record("window_ready_per_term", 5.0)
+    f._prune(accepted, step := {})
+    if left == 20.0:  # priced at the prior, 2 terms x 1 s + 1 s: runs, and is timed (2 s a term)
+        assert prepared == [["b", "c"]] and tested == [["a"]] and step["window_drop_one"] == {"mass:a": 5000.0}
+        assert f.budget.costs["window_ready_per_term"] == pytest.approx(2.0)
+    else:  # the trial alone (1 s) would fit: priced as one trial, this test would have started
+        assert prepared == [] and tested == [] and "window_drop_one" not in step
+        assert "the drop-one window test of mass:a" in f.budget.skipped
+
+
 @pytest.mark.parametrize(("group_gain", "named"), [(637.0, "elbow"), (1500.0, "all")])
 def test_a_window_accepted_group_yields_to_its_member_unless_it_gains_a_window_bar_more(group_gain, named):
     """The window test's group-member rule: an all-joint term accepted on the windows is named as
