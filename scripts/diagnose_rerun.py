@@ -51,8 +51,16 @@ def _same_hidden(a: dict, b: dict) -> bool:
     return va == vb or (isinstance(va, float) and isinstance(vb, float) and math.isclose(va, vb, rel_tol=1e-9))
 
 
-def rerun(paths: list[Path], scratch: Path, over_s: float, budget_s: float, nthread: int, shard: tuple[int, int]):
-    todo = [(p, r) for p in paths for r in B.load(p) if at_edge(r, over_s)]
+def rerun(
+    paths: list[Path],
+    scratch: Path,
+    over_s: float,
+    budget_s: float,
+    nthread: int,
+    shard: tuple[int, int],
+    seeds: set[int] | None = None,
+):
+    todo = [(p, r) for p in paths for r in B.load(p) if at_edge(r, over_s) and (seeds is None or r["seed"] in seeds)]
     k, n = shard
     todo = todo[k::n]
     print(f"{len(todo)} rows to re-run (shard {k}/{n})", flush=True)
@@ -111,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--budget-s", type=float, default=60.0)
     ap.add_argument("--nthread", type=int, default=1)
     ap.add_argument("--shard", default="0/1", help="k/n: re-run every n-th row from the k-th")
+    ap.add_argument("--seed", type=int, action="append", help="only these seeds (of the rows at the edge)")
     ap.add_argument("--merge", action="store_true", help="replace the rows with their re-runs")
     args = ap.parse_args(argv)
     missing = [str(p) for p in args.files if not p.exists()]
@@ -124,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.merge:
         merge(args.files, args.scratch)
     else:
-        rerun(args.files, args.scratch, args.over_s, args.budget_s, args.nthread, (k, n))
+        seeds = set(args.seed) if args.seed else None
+        rerun(args.files, args.scratch, args.over_s, args.budget_s, args.nthread, (k, n), seeds)
     return 0
 
 

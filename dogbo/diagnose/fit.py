@@ -101,20 +101,27 @@ def _stamp(trace: list[dict], clock: Callable[[], float], since: float) -> float
     return now
 
 
-def structure_left(trace: list[dict]) -> float:
+def structure_left(trace: list[dict], cut: bool = False) -> float:
     """The evidence (one-step units) of the strongest structure the search left unexplained.
 
-    The best evidence of the last, rejected screen; a search that ended on an acceptance (a budget
-    stopped it) has not measured it: 0. When that screen's best reached the bar but its nonlinear
+    The best evidence of the last, rejected screen. A search the budget ``cut`` after an
+    acceptance has not screened what is left: the runner-up evidence of its last screen stands in
+    (measured beside the term then accepted, so no lower than what was left if they were other names
+    for it; a budget cut lowers confidences, never raises them. Measured: with 0 there, a walker
+    twin's small knee friction, cut after its fourth term, was reported as a hip armature and a
+    knee damping both at confidence 1.0 beside a runner-up at T = 461). A search that ended on an
+    acceptance otherwise (all terms taken): 0. When that screen's best reached the bar but its nonlinear
     refit found no improvement, its linearised evidence measured nothing real (a hopper knee's
     damping at T = 689 beside a ground friction at T = 637 whose refit stayed at 0, with nothing
     above 19 on the windows); then what is left is what the window test verified — its best
     gain in evidence units, as a window acceptance counts it — and, without a window test, the
     linearised evidence stands.
     """
-    if not trace or trace[-1].get("accepted"):
+    if not trace:
         return 0.0
     last = trace[-1]
+    if last.get("accepted"):
+        return float(max([0.0, *last.get("runner_evidence", [])])) if cut else 0.0
     verified = list(last.get("window_tests", {}).values()) + list(last.get("window_screen", {}).values())
     if last.get("rejected_by_refit") and verified:
         gains = [g for g in verified if np.isfinite(g)]
@@ -338,11 +345,13 @@ class Fitter:
         accepted: Terms = []
         trace: list[dict] = []
         t_step = self.budget.clock()
+        cut = False  # the budget ended the search before a screen found nothing more to accept
         for it in range(MAX_TERMS + 1):  # the last screen only measures what is left
             t_step = _stamp(trace, self.budget.clock, t_step)
             self.budget.terms = len(accepted)
             if self.budget.over():
                 self.budget.skip(f"screen {it + 1} and any later term ({len(accepted)} accepted by then)")
+                cut = True
                 break
             base, base_h = self.predict(accepted), self.predict(accepted, instrument=True)
             wr = self.w * (self.target - base)
@@ -482,7 +491,7 @@ class Fitter:
         sse_nominal, sse_final = self.sse_raw([]), self.sse_raw([(t.cand, t.theta) for t in terms])
         # what is left: the best evidence of the last (rejected) screen (a search the budget stopped
         # after an acceptance has not measured it: then only the completeness shrinks confidences)
-        left = structure_left(trace)
+        left = structure_left(trace, cut)
         for t in terms:
             t.evidence = evidence.get(f"{t.cand.kind}:{t.cand.target}", t.evidence)
             # confidence: how far the term's evidence stands above the strongest structure still

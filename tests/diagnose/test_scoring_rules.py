@@ -60,6 +60,12 @@ def test_structure_left_ignores_a_last_best_its_refit_found_nothing_in():
     # a search that ended on an acceptance measured nothing after it
     assert structure_left([accepted]) == 0.0
     assert structure_left([]) == 0.0
+    # ... unless the budget cut it there: then its last screen's runners-up are what is left
+    last = {**accepted, "runner_evidence": [461.0, 255.0, 231.0]}
+    assert structure_left([last], cut=True) == 461.0
+    assert structure_left([last]) == 0.0
+    assert structure_left([accepted], cut=True) == 0.0  # a screen of one candidate: nothing beside it
+    assert structure_left([accepted, below], cut=True) == 80.0  # cut after a rejection: as before
 
 
 def test_terms_over_the_bar_never_end_as_no_mismatch():
