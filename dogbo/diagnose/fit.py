@@ -270,7 +270,8 @@ class Fitter:
 
         ``prepare(terms)``: make the windows ready at ``terms`` (:meth:`multistep.Windows.prepare`:
         the whitening and the window refit of their terms, cached), called, timed and priced before
-        a window step at terms the windows were not ready at (a drop-one or rival test)."""
+        a window step at terms the windows were not ready at (a new step's window test, a drop-one
+        or rival test)."""
         self.engine, self.cands = engine, cands
         self.budget = budget if budget is not None else Budget()
         self._window_trial_s: float | None = None  # measured seconds per front runner of a window test
@@ -489,8 +490,8 @@ class Fitter:
         # keeps the subtraction: its evidence bar is calibrated so (on raw residuals a clean walker
         # reached T = 107 against the bar of 100)
         sse_nominal, sse_final = self.sse_raw([]), self.sse_raw([(t.cand, t.theta) for t in terms])
-        # what is left: the best evidence of the last (rejected) screen (a search the budget stopped
-        # after an acceptance has not measured it: then only the completeness shrinks confidences)
+        # what is left: the best evidence of the last (rejected) screen (of a search the budget cut
+        # after an acceptance, the runners-up of its last screen: see structure_left)
         left = structure_left(trace, cut)
         for t in terms:
             t.evidence = evidence.get(f"{t.cand.kind}:{t.cand.target}", t.evidence)
