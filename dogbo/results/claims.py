@@ -293,7 +293,9 @@ def goals_table(df: pd.DataFrame, method: str = RECOMMENDED) -> pd.DataFrame:
             below = [
                 m for m, kn in rivals.items() if m != "adjusted_dog" and kn is not None and own[0] < kn[0] - NOISE_RUNS
             ]
-            text += "; " + ", ".join(f"{m} {_pct(kn)}" for m, kn in rivals.items() if kn is not None)
+            shown = [f"{m} {_pct(kn)}" for m, kn in rivals.items() if kn is not None]
+            if shown:
+                text += "; " + ", ".join(shown)
             if below:
                 text += f" (below {', '.join(below)})"
             row[label] = text

@@ -23,7 +23,10 @@ SHIPPED_FEATURE_MAPS = sorted(
 
 
 def test_the_figures_maps_are_shipped():
-    assert {("5d", lvl) for lvl in LEVELS} | {("9d", "hardware"), ("50d", "hardware")} <= set(SHIPPED_FEATURE_MAPS)
+    figure3 = {("50d", "simple_gears")}  # Figure 3's under-modelled levels
+    assert {("5d", lvl) for lvl in LEVELS} | {("9d", "hardware"), ("50d", "hardware")} | figure3 <= set(
+        SHIPPED_FEATURE_MAPS
+    )
 
 
 @pytest.mark.parametrize("controller,level", SHIPPED_FEATURE_MAPS)

@@ -115,6 +115,10 @@ def test_goals_of_the_recommended_method_on_both_draws():
     # the reference protocol is shown beside, never a rival the goal is checked against
     assert "adjusted_dog 100% (50/50)" in conf and "adjusted_dog)" not in conf and "adjusted_dog," not in conf
     assert g.loc["9d, map hardware, ±60%", "selection (runs 1-50)"] == claims.NOT_RUN
+    # no rival run: the cell is the method's own number, with nothing trailing
+    assert g.loc["5d, map hardware, ±60%", "confirmation (runs 101-150)"].count(";") == 1
+    alone = claims.goals_table(cell("50d", "simple_gears", 0.0, claims.RECOMMENDED, early(50), 50)).set_index("setting")
+    assert alone.loc["50d, map simple_gears, ±0%", "selection (runs 1-50)"] == "100% (50/50) ✓"
 
 
 def test_wall_times_per_figure():
