@@ -175,14 +175,10 @@ def _no_degradation(r: Results) -> Verdict:
 def _all_runs_under_modelling(r: Results) -> Verdict:
     got = {s: r.walked("50d", s, 0.0, "adjusted_dog", 50) for s in ("simple_gears", "no_boom")}
     ours = "walked by trial 50: " + "; ".join(f"{s} {_pct(kn) if kn else '–'}" for s, kn in got.items())
-    if any(kn is None for kn in got.values()):
-        return Verdict(NOT_RUN, ours)
-    short = [s for s, (k, n) in got.items() if k < n]
-    return (
-        Verdict(NOT_REPRODUCED, ours, f"not every run walked with {', '.join(short)}")
-        if short
-        else Verdict(REPRODUCED, ours)
-    )
+    short = [s for s, kn in got.items() if kn is not None and kn[0] < kn[1]]
+    if short:  # one simulator short is enough: the claim is about both
+        return Verdict(NOT_REPRODUCED, ours, f"not every run walked with {', '.join(short)}")
+    return Verdict(NOT_RUN if any(kn is None for kn in got.values()) else REPRODUCED, ours)
 
 
 def _efficient_when_small_suffers_when_large(method: str) -> Callable[[Results], Verdict]:

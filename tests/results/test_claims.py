@@ -99,6 +99,14 @@ def test_figure3_claims():
     assert v["with no boom the cost prior can do worse than plain SE"] == claims.REPRODUCED
 
 
+def test_all_runs_claim_fails_on_one_simulator_before_the_other_is_run():
+    claim = "adjusted DoG finds walkers in < 50 trials in all 50 runs under both simulators"
+    short = cell("50d", "simple_gears", 0.0, "adjusted_dog", early(47, at=30), 50)
+    assert verdicts(short)[claim] == claims.NOT_REPRODUCED
+    every = cell("50d", "simple_gears", 0.0, "adjusted_dog", early(50, at=30), 50)
+    assert verdicts(every)[claim] == claims.NOT_RUN  # no_boom still to run
+
+
 def test_goals_of_the_recommended_method_on_both_draws():
     parts = [
         cell("5d", "hardware", 0.6, claims.RECOMMENDED, early(49), 20),
