@@ -23,7 +23,7 @@ SHIPPED_FEATURE_MAPS = sorted(
 
 
 def test_the_figures_maps_are_shipped():
-    figure3 = {("50d", "simple_gears")}  # Figure 3's under-modelled levels
+    figure3 = {("50d", "simple_gears"), ("50d", "no_boom")}  # Figure 3's under-modelled levels
     assert {("5d", lvl) for lvl in LEVELS} | {("9d", "hardware"), ("50d", "hardware")} | figure3 <= set(
         SHIPPED_FEATURE_MAPS
     )
