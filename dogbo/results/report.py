@@ -186,6 +186,18 @@ def _dimension(controller: str) -> tuple[int, str]:
     return (int(digits) if digits else 0, str(controller))
 
 
+#: the simulators' panels left to right as the paper draws them: the most faithful first
+LEVEL_ORDER = ("hardware", "simple_gears", "no_boom")
+
+
+def _panel_order(setting: tuple) -> tuple:
+    """Sort key of a (controller, simulator, perturbation) setting: :data:`LEVEL_ORDER`, then any
+    other simulator by name; then the perturbation."""
+    _, sim, p = setting
+    rank = LEVEL_ORDER.index(sim) if sim in LEVEL_ORDER else len(LEVEL_ORDER)
+    return (rank, str(sim), p)
+
+
 def layout(c: pd.DataFrame) -> tuple[list[str], dict[str, list[tuple]], dict[str, list[tuple]]]:
     """The paper's layout of :func:`curves`: controllers (rows, by dimension), each one's panels
     (columns: its (simulator, perturbation) settings) and its "no mismatch" settings -- those on
@@ -194,7 +206,9 @@ def layout(c: pd.DataFrame) -> tuple[list[str], dict[str, list[tuple]], dict[str
     controllers = sorted(c["controller"].unique(), key=_dimension)
     panels, overlays = {}, {}
     for ctrl in controllers:
-        settings = sorted({tuple(k) for k in c.loc[c.controller == ctrl, GROUP].itertuples(index=False)})
+        settings = sorted(
+            {tuple(k) for k in c.loc[c.controller == ctrl, GROUP].itertuples(index=False)}, key=_panel_order
+        )
         perturbed = any(p > 0 for _, _, p in settings)
         overlays[ctrl] = [k for k in settings if perturbed and k[2] == 0 and k[1] == "hardware"]
         panels[ctrl] = [k for k in settings if k not in overlays[ctrl]]

@@ -197,13 +197,15 @@ def test_figure2_layout_rows_per_controller_and_the_no_mismatch_line_in_each_pan
     assert "dog" + report.NO_MISMATCH in {ln.get_label() for ln in five_d_walked.get_lines()}
 
 
-def test_figure3_layout_one_panel_per_map_level():
-    fig = report.figure(grid_results([("50d", "simple_gears", 0.0), ("50d", "no_boom", 0.0)]))
+def test_figure3_layout_one_panel_per_map_level_the_most_faithful_first():
+    fig = report.figure(grid_results([("50d", "no_boom", 0.0), ("50d", "simple_gears", 0.0)]))
     titles = [ax.get_title() for ax in fig.axes if ax.get_title()]
-    assert len(fig.axes) == 4 and titles == [
-        "controller 50d, map no_boom, ±0%",
+    assert len(fig.axes) == 4 and titles == [  # as the paper: simple gears, then no boom
         "controller 50d, map simple_gears, ±0%",
+        "controller 50d, map no_boom, ±0%",
     ]
+    _, panels, _ = report.layout(grid_results([("5d", "my_level", 0.0), ("5d", "hardware", 0.2)]))
+    assert [k[1] for k in panels["5d"]] == ["hardware", "my_level"]  # levels it does not know go last
 
 
 def test_walked_interval_is_a_wilson_interval():
