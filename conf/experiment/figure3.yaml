@@ -8,8 +8,9 @@
 #   dogbo-run -m +experiment=figure3 hydra/launcher=submitit_slurm hydra.launcher.partition=...
 #   dogbo-report figures/figure3/results --out figures/figure3
 #
-# Resumable as figure2. Maps are built into the cache on first use: the 200,000-point feature map
-# and a behaviour map of the same simulation budget (elites.evaluations) per level.
+# Resumable as figure2. The maps are the shipped ones (assets/maps) when their keys match, else built
+# into the cache on first use: the 200,000-point feature map and a behaviour map of the same
+# simulation budget (elites.evaluations) per level.
 defaults:
   - override /controller: 50d
   - override /hydra/sweeper: grids

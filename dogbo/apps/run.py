@@ -55,7 +55,7 @@ def load_elites(cfg: DictConfig) -> elites.EliteMap:
             batch_size=int(e.batch_size),
             episode_s=float(e.episode_s),
         )
-        return elites.build_elites(spec, Path(cfg.elites.cache_dir).expanduser(), nthread=cfg.nthread)
+        return elites.elites_for(spec, Path(cfg.elites.cache_dir).expanduser(), nthread=cfg.nthread)
     raise ValueError(f"unknown elites.source {cfg.elites.source!r}; allowed: shipped, cache")
 
 

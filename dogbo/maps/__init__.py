@@ -10,7 +10,7 @@ The names a user needs are here::
     data = maps.map_for(maps.MapSpec("9d", "hardware", 100_000), "~/.cache/dogbo/maps")  # shipped, cached or built
 """
 
-from dogbo.maps.elites import EliteMap, EliteSpec, build_elites, load_elites, shipped_elites
+from dogbo.maps.elites import EliteMap, EliteSpec, build_elites, elites_for, load_elites, shipped_elites
 from dogbo.maps.features import (
     FeatureMapData,
     MapSpec,
@@ -29,6 +29,7 @@ __all__ = [
     "MapSpec",
     "build_elites",
     "build_map",
+    "elites_for",
     "export_map",
     "load_elites",
     "load_map",

@@ -454,6 +454,19 @@ def archive_table(archive) -> dict[str, np.ndarray]:
     return {k: np.asarray(v)[order] for k, v in d.items()}
 
 
+def elites_for(spec: EliteSpec, cache_dir: str | Path, nthread: int = 2, progress: bool = True) -> EliteMap:
+    """The behaviour map of ``spec``: the cache's if ``cache_dir`` holds it, else the shipped one
+    (``assets/maps/elites_<controller>_<level>``) if it has ``spec``'s key and loads here, else run
+    into ``cache_dir`` (:func:`build_elites`)."""
+    key = spec.key()
+    if not (Path(cache_dir).expanduser() / key / ELITES_FILE).is_file():
+        name = f"{SHIPPED_PREFIX}{spec.controller}_{spec.level}.parquet"
+        shipped = store.shipped_of_key(name, key, load_elites, "behaviour map")
+        if shipped is not None:
+            return shipped
+    return build_elites(spec, cache_dir, nthread=nthread, progress=progress)
+
+
 def build_elites(spec: EliteSpec, cache_dir: str | Path, nthread: int = 2, progress: bool = True) -> EliteMap:
     """Run (or resume, or load) MAP-Elites for ``spec`` under ``cache_dir/<key>/``.
 

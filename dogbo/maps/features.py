@@ -451,18 +451,10 @@ def map_for(spec: MapSpec, cache_dir: str | Path, nthread: int = 2, progress: bo
     """The map of ``spec``: the cache's if ``cache_dir`` holds it, else the shipped one if it has
     ``spec``'s key and loads here, else simulated into ``cache_dir`` (:func:`build_map`)."""
     key = spec.key()
-    path = store.shipped_path(f"{spec.controller}_{spec.level}.parquet")
-    if path is not None and not (Path(cache_dir).expanduser() / key / MAP_FILE).is_file():
-        side = path.with_suffix(".json")
-        try:  # the sidecar's key first: a shipped map of another spec is not read whole
-            other = side.is_file() and json.loads(side.read_text()).get("key") != key
-            shipped = None if other else load_map(path)
-        except ValueError as err:  # e.g. a grid this scipy regenerates differently: build it here
-            log.warning("shipped map %s is not usable here (%s); building %s", path, err, key)
-        else:
-            if shipped is not None and shipped.key == key:
-                log.info("map %s (%s) is shipped: %s", key, spec.describe(), path)
-                return shipped
+    if not (Path(cache_dir).expanduser() / key / MAP_FILE).is_file():
+        shipped = store.shipped_of_key(f"{spec.controller}_{spec.level}.parquet", key, load_map, "feature map")
+        if shipped is not None:
+            return shipped
     return build_map(spec, cache_dir, nthread=nthread, progress=progress)
 
 

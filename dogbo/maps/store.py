@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -28,6 +29,8 @@ from dogbo.sim import gait
 from dogbo.sim import robot as _robot
 from dogbo.sim.controllers import registry
 from dogbo.sim.controllers.params import ParamSpace
+
+log = logging.getLogger("dogbo.maps.store")
 
 SHIPPED_MAPS_DIR = "maps"  # under the package's assets
 STATUSES = (gait.STATUS_WALKED, gait.STATUS_FELL, gait.STATUS_DIVERGED)  # stored status codes 0, 1, 2
@@ -141,3 +144,24 @@ def shipped_path(name: str) -> Path | None:
     except FileNotFoundError:
         return None
     return path if path.is_file() else None
+
+
+def shipped_of_key(name: str, key: str, load: Callable[[Path], Any], what: str = "map") -> Any | None:
+    """The shipped ``assets/maps/<name>`` loaded with ``load`` if it is of content key ``key``, else
+    None (not shipped, of another spec, or unusable here: then a warning says why). The sidecar's
+    key is read first, so a shipped map of another spec is not read whole."""
+    path = shipped_path(name)
+    if path is None:
+        return None
+    side = path.with_suffix(".json")
+    try:
+        if side.is_file() and json.loads(side.read_text()).get("key") != key:
+            return None
+        data = load(path)
+    except ValueError as err:  # e.g. a grid this scipy regenerates differently, or a broken sidecar
+        log.warning("shipped %s %s is not usable here (%s); building %s", what, path, err, key)
+        return None
+    if getattr(data, "key", None) != key:
+        return None
+    log.info("%s %s is shipped: %s", what, key, path)
+    return data

@@ -109,6 +109,28 @@ def test_killed_build_resumes_to_the_same_map(tiny_run, tmp_path, monkeypatch):
     assert np.array_equal(cached.grid, data.grid)
 
 
+def test_elites_for_takes_a_shipped_map_of_the_same_key_else_builds(tiny_run, tmp_path, monkeypatch):
+    data, _ = tiny_run
+    elites.export_elites(data, tmp_path / "maps")
+    monkeypatch.setattr(elites.store, "shipped_path", lambda name: tmp_path / "maps" / name)
+    real_evaluate = elites.evaluate
+    monkeypatch.setattr(elites, "evaluate", lambda *a, **k: pytest.fail("simulated a shipped map"))
+    got = elites.elites_for(TINY, tmp_path / "cache", nthread=1, progress=False)
+    assert got.path == tmp_path / "maps" / "elites_5d_simple_gears.parquet"
+    assert np.array_equal(got.grid, data.grid) and np.array_equal(got.cost, data.cost)
+    # a shipped map of another spec is not taken: the other spec is run into the cache
+    calls = []
+    monkeypatch.setattr(elites, "evaluate", lambda *a, **k: (calls.append(1), real_evaluate(*a, **k))[1])
+    other = elites.EliteSpec("5d", "simple_gears", evaluations=240, init=120, batch_size=120, episode_s=1.5)
+    built = elites.elites_for(other, tmp_path / "cache", nthread=1, progress=False)
+    assert calls and built.path.parent.parent == tmp_path / "cache" and built.key == other.key()
+    # a sidecar that does not parse is not fatal: the map is built instead
+    (tmp_path / "maps" / "elites_5d_simple_gears.json").write_text("{")
+    n = len(calls)
+    fresh = elites.elites_for(TINY, tmp_path / "cache2", nthread=1, progress=False)
+    assert len(calls) > n and np.array_equal(fresh.grid, data.grid)
+
+
 def test_key_changes_with_what_determines_the_map():
     keys = {
         TINY.key(),
