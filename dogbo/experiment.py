@@ -13,7 +13,6 @@ import hashlib
 import inspect
 import json
 import logging
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -239,7 +238,6 @@ def run(
         warm_start=setting.warm_start,
         first_run_seed=setting.first_run_seed,
     )
-    t0 = time.perf_counter()
     journal = TrialJournal(path.with_name(path.stem + ".journal.pt"), key=f"{setting.key()}:{map_key}")
     if len(journal):
         log.info("%s: resuming, %d trials journalled", path.name, len(journal))
@@ -254,7 +252,7 @@ def run(
     df["variant"] = method_label(setting.method, dict(setting.method_options))
     df["setting_key"] = setting.key()
     df["map_key"] = map_key
-    df["wall_s"] = time.perf_counter() - t0
+    df["wall_s"] = journal.spent_s()  # across restarts: a resumed setting's whole cost
     results_dir.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     df.to_parquet(tmp, index=False)

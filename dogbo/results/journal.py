@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +38,7 @@ class TrialJournal:
         self.entries: list[dict] = []
         self.replayed = 0
         self._next = 0
+        self._base_s, self._clock = 0.0, time.perf_counter()  # spent_s = _base_s + (now - _clock)
         if self.path.exists():
             try:
                 stored = torch.load(self.path, weights_only=True)
@@ -50,6 +52,11 @@ class TrialJournal:
 
     def __len__(self) -> int:
         return len(self.entries)
+
+    def spent_s(self) -> float:
+        """Wall seconds the setting has cost so far: before the last replayed trial as journalled
+        (by the earlier runs), since then on this run's clock."""
+        return self._base_s + (time.perf_counter() - self._clock)
 
     def _write(self) -> None:
         tmp = self.path.with_name(self.path.name + ".tmp")
@@ -71,6 +78,8 @@ class TrialJournal:
                 e = self.entries[k]
                 if torch.equal(e["X"], X) and np.array_equal(e["seeds"].numpy(), seeds):
                     self.replayed += 1
+                    if "spent_s" in e:  # journals written before it was kept: this run's clock only
+                        self._base_s, self._clock = float(e["spent_s"]), time.perf_counter()
                     return TrialResult(
                         cost=e["cost"].clone(),
                         walked=e["walked"].clone(),
@@ -91,6 +100,7 @@ class TrialJournal:
                     "cost": result.cost.detach().clone(),
                     "walked": result.walked.detach().clone(),
                     "phi_hw": None if result.phi_hw is None else result.phi_hw.detach().clone(),
+                    "spent_s": self.spent_s(),
                 }
             )
             self._write()

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+import time
 
 import pandas as pd
 import pytest
@@ -235,6 +236,7 @@ def test_killed_setting_resumes_from_its_journal(tmp_path, monkeypatch):
         calls.append(1)
         if len(calls) == 3:
             raise KeyboardInterrupt("killed")
+        time.sleep(0.5)  # the killed run's two trials cost at least 1 s of wall time
         return real(*args, **kwargs)
 
     monkeypatch.setattr(experiment.rollout, "simulate", killed_at_third)
@@ -245,11 +247,15 @@ def test_killed_setting_resumes_from_its_journal(tmp_path, monkeypatch):
 
     calls.clear()
     monkeypatch.setattr(experiment.rollout, "simulate", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+    t0 = time.perf_counter()
     path, resumed = experiment.run(setting, fmap, tmp_path / "res", nthread=1)
+    resumed_s = time.perf_counter() - t0
     assert len(calls) == 2  # trials 3 and 4 only
     assert not journals[0].exists()  # results stored: the journal is gone
     timings = ["wall_s", "fit_s", "acq_s", "eval_s"]
     pd.testing.assert_frame_equal(resumed.drop(columns=timings), full.drop(columns=timings))
+    # the table's wall time counts the killed run's journalled trials too, not only the resumed part
+    assert resumed.wall_s.iloc[0] > resumed_s + 0.5
 
 
 def test_journal_of_another_setting_or_changed_trial_is_not_replayed(tmp_path):
@@ -278,6 +284,16 @@ def test_journal_of_another_setting_or_changed_trial_is_not_replayed(tmp_path):
     g(X1 + 0.1, seeds)  # the second trial differs (the code changed): evaluated, journal cut there
     assert len(evaluated) == 1 and len(j2) == 2
     assert torch.equal(TrialJournal(tmp_path / "j.pt", key="a").entries[1]["X"], X1 + 0.1)
+    # the wall time survives the restart: a run that replays a trial journalled at 100 s of the
+    # setting's cost has spent more than 100 s
+    j3 = TrialJournal(tmp_path / "j.pt", key="a")
+    j3.entries[0]["spent_s"] = 100.0
+    h = j3.wrap(evaluate)
+    assert j3.spent_s() < 100.0
+    h(X1, seeds)
+    assert 100.0 <= j3.spent_s() < 150.0
+    h(X2, seeds)  # a new trial is journalled with the setting's whole cost so far
+    assert j3.replayed == 1 and torch.equal(j3.entries[1]["X"], X2) and 100.0 <= j3.entries[1]["spent_s"] < 150.0
     (tmp_path / "j.pt").write_bytes(b"torn")
     assert len(TrialJournal(tmp_path / "j.pt", key="a")) == 0  # unreadable: started afresh
 
