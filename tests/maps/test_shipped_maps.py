@@ -45,15 +45,17 @@ def test_shipped_map_matches_a_fresh_simulation(controller, level):
     assert fmap.walking_fraction * len(fmap) >= 2000 and fmap.walking_fraction < 0.6
 
 
-SHIPPED_ELITE_LEVELS = [
-    lvl for lvl in LEVELS if (maps._robot.asset_path("maps").joinpath(f"elites_5d_{lvl}.parquet")).is_file()
-]
+SHIPPED_BEHAVIOUR_MAPS = sorted(
+    tuple(p.stem.removeprefix("elites_").split("_", 1)) for p in maps._robot.asset_path("maps").glob("elites_*.parquet")
+)
 
 
-@pytest.mark.parametrize("level", SHIPPED_ELITE_LEVELS)
-def test_shipped_behaviour_map_matches_a_fresh_simulation(level):
-    emap = elites.shipped_elites("5d", level)  # raises if the code changed since it was built
-    assert emap.meta["key"] == emap.spec.key() and emap.spec.evaluations == 20000
+@pytest.mark.parametrize("controller,level", SHIPPED_BEHAVIOUR_MAPS)
+def test_shipped_behaviour_map_matches_a_fresh_simulation(controller, level):
+    emap = elites.shipped_elites(controller, level)  # raises if the code changed since it was built
+    grid_size = OmegaConf.load(REPO / "conf" / "controller" / f"{controller}.yaml").grid_size
+    # IT&E's simulation budget is that of the feature map it is compared with
+    assert emap.meta["key"] == emap.spec.key() and emap.spec.evaluations == grid_size
     rows = np.random.default_rng(7).choice(len(emap), 12, replace=False)
     again = elites.evaluate(emap.spec, emap.grid[rows], first_seed=0)
     assert again["valid"].all()
@@ -63,5 +65,6 @@ def test_shipped_behaviour_map_matches_a_fresh_simulation(level):
     assert emap.coverage > 0.2  # MAP-Elites spread the gaits over the map
 
 
-def test_the_ite_comparison_levels_are_shipped():
-    assert {"simple_gears", "no_boom"} <= set(SHIPPED_ELITE_LEVELS)
+def test_the_ite_comparison_maps_are_shipped():
+    # the 5-D IT&E comparison and Figure 3's IT&E row, with maps simulated on the cheaper levels
+    assert {(c, lvl) for c in ("5d", "50d") for lvl in ("simple_gears", "no_boom")} <= set(SHIPPED_BEHAVIOUR_MAPS)
