@@ -1,11 +1,15 @@
-"""Re-run the benchmark rows at a budget's edge after a change to the budget rule, and merge them.
+"""Re-run the benchmark rows a rule change can reach, and merge them.
+
+A change to the budget rule reaches the rows at a budget's edge (``--select edge``, the default);
+a change to the verdict of searches whose terms all ended refuted or weak reaches the rows that
+ended there (``--select refuted_terms``).
 
     # the rows whose search hit the budget or took over 45 s, in two shards (one per core)
-    python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev2,/dev3,/dev4,/untouched}/*_classes.jsonl \\
+    python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev2,/dev3,/dev4,/dev5}/*_classes.jsonl \\
         --shard 0/2 --scratch /tmp/rerun &
     python scripts/diagnose_rerun.py ... --shard 1/2 --scratch /tmp/rerun &
     # then: replace those rows in place (atomically) and print old against new
-    python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev2,/dev3,/dev4,/untouched}/*_classes.jsonl \\
+    python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev2,/dev3,/dev4,/dev5}/*_classes.jsonl \\
         --scratch /tmp/rerun --merge
 
 A row is re-drawn from its seed with its file's class cycle (``*_classes``: the widened
@@ -35,6 +39,15 @@ def at_edge(row: dict, over_s: float) -> bool:
     return bool((row.get("budget") or {}).get("hit")) or float(row["seconds"]) > over_s
 
 
+def refuted_terms(row: dict, over_s: float = 0.0) -> bool:
+    """Whether ``row``'s verdict came from terms over the bar that all ended refuted or weak."""
+    cells = row.get("unexplained") or []
+    return row["verdict"] == "unexplained" and bool(cells) and bool(cells[0].get("terms"))
+
+
+SELECT = {"edge": at_edge, "refuted_terms": refuted_terms}
+
+
 def _scratch(scratch: Path, path: Path) -> Path:
     rel = Path(os.path.relpath(path.resolve(), Path.cwd())).as_posix().replace("/", "__").replace("..", "up")
     return scratch / rel
@@ -59,8 +72,10 @@ def rerun(
     nthread: int,
     shard: tuple[int, int],
     seeds: set[int] | None = None,
+    select: str = "edge",
 ):
-    todo = [(p, r) for p in paths for r in B.load(p) if at_edge(r, over_s) and (seeds is None or r["seed"] in seeds)]
+    pick = SELECT[select]
+    todo = [(p, r) for p in paths for r in B.load(p) if pick(r, over_s) and (seeds is None or r["seed"] in seeds)]
     k, n = shard
     todo = todo[k::n]
     print(f"{len(todo)} rows to re-run (shard {k}/{n})", flush=True)
@@ -119,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--budget-s", type=float, default=60.0)
     ap.add_argument("--nthread", type=int, default=1)
     ap.add_argument("--shard", default="0/1", help="k/n: re-run every n-th row from the k-th")
-    ap.add_argument("--seed", type=int, action="append", help="only these seeds (of the rows at the edge)")
+    ap.add_argument("--select", choices=tuple(SELECT), default="edge", help="which rows to re-run (default edge)")
+    ap.add_argument("--seed", type=int, action="append", help="only these seeds (of the rows selected)")
     ap.add_argument("--merge", action="store_true", help="replace the rows with their re-runs")
     args = ap.parse_args(argv)
     missing = [str(p) for p in args.files if not p.exists()]
@@ -134,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         merge(args.files, args.scratch)
     else:
         seeds = set(args.seed) if args.seed else None
-        rerun(args.files, args.scratch, args.over_s, args.budget_s, args.nthread, (k, n), seeds)
+        rerun(args.files, args.scratch, args.over_s, args.budget_s, args.nthread, (k, n), seeds, args.select)
     return 0
 
 

@@ -21,6 +21,8 @@ MAD_TO_SIGMA = 1.4826
 SMOOTH = 5  # samples of the moving average giving the floor's true states
 VAR_SMOOTH = 9  # samples over which per-sample floor variances are averaged
 B_ERROR = 0.3  # relative error of the position-noise part of the differenced residual (estimate_qvel_noise)
+BOOT_BLOCK = 100  # samples per block of qvel_noise's bootstrap (0.2 s at 500 Hz)
+BOOTS = 200  # resamples of qvel_noise's bootstrap
 
 
 def _robust_var(x: np.ndarray) -> np.ndarray:
@@ -63,6 +65,18 @@ def estimate_noise(recordings: list[Recording], model: mujoco.MjModel, substeps:
 
 
 def estimate_qvel_noise(engine: OneStep, sigma_qpos: float, seed: int = 7, replicates: int = 2) -> float:
+    """σ_qvel (rad/s or m/s) from the recordings of ``engine``: :func:`qvel_noise`'s estimate."""
+    return qvel_noise(engine, sigma_qpos, seed, replicates)[0]
+
+
+def qvel_noise(
+    engine: OneStep,
+    sigma_qpos: float,
+    seed: int = 7,
+    replicates: int = 2,
+    block: int = BOOT_BLOCK,
+    boots: int = BOOTS,
+) -> tuple[float, float]:
     """σ_qvel by matching the differenced one-step residual to the model's own noise response.
 
     Differencing the residual removes any slowly varying model mismatch; what is left is the
@@ -76,6 +90,11 @@ def estimate_qvel_noise(engine: OneStep, sigma_qpos: float, seed: int = 7, repli
     their information (a single mismatched DoF cannot carry it). Smooth DoFs — a floating base's
     slides, free-swinging links — then set the estimate, and contact-dominated ones do not (a plain
     per-DoF moment match, pooled by the median, estimated 0 on a walker-like model with σ_v = 5e-3).
+
+    Returns ``(σ_v, se)``: ``se`` is the relative standard error of ``σ_v²`` (so of the floor's
+    velocity-noise power), from a bootstrap of the final fit over blocks of ``block`` samples
+    (within a recording; ``boots`` resamples, its own seed): sampling, the replayed responses'
+    noise and the spread of the DoFs all enter it. ``(0, inf)`` when nothing is estimable.
     """
     rng = np.random.default_rng(seed)
     same = engine.rec_id[1:] == engine.rec_id[:-1]
@@ -103,7 +122,7 @@ def estimate_qvel_noise(engine: OneStep, sigma_qpos: float, seed: int = 7, repli
     ok = np.isfinite(obs).all(1) & np.isfinite(a + b + a_w + b_w).all(1)
     obs, a, b, a_w, b_w = obs[ok], a[ok], b[ok], a_w[ok], b_w[ok]
     if not len(obs):
-        return 0.0
+        return 0.0, float("inf")
     s = float(np.median(obs.mean(0) / np.maximum(a.mean(0), 1e-300)))  # an upper bound (b ignored)
     for _ in range(6):
         w = a_w / np.maximum(s * a_w + b_w, 1e-300) ** 2
@@ -123,7 +142,21 @@ def estimate_qvel_noise(engine: OneStep, sigma_qpos: float, seed: int = 7, repli
         s = new
         if done:
             break
-    return float(np.sqrt(max(s, 0.0)))
+    if not s > 0:
+        return 0.0, float("inf")
+    # the final fit's pieces summed per block; a resample of blocks re-weighs them
+    w = a_w / np.maximum(s * a_w + b_w, 1e-300) ** 2
+    rid = rid[ok]
+    starts = np.flatnonzero(np.r_[True, rid[1:] != rid[:-1]])
+    edges = np.unique(np.concatenate([np.arange(st, en, block) for st, en in zip(starts, np.r_[starts[1:], len(rid)])]))
+    num = np.add.reduceat(w * (obs - b), edges, axis=0)
+    den = np.add.reduceat(w * a, edges, axis=0)
+    if len(edges) < 2:
+        return float(np.sqrt(s)), float("inf")
+    counts = np.random.default_rng(seed + 1).multinomial(len(edges), np.full(len(edges), 1.0 / len(edges)), boots)
+    per_b = (counts @ num) / np.maximum(counts @ den, 1e-300)  # boots x nv
+    s_b = np.array([_weighted_median(row, info) for row in per_b])
+    return float(np.sqrt(s)), float(np.std(s_b, ddof=1) / s)
 
 
 def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:

@@ -33,7 +33,7 @@ from dogbo.diagnose import candidates as cand_mod
 from dogbo.diagnose import multistep as ms_mod
 from dogbo.diagnose.fit import WARMUP_S, Budget, Fitter, Selection
 from dogbo.diagnose.model_modifier import apply_effect
-from dogbo.diagnose.noise import calibrate_floor, cell_excess, estimate_noise, estimate_qvel_noise
+from dogbo.diagnose.noise import calibrate_floor, cell_excess, estimate_noise, qvel_noise
 from dogbo.diagnose.recordings import MIN_SAMPLES, Recording, RecordingError, load_recordings, split_by_trajectory
 from dogbo.diagnose.report import write_report
 from dogbo.diagnose.residual import OneStep, contact_phases, dof_names, rollout_error
@@ -65,6 +65,10 @@ HELD_WINDOW_S = 0.1
 # names may be the nearest names of something the library lacks (a cheetah shin's backlash was named
 # ground stiffness at 0.999 beside a located excess of 40x the floor at the same leg)
 UNEXPLAINED_CAP = 0.75
+#: terms over the bar that all end refuted or weak report a mismatch only where the worst DoF's
+#: pooled excess stands this many standard errors above the floor, counting the floor's own
+#: level (an estimated noise is known to a few per cent; a floor 3 % low makes every DoF 3 % "excess")
+FLOOR_Z = 3.0
 ROLLOUT_HORIZON_S = 0.1
 REFITS = ("one_step", "multistep")
 VERDICTS = ("no_mismatch", "named", "named_and_unexplained", "unexplained")
@@ -182,7 +186,8 @@ def decide(
     unexplained: list[dict],
     refuted: bool,
     weak: bool,
-    worst: tuple[str, float],
+    worst: tuple[str, float, float],
+    floor_se: float = 0.0,
 ) -> tuple[str, list[dict]]:
     """The verdict and the unexplained cells; caps ``effects``' confidences beside unexplained ones.
 
@@ -190,7 +195,11 @@ def decide(
     ``unexplained``: the significant cells left after the named terms; ``refuted`` / ``weak``:
     whether the search accepted terms (each over the bar) that the held-out windows refuted or
     that ended below :data:`MIN_SHARE`; ``worst``: the non-root DoF with the largest pooled
-    excess and that excess, where such a mismatch is reported.
+    excess, that excess (``P/P_floor - 1``) and its z-score over the floor replicates, where such a
+    mismatch is reported; ``floor_se``: the relative standard error of the floor's power (0 for
+    declared noise). Such terms with the worst excess within :data:`FLOOR_Z` standard errors of
+    the floor (its replicates' spread and ``floor_se`` together) mean a floor estimated a little
+    low, not a mismatch: ``no_mismatch``.
     """
     if effects and not unexplained:
         return "named", unexplained
@@ -203,12 +212,24 @@ def decide(
     cells = [{k: c[k] for k in ("dof", "phase", "excess")} for c in located if c["significant"]]
     if cells:  # located before, nothing named, nothing left: report where it was
         return "unexplained", cells
-    if refuted or weak:
+    if (refuted or weak) and not within_floor(worst[1], worst[2], floor_se):
         # the search found structure far above the noise (terms over the bar) that no library term
         # describes confidently (refuted on the held-out windows, or weak): a mismatch, reported
         # where the excess is largest, never "no mismatch"
         return "unexplained", [{"dof": worst[0], "phase": "all", "excess": worst[1], "refuted": refuted, "terms": True}]
     return "no_mismatch", []
+
+
+def floor_sd(excess: float, z: float, floor_se: float) -> float:
+    """Standard error of a pooled excess over the floor: its replicates' spread (``excess / z``)
+    and the floor level's own relative error ``floor_se``, together."""
+    sampling = abs(excess / z) if z != 0 else 0.0
+    return math.hypot(sampling, floor_se)
+
+
+def within_floor(excess: float, z: float, floor_se: float) -> bool:
+    """Whether ``excess`` is within :data:`FLOOR_Z` standard errors of the floor (:func:`floor_sd`)."""
+    return excess <= FLOOR_Z * floor_sd(excess, z, floor_se)
 
 
 def _nrmse(engine: OneStep, floor, phase: np.ndarray, model, timing) -> float:
@@ -276,7 +297,8 @@ def diagnose_recordings(
     names = dof_names(m)
     estimated = noise_qpos is None or noise_qvel is None
     est_q, _ = estimate_noise(train, m, engine.substeps)
-    est_v = estimate_qvel_noise(engine, est_q if noise_qpos is None else float(noise_qpos))
+    est_v, est_v_se = qvel_noise(engine, est_q if noise_qpos is None else float(noise_qpos))
+    floor_se = est_v_se if noise_qvel is None else 0.0  # a declared noise is taken as exact
     sq = est_q if noise_qpos is None else float(noise_qpos)
     sv = est_v if noise_qvel is None else float(noise_qvel)
     say("contact phases")
@@ -415,9 +437,8 @@ def diagnose_recordings(
             effects[-1]["physics"] = c.kind
     movable = [d for d in range(m.nv) if not cand_mod.root_joint(m, int(m.dof_jntid[d]))] or list(range(m.nv))
     worst = max(movable, key=lambda i: ex0[-1, i])
-    verdict, unexplained = decide(
-        effects, located, unexplained, bool(refuted), bool(weak), (names[worst], float(ex0[-1, worst]))
-    )
+    worst_cell = (names[worst], float(ex0[-1, worst]), float(z0[-1, worst]))
+    verdict, unexplained = decide(effects, located, unexplained, bool(refuted), bool(weak), worst_cell, floor_se)
     say("held-out evidence")
     before = _nrmse(held, hfloor, hphase, held.model, None)
     if floor_after is not floor:  # contacts changed: the corrected model's own floor is 1.0
@@ -443,7 +464,12 @@ def diagnose_recordings(
             "heldout_one_step_nrmse": {"before": before, "after": after_h, "oracle": oracle_v},
             "heldout_rollout_error": {"horizon_s": ROLLOUT_HORIZON_S, "before": rb, "after": ra},
         },
-        "noise": {"qpos": sq, "qvel": sv, "estimated": estimated, "estimate": {"qpos": est_q, "qvel": est_v}},
+        "noise": {
+            "qpos": sq,
+            "qvel": sv,
+            "estimated": estimated,
+            "estimate": {"qpos": est_q, "qvel": est_v, "qvel_power_se": est_v_se},
+        },
         "model": {
             "path": str(model_path),
             "timestep_s": h,
@@ -469,6 +495,13 @@ def diagnose_recordings(
             "sse_nominal": sel.sse_nominal,
             "sse_final": sel.sse_final,
             "sse_floor": sel.sse_floor,
+            "worst_dof": {
+                "dof": worst_cell[0],
+                "excess": worst_cell[1],
+                "z": worst_cell[2],
+                "floor_se": floor_se,
+                "sd": floor_sd(worst_cell[1], worst_cell[2], floor_se),
+            },
         },
         "multistep": multistep,
         "window_test": window_test,

@@ -20,7 +20,7 @@ from dogbo.diagnose import diagnose, diagnose_recordings, twins, write_recording
 from dogbo.diagnose.fit import Budget, Fitter
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.names import index, label
-from dogbo.diagnose.noise import calibrate_floor, estimate_noise, estimate_qvel_noise
+from dogbo.diagnose.noise import calibrate_floor, estimate_noise, estimate_qvel_noise, qvel_noise
 from dogbo.diagnose.pipeline import HELD_SHARE, heldout_need, heldout_window_need, theta_of
 from dogbo.diagnose.residual import OneStep, matched_model
 
@@ -196,6 +196,24 @@ def test_qvel_noise_estimate_holds_with_root_dofs(anon, seed):
     sq, _ = estimate_noise(recs, engine.model, engine.substeps)
     assert estimate_qvel_noise(engine, sq) == pytest.approx(SIGMA_QVEL, rel=0.15)
     engine.close()
+
+
+def test_qvel_noise_standard_error_is_calibrated(anon):
+    """The bootstrap standard error of σ_v² says how far the estimate is from the truth: over 12
+    clean recording pairs the standardised errors have an RMS near 1 (measured 1.02), none past 4."""
+    path, nominal = anon
+    t = []
+    for seed in range(12):
+        recs = _recs(path, nominal, twins.Hidden("clean"), n=2, duration=1.5, seed=seed)
+        engine = OneStep(nominal, recs, nthread=1)
+        sq, _ = estimate_noise(recs, engine.model, engine.substeps)
+        sv, se = qvel_noise(engine, sq)
+        engine.close()
+        assert 0 < se < 0.5
+        t.append(((sv / SIGMA_QVEL) ** 2 - 1.0) / se)
+    t = np.asarray(t)
+    assert np.abs(t).max() < 4.0
+    assert 0.5 < math.sqrt(np.mean(t**2)) < 2.0
 
 
 def test_qvel_noise_estimate_is_not_zero_on_the_walker():

@@ -31,6 +31,15 @@ def test_rows_at_the_edge_are_budget_hits_or_slow_ones():
     assert not rerun.at_edge({**_row(1, 44.0), "budget": None}, 45.0)
 
 
+def test_rows_of_refuted_terms_are_those_whose_verdict_they_gave():
+    terms = {**_row(1, 20.0, verdict="unexplained"), "unexplained": [{"dof": "knee", "terms": True}]}
+    located = {**_row(2, 20.0, verdict="unexplained"), "unexplained": [{"dof": "knee", "phase": "all"}]}
+    assert rerun.refuted_terms(terms)
+    assert not rerun.refuted_terms(located)
+    assert not rerun.refuted_terms(_row(3, 20.0, verdict="no_mismatch"))
+    assert set(rerun.SELECT) == {"edge", "refuted_terms"}
+
+
 def test_merge_replaces_only_the_rerun_rows(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     results = tmp_path / "res" / "hopper_classes.jsonl"

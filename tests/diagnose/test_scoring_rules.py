@@ -74,18 +74,33 @@ def test_terms_over_the_bar_never_end_as_no_mismatch():
     from dogbo.diagnose.pipeline import decide
 
     for refuted, weak in ((False, True), (True, False)):
-        verdict, cells = decide([], [], [], refuted, weak, ("knee", 42.0))
+        verdict, cells = decide([], [], [], refuted, weak, ("knee", 42.0, 500.0))
         assert verdict == "unexplained"
         assert cells == [{"dof": "knee", "phase": "all", "excess": 42.0, "refuted": refuted, "terms": True}]
-    assert decide([], [], [], False, False, ("knee", 42.0)) == ("no_mismatch", [])
+    assert decide([], [], [], False, False, ("knee", 42.0, 500.0)) == ("no_mismatch", [])
     located = [{"dof": "hip", "phase": "stance", "excess": 9.0, "significant": True}]
-    assert decide([], located, [], False, True, ("knee", 42.0)) == (
+    assert decide([], located, [], False, True, ("knee", 42.0, 500.0)) == (
         "unexplained",
         [{"dof": "hip", "phase": "stance", "excess": 9.0}],
     )
     effects = [{"kind": "damping", "confidence": 0.99}]
-    verdict, _ = decide(effects, [], [{"dof": "hip"}], False, False, ("knee", 1.0))
+    verdict, _ = decide(effects, [], [{"dof": "hip"}], False, False, ("knee", 1.0, 50.0))
     assert verdict == "named_and_unexplained" and effects[0]["confidence"] < 0.99
+
+
+def test_refuted_terms_within_the_floors_own_error_are_no_mismatch():
+    """Refuted terms over a worst excess of 3.7 %, with the floor's level known to 2.3 % (a clean
+    cheetah twin's estimated qvel noise): within three standard errors, so ``no_mismatch``; the
+    same excess on a declared (exact) floor with a replicate z of 40, or an excess of 22 % on the
+    estimated one, is a mismatch."""
+    from dogbo.diagnose.pipeline import FLOOR_Z, decide, floor_sd, within_floor
+
+    assert decide([], [], [], True, False, ("bfoot", 0.037, 40.0), 0.023) == ("no_mismatch", [])
+    assert decide([], [], [], True, False, ("bfoot", 0.037, 40.0), 0.0)[0] == "unexplained"
+    assert decide([], [], [], False, True, ("fshin", 0.22, 200.0), 0.023)[0] == "unexplained"
+    assert floor_sd(0.09, 3.0, 0.04) == pytest.approx(0.05)  # replicates 0.03 and the level 0.04
+    assert within_floor(0.0, 0.0, 0.0) and not within_floor(1.0, 2 * FLOOR_Z, 0.0)
+    assert within_floor(-0.01, -1.0, 0.0)  # below the floor: nothing to report
 
 
 def test_rescoring_keeps_a_mismatch_left_by_accepted_terms():
