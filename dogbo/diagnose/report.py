@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib
@@ -75,7 +76,9 @@ def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
     lines += [
         f"Sensor noise ({'estimated' if nz['estimated'] else 'given'}): qpos {nz['qpos']:.3g}, "
         f"qvel {nz['qvel']:.3g} (estimate from the data: {nz['estimate']['qpos']:.3g}, "
-        f"{nz['estimate']['qvel']:.3g}).",
+        f"{nz['estimate']['qvel']:.3g}"
+        + (f" ± {50 * se:.1f} %" if math.isfinite(se := nz["estimate"].get("qvel_power_se", math.inf)) else "")
+        + ").",
         "",
         "## Named effects",
         "",
@@ -104,6 +107,20 @@ def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
             *[f"- {what}" for what in bud["skipped"]],
             "",
             "What it skipped could have named more, or other, effects: rerun with a larger budget to be sure.",
+        ]
+    if diagnosis.get("weak_terms"):
+        worst = diagnosis["selection"].get("worst_dof")
+        lines += [
+            "",
+            "Accepted on the training recordings, not named (refuted on the held-out windows or weak): "
+            + ", ".join(f"{t['kind']}:{t['target']}" for t in diagnosis["weak_terms"])
+            + "."
+            + (
+                f" The largest excess over the floor is {100 * worst['excess']:.1f} % at {worst['dof']}, "
+                f"{worst['excess'] / worst['sd']:.1f} standard errors above the floor (its replicates' spread and the error of its level together)."
+                if worst and worst["sd"] > 0
+                else ""
+            ),
         ]
     lines += ["", "## Located and unexplained", ""]
     sig = [c for c in diagnosis["located"] if c["significant"]]
