@@ -117,7 +117,8 @@ def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
             + "."
             + (
                 f" The largest excess over the floor is {100 * worst['excess']:.1f} % at {worst['dof']}, "
-                f"{worst['excess'] / worst['sd']:.1f} standard errors above the floor (its replicates' spread and the error of its level together)."
+                f"{worst['excess'] / worst['sd']:.1f} standard errors above the floor (its replicates' "
+                "spread and the error of its level together)."
                 if worst and worst["sd"] > 0
                 else ""
             ),
