@@ -104,7 +104,9 @@ def page(results: Path, out_dir: Path) -> str:
         "Chosen on runs 1-50 (docs/results/recommend/selection.md), confirmed on runs 101-150 "
         "(`confirm/`, never used to choose or tune); beside it `dog`, `se` and the reference protocol's "
         f"`adjusted_dog` in the same setting and draw, ✗ where the goal is missed, and where it is more "
-        f"than {claims.NOISE_RUNS} runs below `dog` or `se`.\n\n"
+        f"than {claims.NOISE_RUNS} runs below `dog` or `se`. `why`, where a goal is missed: the best any "
+        "other method reached in the setting, what DoG reaches there with no mismatch at all, and the "
+        "run-by-run split against the rival it fell below. The goals were reported, not tuned to.\n\n"
     )
     parts.append(claims.markdown(claims.goals_table(everything)))
     parts.append("\n## What the figures cost\n\nWall time of the settings in the tables, as measured:\n\n")

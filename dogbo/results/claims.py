@@ -266,16 +266,47 @@ GOALS = (
 )
 
 
+def _why_short(r: Results, ctrl: str, sim: str, p: float, trial: int, method: str, goal: float, below: dict) -> str:
+    """What the tables say about a missed goal: the best any method reached in the setting (per
+    draw), what DoG reaches with no mismatch at all (Figure 2's ±0 % cell), and the run-by-run
+    split against each rival the method fell below (sign test)."""
+    parts, ceiling = [], []
+    for label, seed in (("runs 1-50", SELECTION_SEED), ("runs 101-150", CONFIRMATION_SEED)):
+        runs = r.df[(r.df.draw == seed)]
+        methods = sorted(set(runs.method[(runs.controller == ctrl) & (runs.simulator == sim)]) - {method})
+        got = {m: kn for m in methods if (kn := r.walked(ctrl, sim, p, m, trial, seed)) is not None}
+        if got:
+            best = max(got, key=lambda m: got[m][0])
+            if got[best][0] < goal * got[best][1]:
+                ceiling.append(f"{best} {_pct(got[best])} on {label}")
+    if ceiling:
+        parts.append("no other method reaches it either (best: " + ", ".join(ceiling) + ")")
+    if sim == "hardware" and p > 0:
+        clean = r.walked(ctrl, sim, 0.0, "dog", trial)
+        if clean is not None:
+            parts.append(f"with no mismatch (±0 %) dog walks {_pct(clean)} by trial {trial}")
+    for (label, rival), seed in below.items():
+        split = r.paired(ctrl, sim, p, method, rival, trial, seed)
+        if split is not None:
+            parts.append(
+                f"below {rival} on {label}: {split[0]} runs only {method} walked, {split[1]} only {rival} "
+                f"(sign test p {split[2]:.2f})"
+            )
+    return "; ".join(parts)
+
+
 def goals_table(df: pd.DataFrame, method: str = RECOMMENDED) -> pd.DataFrame:
     """``method`` against its goals: ≥ 95 % walked by the cell's trial (every run under the
     under-modelled simulators) and never more than :data:`NOISE_RUNS` runs below ``dog`` or
     ``se`` there; on the selection and the confirmation seeds. The reference protocol's
-    ``adjusted_dog`` is shown beside, not compared."""
+    ``adjusted_dog`` is shown beside, not compared. ``why``, where a goal is missed on a draw:
+    what the tables say about it (:func:`_why_short`)."""
     r = Results(df)
     rows = []
     for figure, ctrl, sim, p, trial in GOALS:
         goal = 1.0 if figure == "3" else 0.95
         row = dict(figure=figure, setting=f"{ctrl}, map {sim}, ±{p:.0%}", goal=f"≥ {goal:.0%} by trial {trial}")
+        missed, fell_below = False, {}
         for label, seed in (
             ("selection (runs 1-50)", SELECTION_SEED),
             ("confirmation (runs 101-150)", CONFIRMATION_SEED),
@@ -289,12 +320,15 @@ def goals_table(df: pd.DataFrame, method: str = RECOMMENDED) -> pd.DataFrame:
             below = [
                 m for m, kn in rivals.items() if m != "adjusted_dog" and kn is not None and own[0] < kn[0] - NOISE_RUNS
             ]
+            missed |= own[0] < goal * own[1] or bool(below)
+            fell_below.update({(label.split("(")[1].rstrip(")"), m): seed for m in below})
             shown = [f"{m} {_pct(kn)}" for m, kn in rivals.items() if kn is not None]
             if shown:
                 text += "; " + ", ".join(shown)
             if below:
                 text += f" (below {', '.join(below)})"
             row[label] = text
+        row["why"] = _why_short(r, ctrl, sim, p, trial, method, goal, fell_below) if missed else ""
         rows.append(row)
     return pd.DataFrame(rows)
 

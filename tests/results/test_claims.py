@@ -129,6 +129,25 @@ def test_goals_of_the_recommended_method_on_both_draws():
     assert alone.loc["50d, map simple_gears, ±0%", "selection (runs 1-50)"] == "100% (50/50) ✓"
 
 
+def test_a_missed_goal_says_why_from_the_tables():
+    """9-D ±60 %: dogbo 43 of 50, DoG 46 (the best), DoG with no mismatch 47: the why names the
+    ceiling, the no-mismatch level and the run-by-run split against DoG; a met goal has none."""
+    dogbo = [3] * 43 + [None] * 7  # runs 0-42 walk
+    dog = [None] * 2 + [3] * 46 + [None] * 2  # runs 2-47: 2 only dogbo walked (0, 1), 5 only dog (43-47)
+    parts = [
+        cell("9d", "hardware", 0.6, claims.RECOMMENDED, dogbo, 20),
+        cell("9d", "hardware", 0.6, "dog", dog, 20),
+        cell("9d", "hardware", 0.0, "dog", early(47), 20),
+        cell("5d", "hardware", 0.6, claims.RECOMMENDED, early(50), 20),
+    ]
+    g = claims.goals_table(pd.concat(parts, ignore_index=True)).set_index("setting")
+    why = g.loc["9d, map hardware, ±60%", "why"]
+    assert "no other method reaches it either (best: dog 92% (46/50) on runs 1-50)" in why
+    assert "with no mismatch (±0 %) dog walks 94% (47/50) by trial 10" in why
+    assert "below dog on runs 1-50: 2 runs only dogbo walked, 5 only dog (sign test p 0.45)" in why
+    assert g.loc["5d, map hardware, ±60%", "why"] == ""
+
+
 def test_wall_times_per_figure():
     df = pd.concat(
         [
