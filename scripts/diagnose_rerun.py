@@ -12,6 +12,15 @@ ended there (``--select refuted_terms``).
     python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev2,/dev3,/dev4,/dev5}/*_classes.jsonl \\
         --scratch /tmp/rerun --merge
 
+A change to how the benchmark measures the oracle reaches only the ``fit.heldout_one_step_nrmse.oracle``
+of the rows whose hidden effect changes the contacts (a ground term): ``--oracle`` recomputes it
+in place (atomically) at the row's own noise levels, with no diagnosis run. Only ``*_classes``
+files: their corrected models were measured over their own floors (ground terms recalibrate it);
+the per-draw files (``walker.jsonl``, ``biped.jsonl``) predate that and measured both over the
+nominal floor, and the biped's rows were drawn on an earlier biped model: they are left as they are.
+
+    python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev?,/untouched}/*_classes.jsonl --oracle
+
 A row is re-drawn from its seed with its file's class cycle (``*_classes``: the widened
 benchmark's cycle of its model, stratified) and diagnosed with ``--budget-s``; the re-drawn hidden
 effect must equal the row's, or the script stops. Re-runs are appended per row to the scratch
@@ -27,6 +36,8 @@ import os
 import sys
 import tempfile
 from pathlib import Path
+
+import mujoco
 
 from dogbo.diagnose import benchmark as B
 
@@ -104,6 +115,60 @@ def rerun(
         print(f"{path} {row['seed']}: {row['seconds']:.1f} s -> {new['seconds']:.1f} s; {_names(new)}", flush=True)
 
 
+def _draw(path: Path) -> tuple[tuple[str, ...], bool]:
+    """The classes a results file was drawn with and whether cycled by seed (stratified)."""
+    name = path.stem
+    if name.endswith("_classes"):
+        return CYCLES.get(name[: -len("_classes")], B.GROUND_CYCLE), True
+    return B.twins.CLASSES, False
+
+
+def reoracle(paths: list[Path], nthread: int) -> None:
+    """Recompute the held-out oracle NRMSE of every ground-effect row, in place (atomically)."""
+    from dogbo.diagnose.fit import REFLOOR
+    from dogbo.diagnose.pipeline import oracle_nrmse
+
+    subjects: dict[str, tuple] = {}
+    for path in paths:
+        if not path.stem.endswith("_classes"):
+            print(f"{path}: not a *_classes file, left as it is", flush=True)
+            continue
+        rows = B.load(path)
+        todo = [r for r in rows if r["hidden"]["kind"] in REFLOOR and r["subject"] != "biped"]
+        if not todo:
+            continue
+        classes, stratified = _draw(path)
+        for row in todo:
+            name = row["subject"]
+            if name not in subjects:
+                sub = B.suite_subject(name)
+                nominal = mujoco.MjModel.from_xml_path(str(sub.xml))
+                subjects[name] = (sub, nominal, B.pilot(sub, nominal))
+            sub, nominal, scales = subjects[name]
+            twin, recs = B.make_twin(sub, nominal, row["seed"], scales, classes, stratified)
+            if not _same_hidden(twin.hidden.as_dict(), row["hidden"]):
+                raise SystemExit(
+                    f"{path} seed {row['seed']}: re-drawn hidden effect {twin.hidden} differs from the row's"
+                )
+            fit = row["fit"]["heldout_one_step_nrmse"]
+            old = fit["oracle"]
+            fit["oracle"] = oracle_nrmse(
+                sub.xml,
+                recs[:3],
+                recs[3:],
+                [twin.hidden.as_dict()],
+                row["noise"]["qpos"],
+                row["noise"]["qvel"],
+                nthread,
+            )
+            print(f"{path} {row['seed']} {row['hidden']['kind']}: oracle {old:.5f} -> {fit['oracle']:.5f}", flush=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".jsonl")
+        with os.fdopen(fd, "w") as fh:
+            for r in rows:
+                fh.write(json.dumps(r, default=float) + "\n")
+        os.replace(tmp, path)
+
+
 def merge(paths: list[Path], scratch: Path) -> None:
     for path in paths:
         src = _scratch(scratch, path)
@@ -129,7 +194,8 @@ def merge(paths: list[Path], scratch: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("files", nargs="+", type=Path, help="benchmark results (JSONL)")
-    ap.add_argument("--scratch", type=Path, required=True, help="folder of the re-run rows")
+    ap.add_argument("--scratch", type=Path, help="folder of the re-run rows (required but with --oracle)")
+    ap.add_argument("--oracle", action="store_true", help="recompute the ground rows' oracle NRMSE in place")
     ap.add_argument("--over-s", type=float, default=45.0, help="re-run rows that took longer than this")
     ap.add_argument("--budget-s", type=float, default=60.0)
     ap.add_argument("--nthread", type=int, default=1)
@@ -146,6 +212,11 @@ def main(argv: list[str] | None = None) -> int:
         assert 0 <= k < n
     except (ValueError, AssertionError):
         ap.error(f"--shard must be k/n with 0 <= k < n; got {args.shard!r}")
+    if args.oracle:
+        reoracle(args.files, args.nthread)
+        return 0
+    if args.scratch is None:
+        ap.error("--scratch is required (but with --oracle)")
     if args.merge:
         merge(args.files, args.scratch)
     else:

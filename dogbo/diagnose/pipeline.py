@@ -31,7 +31,7 @@ import numpy as np
 
 from dogbo.diagnose import candidates as cand_mod
 from dogbo.diagnose import multistep as ms_mod
-from dogbo.diagnose.fit import WARMUP_S, Budget, Fitter, Selection
+from dogbo.diagnose.fit import REFLOOR, WARMUP_S, Budget, Fitter, Selection
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.noise import calibrate_floor, cell_excess, estimate_noise, qvel_noise
 from dogbo.diagnose.recordings import MIN_SAMPLES, Recording, RecordingError, load_recordings, split_by_trajectory
@@ -236,6 +236,47 @@ def _nrmse(engine: OneStep, floor, phase: np.ndarray, model, timing) -> float:
     """RMS of the one-step residual in units of the floor (its cell's power): 1.0 = noise only."""
     r = engine.residual(model, timing)
     return float(math.sqrt(np.mean(r * r / np.maximum(floor.power[phase], 1e-300))))
+
+
+def _oracle_nrmse(m, cands, held: OneStep, hphase, nphase: int, hfloor, sq: float, sv: float, oracle) -> float:
+    """Held-out one-step NRMSE of ``m`` with the true effects ``oracle``, measured as the corrected
+    model's is: over the model's own floor where its contacts differ (a ground term), else over the
+    nominal model's held-out floor ``hfloor``. (Over the nominal floor, a ground twin's oracle looked
+    better than the truth fitted exactly: a cheetah ground friction × 0.16 named at × 0.17 "closed"
+    76 % of the oracle's gap, 101 % over the same floors.)"""
+    h = float(m.opt.timestep)
+    om, ot = cand_mod.apply(m, [theta_of(cands, e, h) for e in oracle])
+    floor = hfloor
+    if any(e.get("physics", e["kind"]) in REFLOOR for e in oracle):
+        floor = calibrate_floor(held, hphase, nphase, sq, sv, seed=1, model=om)
+    return _nrmse(held, floor, hphase, om, ot)
+
+
+def oracle_nrmse(
+    model_path: str | os.PathLike,
+    train: list[Recording],
+    heldout: list[Recording],
+    oracle: list[dict],
+    noise_qpos: float,
+    noise_qvel: float,
+    nthread: int = 1,
+) -> float:
+    """The held-out one-step NRMSE of the model with the true effects ``oracle`` (``{kind, target,
+    value}``), as :func:`diagnose_recordings` reports it in ``fit.heldout_one_step_nrmse.oracle``
+    at the noise levels it used: blind benchmarks only, e.g. to re-score stored rows."""
+    nominal = mujoco.MjModel.from_xml_path(str(model_path))
+    engine = OneStep(nominal, train, nthread=nthread)
+    held = OneStep(nominal, heldout, nthread=nthread)
+    try:
+        _, phases = engine.phases()
+        extra = tuple(sorted({e["physics"] for e in oracle if "physics" in e} & set(cand_mod.OPTIONAL)))
+        cands = cand_mod.library(engine.model, engine.qpos, engine.qvel, train[0].dt, extra=extra)
+        hphase, _ = contact_phases_like(held, phases)
+        hfloor = calibrate_floor(held, hphase, len(phases), noise_qpos, noise_qvel, seed=1)
+        return _oracle_nrmse(engine.model, cands, held, hphase, len(phases), hfloor, noise_qpos, noise_qvel, oracle)
+    finally:
+        engine.close()
+        held.close()
 
 
 def theta_of(cands: list, effect: dict, timestep: float) -> tuple:
@@ -447,10 +488,7 @@ def diagnose_recordings(
         )
     else:
         after_h = _nrmse(held, hfloor, hphase, after, timing)
-    oracle_v = None
-    if oracle is not None:
-        om, ot = cand_mod.apply(m, [theta_of(cands, e, h) for e in oracle])
-        oracle_v = _nrmse(held, hfloor, hphase, om, ot)
+    oracle_v = None if oracle is None else _oracle_nrmse(m, cands, held, hphase, len(phases), hfloor, sq, sv, oracle)
     rb = rollout_error(held, held.model, None, ROLLOUT_HORIZON_S)
     ra = rollout_error(held, after, timing, ROLLOUT_HORIZON_S)
     engine.close()

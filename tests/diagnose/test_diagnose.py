@@ -13,7 +13,7 @@ import pytest
 from dogbo.diagnose import candidates as C
 from dogbo.diagnose import scoring, twins
 from dogbo.diagnose.model_modifier import apply_effect
-from dogbo.diagnose.noise import estimate_noise
+from dogbo.diagnose.noise import calibrate_floor, estimate_noise
 from dogbo.diagnose.pipeline import theta_of
 from dogbo.diagnose.recordings import Recording, RecordingError, load_recording, write_recording
 from dogbo.diagnose.residual import OneStep, matched_model
@@ -891,3 +891,34 @@ def test_diagnose_names_a_hidden_contact_offset(tmp_path, walker_xml, walker):
     assert dg["verdict"] == "named" and len(dg["effects"]) == 1
     one = dg["fit"]["heldout_one_step_nrmse"]
     assert one["after"] < 1.3 < one["before"]
+
+
+def test_the_oracle_of_a_ground_twin_is_measured_over_its_own_floor(walker_xml, walker):
+    """The benchmark's oracle NRMSE is measured as a corrected model's is: a ground term changes the
+    contacts, and so the noise floor, and is measured over the floor of the model it describes; a
+    mass is measured over the nominal model's held-out floor. (Over the nominal floor a cheetah
+    ground friction named at × 0.17 against a true × 0.16 "closed" 76 % of the oracle's gap.)"""
+    from dogbo.diagnose.pipeline import _nrmse, contact_phases_like, oracle_nrmse, theta_of
+
+    nominal, m = walker
+    sq, sv = 1e-4, 1e-2
+    for hidden, own in (
+        (twins.Hidden("ground_friction", "floor", 0.7, 0.2), True),
+        (twins.Hidden("mass", "torso", float(nominal.body_mass[1]), 1.2 * float(nominal.body_mass[1])), False),
+    ):
+        recs = _recs(walker_xml, nominal, hidden, n=3, duration=1.5, sq=sq, sv=sv, seed=3)
+        got = oracle_nrmse(walker_xml, recs[:2], recs[2:], [hidden.as_dict()], sq, sv)
+        engine, held = OneStep(nominal, recs[:2], nthread=1), OneStep(nominal, recs[2:], nthread=1)
+        _, phases = engine.phases()
+        cands = C.library(engine.model, engine.qpos, engine.qvel, REC_DT)
+        hphase, _ = contact_phases_like(held, phases)
+        om, ot = C.apply(engine.model, [theta_of(cands, hidden.as_dict(), float(engine.model.opt.timestep))])
+        over = {
+            which: _nrmse(held, calibrate_floor(held, hphase, len(phases), sq, sv, seed=1, model=mm), hphase, om, ot)
+            for which, mm in (("own", om), ("nominal", None))
+        }
+        engine.close()
+        held.close()
+        assert got == pytest.approx(over["own" if own else "nominal"], rel=1e-9)
+        if own:
+            assert abs(over["own"] - over["nominal"]) > 1e-3 * over["own"]  # the floors do differ
