@@ -74,6 +74,8 @@ def cells(model: str, split: str) -> dict[str, str]:
             out[f"class right: {k}"] = _frac(*s["class_accuracy"][k])
         else:
             out[f"class right: {k}"] = "inert" if k in inert["kinds"] else "—"
+    shown, n_shown = s["class_accuracy_shown"]
+    out["class right, every class, where the oracle gains > 0.01"] = _frac(shown or 0.0, n_shown)
     loc = s["location_accuracy_given_class"].values()
     n_loc = sum(n for _, n in loc)
     out["location, when the class is right"] = _frac(sum(a * n for a, n in loc) / n_loc if n_loc else 0, n_loc)

@@ -16,6 +16,7 @@ from dogbo.diagnose import pipeline as D  # noqa: E402
 from dogbo.diagnose import twins  # noqa: E402
 
 MIN_CONFIDENCE = 0.5  # an effect at or above this confidence is a confident name
+ORACLE_GAIN = 0.01  # an oracle better than the nominal model by this held-out NRMSE shows its effect
 
 
 def relocate(row: dict) -> dict:
@@ -54,6 +55,12 @@ def relocate(row: dict) -> dict:
         row["verdict"] = "unexplained"
         row["unexplained"] = row["unexplained"] or located
     return row
+
+
+def _oracle_gain(row: dict) -> float:
+    """How much the oracle improves the held-out one-step NRMSE on the nominal model's (0 if unknown)."""
+    f = row["fit"]["heldout_one_step_nrmse"]
+    return 0.0 if f.get("oracle") is None else float(f["before"] - f["oracle"])
 
 
 def top_effect(row: dict) -> dict | None:
@@ -122,6 +129,13 @@ def score(rows: list[dict]) -> dict:
                     }
                 )
     out["class_accuracy"] = acc
+    # the same over the twins whose effect the data can show: the oracle (the nominal model with
+    # the true effect) fits the held-out data better than the nominal model by over ORACLE_GAIN
+    shown = [r for k in classes for r in by(k) if _oracle_gain(r) > ORACLE_GAIN]
+    out["class_accuracy_shown"] = (
+        float(np.mean([(top_effect(r) or {}).get("kind") == r["hidden"]["kind"] for r in shown])) if shown else None,
+        len(shown),
+    )
     out["location_accuracy_given_class"] = loc
     errs = [e["error"] for e in errors if np.isfinite(e["error"])]
     out["median_magnitude_error"] = (float(np.median(errs)) if errs else None, len(errs))
@@ -146,7 +160,7 @@ def score(rows: list[dict]) -> dict:
         gaps.append((gap, f["before"] - f["after"]))
     if gaps:
         g = np.array(gaps)
-        big = g[:, 0] > 0.01  # twins where the oracle is measurably better than the nominal model
+        big = g[:, 0] > ORACLE_GAIN  # twins where the oracle is measurably better than the nominal model
         out["oracle_gap_closed"] = (float(g[big, 1].sum() / g[big, 0].sum()) if big.any() else None, int(big.sum()))
         out["oracle_gap_closed_median"] = (
             float(np.median(g[big, 1] / g[big, 0])) if big.any() else None,

@@ -111,3 +111,23 @@ def test_rescoring_keeps_a_mismatch_left_by_accepted_terms():
     row = {"verdict": "unexplained", "effects": [], "unexplained": [cell], "located": []}
     assert relocate(row)["verdict"] == "unexplained"
     assert relocate({**row, "unexplained": [{**cell, "terms": False}]})["verdict"] == "no_mismatch"
+
+
+def test_class_accuracy_where_the_data_show_the_effect():
+    """Twins whose oracle fits the held-out data better than the nominal model by more than
+    ORACLE_GAIN are scored apart: a miss the oracle cannot tell from the nominal model is not one."""
+
+    def row(seed, named, gain):
+        eff = [{"kind": "damping", "target": "knee", "nominal": 1.0, "value": 2.0, "interval": [1.9, 2.1],
+                "confidence": 0.99, "aliases": []}] if named else []  # fmt: skip
+        r = _row(eff, [], before=1.5, oracle=1.5 - gain)
+        r.update(seed=seed, verdict="named" if named else "no_mismatch", seconds=10.0)
+        r["fit"]["heldout_one_step_nrmse"]["after"] = 1.5 - (gain if named else 0.0)
+        r["hidden"].update(nominal=1.0, value=2.0)
+        return r
+
+    rows = [row(1, True, 0.2), row(2, False, 0.2), row(3, False, 0.001), row(4, True, 0.005)]
+    s = scoring.score(rows)
+    assert s["class_accuracy"]["damping"] == (0.5, 4)
+    assert s["class_accuracy_shown"] == (0.5, 2)
+    assert scoring.score(rows[2:])["class_accuracy_shown"] == (None, 0)
