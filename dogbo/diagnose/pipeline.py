@@ -228,7 +228,11 @@ def floor_sd(excess: float, z: float, floor_se: float) -> float:
 
 
 def within_floor(excess: float, z: float, floor_se: float) -> bool:
-    """Whether ``excess`` is within :data:`FLOOR_Z` standard errors of the floor (:func:`floor_sd`)."""
+    """Whether ``excess`` is within :data:`FLOOR_Z` standard errors of the floor (:func:`floor_sd`).
+    A floor of unknown level (a non-finite ``floor_se``: the noise could not be estimated) vouches
+    for nothing: False."""
+    if not math.isfinite(floor_se):
+        return False
     return excess <= FLOOR_Z * floor_sd(excess, z, floor_se)
 
 
@@ -506,7 +510,7 @@ def diagnose_recordings(
             "qpos": sq,
             "qvel": sv,
             "estimated": estimated,
-            "estimate": {"qpos": est_q, "qvel": est_v, "qvel_power_se": est_v_se},
+            "estimate": {"qpos": est_q, "qvel": est_v, "qvel_power_se": est_v_se if math.isfinite(est_v_se) else None},
         },
         "model": {
             "path": str(model_path),
@@ -537,8 +541,8 @@ def diagnose_recordings(
                 "dof": worst_cell[0],
                 "excess": worst_cell[1],
                 "z": worst_cell[2],
-                "floor_se": floor_se,
-                "sd": floor_sd(worst_cell[1], worst_cell[2], floor_se),
+                "floor_se": floor_se if math.isfinite(floor_se) else None,
+                "sd": floor_sd(*worst_cell[1:], floor_se) if math.isfinite(floor_se) else None,
             },
         },
         "multistep": multistep,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import matplotlib
@@ -77,7 +76,7 @@ def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
         f"Sensor noise ({'estimated' if nz['estimated'] else 'given'}): qpos {nz['qpos']:.3g}, "
         f"qvel {nz['qvel']:.3g} (estimate from the data: {nz['estimate']['qpos']:.3g}, "
         f"{nz['estimate']['qvel']:.3g}"
-        + (f" ± {50 * se:.1f} %" if math.isfinite(se := nz["estimate"].get("qvel_power_se", math.inf)) else "")
+        + (f" ± {50 * se:.1f} %" if (se := nz["estimate"].get("qvel_power_se")) is not None else "")
         + ").",
         "",
         "## Named effects",
@@ -119,7 +118,7 @@ def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
                 f" The largest excess over the floor is {100 * worst['excess']:.1f} % at {worst['dof']}, "
                 f"{worst['excess'] / worst['sd']:.1f} standard errors above the floor (its replicates' "
                 "spread and the error of its level together)."
-                if worst and worst["sd"] > 0
+                if worst and worst.get("sd")
                 else ""
             ),
         ]

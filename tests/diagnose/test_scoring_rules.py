@@ -101,6 +101,9 @@ def test_refuted_terms_within_the_floors_own_error_are_no_mismatch():
     assert floor_sd(0.09, 3.0, 0.04) == pytest.approx(0.05)  # replicates 0.03 and the level 0.04
     assert within_floor(0.0, 0.0, 0.0) and not within_floor(1.0, 2 * FLOOR_Z, 0.0)
     assert within_floor(-0.01, -1.0, 0.0)  # below the floor: nothing to report
+    # a floor of unknown level (the noise could not be estimated) vouches for nothing
+    assert not within_floor(0.0, 0.0, float("inf"))
+    assert decide([], [], [], True, False, ("bfoot", 0.037, 40.0), float("inf"))[0] == "unexplained"
 
 
 def test_rescoring_keeps_a_mismatch_left_by_accepted_terms():
