@@ -96,6 +96,8 @@ def qvel_noise(
     (within a recording; ``boots`` resamples, its own seed): sampling, the replayed responses'
     noise and the spread of the DoFs all enter it. ``(0, inf)`` when nothing is estimable.
     """
+    if int(block) < 1 or int(boots) < 2:
+        raise ValueError(f"qvel_noise needs block >= 1 samples and boots >= 2 resamples; got {block}, {boots}")
     rng = np.random.default_rng(seed)
     same = engine.rec_id[1:] == engine.rec_id[:-1]
     rid = engine.rec_id[1:][same]

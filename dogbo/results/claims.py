@@ -307,9 +307,9 @@ def goals_table(df: pd.DataFrame, method: str = RECOMMENDED) -> pd.DataFrame:
         goal = 1.0 if figure == "3" else 0.95
         row = dict(figure=figure, setting=f"{ctrl}, map {sim}, ±{p:.0%}", goal=f"≥ {goal:.0%} by trial {trial}")
         missed, fell_below = False, {}
-        for label, seed in (
-            ("selection (runs 1-50)", SELECTION_SEED),
-            ("confirmation (runs 101-150)", CONFIRMATION_SEED),
+        for label, runs, seed in (
+            ("selection (runs 1-50)", "runs 1-50", SELECTION_SEED),
+            ("confirmation (runs 101-150)", "runs 101-150", CONFIRMATION_SEED),
         ):
             own = r.walked(ctrl, sim, p, method, trial, seed)
             if own is None:
@@ -321,7 +321,7 @@ def goals_table(df: pd.DataFrame, method: str = RECOMMENDED) -> pd.DataFrame:
                 m for m, kn in rivals.items() if m != "adjusted_dog" and kn is not None and own[0] < kn[0] - NOISE_RUNS
             ]
             missed |= own[0] < goal * own[1] or bool(below)
-            fell_below.update({(label.split("(")[1].rstrip(")"), m): seed for m in below})
+            fell_below.update({(runs, m): seed for m in below})
             shown = [f"{m} {_pct(kn)}" for m, kn in rivals.items() if kn is not None]
             if shown:
                 text += "; " + ", ".join(shown)

@@ -650,3 +650,9 @@ def test_a_window_accepted_group_yields_to_its_member_unless_it_gains_a_window_b
     assert (theta, gain, lo, hi) == ((0.3, 636.0, 0.25, 0.35) if named == "elbow" else (0.2, group_gain, 0.1, 0.3))
     assert calls[0] == ["all", "elbow", "shoulder"]  # the member was a front runner: not refit again
     assert step["window_rival_term"] != f"damping:{named}"  # the rival is another term
+
+
+@pytest.mark.parametrize("block, boots", [(0, 200), (100, 1)])
+def test_qvel_noise_refuses_an_empty_bootstrap(block, boots):
+    with pytest.raises(ValueError, match="block >= 1 samples and boots >= 2"):
+        qvel_noise(None, 1e-4, block=block, boots=boots)
