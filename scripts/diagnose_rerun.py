@@ -2,7 +2,8 @@
 
 A change to the budget rule reaches the rows at a budget's edge (``--select edge``, the default);
 a change to the verdict of searches whose terms all ended refuted or weak reaches the rows that
-ended there (``--select refuted_terms``).
+ended there (``--select refuted_terms``); a change to the window test reaches the rows whose search
+ran one (``--select window_tests``).
 
     # the rows whose search hit the budget or took over 45 s, in two shards (one per core)
     python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev2,/dev3,/dev4,/dev5}/*_classes.jsonl \\
@@ -56,7 +57,12 @@ def refuted_terms(row: dict, over_s: float = 0.0) -> bool:
     return row["verdict"] == "unexplained" and bool(cells) and bool(cells[0].get("terms"))
 
 
-SELECT = {"edge": at_edge, "refuted_terms": refuted_terms}
+def window_tested(row: dict, over_s: float = 0.0) -> bool:
+    """Whether ``row``'s search ran a window test of front runners (``Windows.test``)."""
+    return any(step.get("window_tests") for step in row.get("trace") or [])
+
+
+SELECT = {"edge": at_edge, "refuted_terms": refuted_terms, "window_tests": window_tested}
 
 
 def _scratch(scratch: Path, path: Path) -> Path:

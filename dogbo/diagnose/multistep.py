@@ -46,6 +46,10 @@ WINDOW_REPS = 8  # noisy restarts per window that measure its residual's spread
 FD_STEP = 1e-4  # finite-difference step, relative: small enough not to straddle the contact events
 FD_INTERVAL = 1e-4  # that switch a few windows discontinuously (a 1e-2 step reads their jumps as slope)
 REACH = 10.0  # upper bound of a parameter: its one-step value + REACH x its scale
+# a trial whose start fits the windows worse than leaving it out (a one-step estimate clipped at
+# its bound, a contact made so stiff the windows diverge) is started this many halvings nearer its
+# nominal value at most: the nested fit then starts no worse than the model without it
+START_HALVINGS = 4
 
 
 @dataclasses.dataclass
@@ -338,7 +342,8 @@ class Windows:
         ``stop``: asked after each trial; once it returns true the trials left are not run (``None``).
 
         ``gain`` is the drop of the whitened window sum of squares when the term, started at
-        ``theta`` (its one-step or screened estimate), is refit on the windows, from ``accepted``
+        ``theta`` (its one-step or screened estimate; halved toward the nominal value while the
+        windows fit worse there than without it, :meth:`_nested_start`), is refit on the windows, from ``accepted``
         refit there first and then held (nested fits, :meth:`refit_held`); the whitening is
         measured at ``accepted``; ``lo, hi`` the refit's 95 % interval (``nan`` for a delay).
         """
@@ -355,9 +360,27 @@ class Windows:
             if c.kind == "actuator_delay":
                 out.append((base - self.cost(terms), theta, math.nan, math.nan))
                 continue
+            terms = self._nested_start(held, c, theta, base)
             th, lo, hi, _, c1 = self.fit(terms, [len(accepted)])
             out.append((base - c1, float(th[-1]), lo[-1], hi[-1]))
         return out
+
+    def _nested_start(
+        self, held: list[tuple[Candidate, float]], c: Candidate, theta: float, base: float
+    ) -> list[tuple[Candidate, float]]:
+        """``held`` plus ``c`` at a start no worse than ``held`` alone (cost ``base``), if one of
+        ``theta``'s :data:`START_HALVINGS` halvings toward the nominal value is; else the last.
+
+        The trial's nominal value is the model without it, so its nested window fit can always
+        end at least as well as ``base``; a local optimiser started where the windows diverge does
+        not get there (measured: a cheetah ground damping started at its one-step bound, x 0.1,
+        ends at a gain of -657,277; started halfway it gains 449 at x 0.75 against the true x 0.47).
+        """
+        for _ in range(START_HALVINGS):
+            if not self.cost(held + [(c, theta)]) > base:
+                break
+            theta = 0.5 * theta
+        return held + [(c, theta)]
 
 
 def refit(
