@@ -49,10 +49,12 @@ GROUND_CYCLE = (
 NO_GROUND_CYCLE = ("frictionloss", "damping", "armature", "mass", "actuator_gain", "clean", "clean", "backlash")
 #: development seeds of the widened benchmark (6000 + 3 cycles)
 DEV_FIRST_SEED = 6000
-#: the untouched split, fixed before it ran: one cycle per model, hopper 10500-10510 and cheetah_anon
-#: 10600-10610 (GROUND_CYCLE), acrobot 10700-10707 (NO_GROUND_CYCLE), each run once with
+#: the untouched split, fixed before it ran: one cycle per model, hopper 10800-10810 and cheetah_anon
+#: 10900-10910 (GROUND_CYCLE), acrobot 11000-11007 (NO_GROUND_CYCLE), each run once with
 #: --budget-s 60 and the final code. Earlier untouched splits were read after their runs and are
-#: development rows now: 10200-10210 / 10300-10310 / 10400-10407 (``DEV5_FIRST_SEED``; its clean
+#: development rows now: 10500-10510 / 10600-10610 / 10700-10707 (``DEV6_FIRST_SEED``; its
+#: cheetah ground damping 10610 was read for the contact-softness misses that gave the window
+#: test's nested start), 10200-10210 / 10300-10310 / 10400-10407 (``DEV5_FIRST_SEED``; its clean
 #: cheetah 10304 gave the floor-level margin of ``pipeline.FLOOR_Z``), 9900-9910 / 10000-10010 /
 #: 10100-10107 (``DEV4_FIRST_SEED``; its misses gave no rule), 9600-9610 / 9700-9710 / 9800-9807
 #: (``DEV3_FIRST_SEED``; acrobot 9801 gave the window test's group-member rule), 9300-9310 /
@@ -63,7 +65,8 @@ DEV2_FIRST_SEED = {"hopper": 9300, "cheetah_anon": 9400, "acrobot": 9500}
 DEV3_FIRST_SEED = {"hopper": 9600, "cheetah_anon": 9700, "acrobot": 9800}
 DEV4_FIRST_SEED = {"hopper": 9900, "cheetah_anon": 10000, "acrobot": 10100}
 DEV5_FIRST_SEED = {"hopper": 10200, "cheetah_anon": 10300, "acrobot": 10400}
-UNTOUCHED_FIRST_SEED = {"hopper": 10500, "cheetah_anon": 10600, "acrobot": 10700}
+DEV6_FIRST_SEED = {"hopper": 10500, "cheetah_anon": 10600, "acrobot": 10700}
+UNTOUCHED_FIRST_SEED = {"hopper": 10800, "cheetah_anon": 10900, "acrobot": 11000}
 
 
 @dataclasses.dataclass
