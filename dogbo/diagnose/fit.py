@@ -136,7 +136,8 @@ class Budget:
     before a refit, the window screen (and between its candidates), the window test (and between
     its front runners), its dissipation, parsimony and rival refits, and the drop-one tests. A step
     is started only if its expected cost (:meth:`expect`: the longest one of its kind this search
-    has measured, else a prior in one-step replays; a window step: one front runner's window fit),
+    has measured, else a prior in one-step replays; a refit: at least its native fits at the
+    longest fit measured; a window step: one front runner's window fit),
     and what accepting its term costs later, end before the deadline. A rival test priced out is
     replaced by the runner-up's own window gain. A front runner above the one-step bar whose refit
     would not is tried at its screened value (two replays; the joint refit refines it): what the
@@ -403,7 +404,13 @@ class Fitter:
                 after = self.budget.per_term
                 if c.kind in REFLOOR and self.refloor is not None:
                     after += self.budget.expect("refloor", self.budget.floor_s)
-                cost = self.budget.expect(kind, REFIT_PRIOR_REPLAYS * self.budget.replay_s)
+                # a refit runs one native fit per rival (and again for a group's best member): priced
+                # at the longest of its kind, and at least its fits at the longest fit measured
+                # (measured: a first all-joint damping, priced as one fit, took 12.5 s, six fits,
+                # and ended a cheetah diagnosis at 63 s of its 60)
+                fits = self._refit_fits(accepted, c)
+                per_fit = self.budget.expect("refit_per_fit", REFIT_PRIOR_REPLAYS * self.budget.replay_s)
+                cost = max(self.budget.expect(kind, 0.0), fits * per_fit)
                 if self.budget.fits(cost + after):
                     t_refit = self.budget.clock()
                     sse_before = self.sse(accepted)
@@ -411,7 +418,9 @@ class Fitter:
                     if c.group:
                         c, theta = self._parsimony(accepted, c, theta, scores, step)
                     sse_after = self.sse(accepted + [(c, theta)])
-                    self.budget.record(kind, self.budget.clock() - t_refit)
+                    spent = self.budget.clock() - t_refit
+                    self.budget.record(kind, spent)
+                    self.budget.record("refit_per_fit", spent / fits)
                     step.update(refit=f"{c.kind}:{c.target}", refit_theta=theta)
                 elif self.budget.fits(2 * self.budget.replay_s + after):
                     # no time for its refit: what the budget was spent finding is kept at its screened
@@ -501,6 +510,30 @@ class Fitter:
             # a window-accepted term also stands only as far as above its window rivals
             t.share = min(t.share, window_share.get(f"{t.cand.kind}:{t.cand.target}", 1.0))
         return Selection(terms, sse_nominal, sse_final, self.sse_floor, trace)
+
+    def _refit_fits(self, accepted: Terms, c: Candidate) -> int:
+        """How many native fits the refit of ``c`` runs (:meth:`refine`, and :meth:`_parsimony`'s
+        refit of a group's best member): a dissipation term one per rival kind on its joint, an
+        actuator term gain, delay and lag, any other one."""
+        taken = {(t.kind, t.target) for t, _ in accepted}
+
+        def of(x: Candidate) -> int:
+            if x.kind in DISSIPATION:
+                return max(
+                    1,
+                    sum(
+                        1
+                        for y in self.cands
+                        if y.kind in DISSIPATION and y.target == x.target and (y.kind, y.target) not in taken
+                    ),
+                )
+            return 3 if x.kind in TIMING or x.kind == "actuator_gain" else 1
+
+        n = of(c)
+        if c.group:
+            members = [x for x in self.cands if x.kind == c.kind and not x.group and set(x.index) <= set(c.index)]
+            n += max((of(x) for x in members), default=0)
+        return n
 
     def _try_s(self) -> float:
         """Seconds to try a front runner at its screened value and keep it: two replays and the

@@ -335,11 +335,26 @@ def _knee_damping_search(anon):
     return engine, C.library(engine.model, engine.qpos, engine.qvel, REC_DT), floor
 
 
-@pytest.mark.parametrize(("budget_s", "refit"), [(8.0, False), (15.0, True)])
+def test_a_refit_counts_its_native_fits(anon):
+    """A joint's dissipation refit fits its Coulomb, viscous and quadratic rivals (3); an all-joint
+    damping also refits its best member's (6); a mass, one; an actuator term gain, delay and lag."""
+    engine, cands, floor = _knee_damping_search(anon)
+    fitter = Fitter(engine, cands, floor)
+    engine.close()
+    by = {(c.kind, c.target): c for c in cands}
+    assert fitter._refit_fits([], by[("damping", "right_knee")]) == 3
+    assert fitter._refit_fits([(by[("frictionloss", "right_knee")], 0.1)], by[("damping", "right_knee")]) == 2
+    assert fitter._refit_fits([], by[("damping", "all")]) == 6
+    assert fitter._refit_fits([], next(c for c in cands if c.kind == "mass" and not c.group)) == 1
+    assert fitter._refit_fits([], next(c for c in cands if c.kind == "actuator_gain" and not c.group)) == 3
+
+
+@pytest.mark.parametrize(("budget_s", "refit"), [(20.0, False), (30.0, True)])
 def test_a_front_runner_whose_refit_would_outlast_the_deadline_is_kept_at_its_screened_value(anon, budget_s, refit):
-    """The first front runner's refit is priced at REFIT_PRIOR_REPLAYS replays (9 s). With 15 s left
-    it runs (6 s here) and the search goes on; with 8 s it is not started: the term is tried at its
-    screened value, kept because it fits better, and nothing starts after it."""
+    """The first front runner's refit (a knee damping: three native fits) is priced at three times
+    REFIT_PRIOR_REPLAYS replays (27 s). With 30 s left it runs (6 s here) and the search goes on;
+    with 20 s it is not started: the term is tried at its screened value, kept because it fits
+    better, and nothing starts after it."""
     from dogbo.diagnose.fit import REFIT_PRIOR_REPLAYS
 
     engine, cands, floor = _knee_damping_search(anon)
@@ -360,7 +375,8 @@ def test_a_front_runner_whose_refit_would_outlast_the_deadline_is_kept_at_its_sc
     assert sel.trace[0]["accepted"] and sel.trace[0].get("refit_skipped", False) is not refit
     assert clock.t <= budget_s, (clock.t, budget.skipped)
     if refit:
-        assert budget.costs["refit:dissipation"] >= 6.0 and not budget.closed
+        assert budget.costs["refit:dissipation"] >= 6.0 and budget.costs["refit_per_fit"] >= 2.0
+        assert not budget.closed
         assert not any("screened value" in s for s in budget.skipped)
     else:
         assert clock.t == 0.0 and budget.closed
