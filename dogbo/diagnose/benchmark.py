@@ -49,10 +49,11 @@ GROUND_CYCLE = (
 NO_GROUND_CYCLE = ("frictionloss", "damping", "armature", "mass", "actuator_gain", "clean", "clean", "backlash")
 #: development seeds of the widened benchmark (6000 + 3 cycles)
 DEV_FIRST_SEED = 6000
-#: the untouched split, fixed before it ran: one cycle per model, hopper 10800-10810 and cheetah_anon
-#: 10900-10910 (GROUND_CYCLE), acrobot 11000-11007 (NO_GROUND_CYCLE), each run once with
+#: the untouched split, fixed before it ran: one cycle per model, hopper 11100-11110 and cheetah_anon
+#: 11200-11210 (GROUND_CYCLE), acrobot 11300-11307 (NO_GROUND_CYCLE), each run once with
 #: --budget-s 60 and the final code. Earlier untouched splits were read after their runs and are
-#: development rows now: 10500-10510 / 10600-10610 / 10700-10707 (``DEV6_FIRST_SEED``; its
+#: development rows now: 10800-10810 / 10900-10910 / 11000-11007 (``DEV7_FIRST_SEED``; its cheetah
+#: backlash 10900 ended at 63 s and gave the refit's price per native fit), 10500-10510 / 10600-10610 / 10700-10707 (``DEV6_FIRST_SEED``; its
 #: cheetah ground damping 10610 was read for the contact-softness misses that gave the window
 #: test's nested start), 10200-10210 / 10300-10310 / 10400-10407 (``DEV5_FIRST_SEED``; its clean
 #: cheetah 10304 gave the floor-level margin of ``pipeline.FLOOR_Z``), 9900-9910 / 10000-10010 /
@@ -66,7 +67,8 @@ DEV3_FIRST_SEED = {"hopper": 9600, "cheetah_anon": 9700, "acrobot": 9800}
 DEV4_FIRST_SEED = {"hopper": 9900, "cheetah_anon": 10000, "acrobot": 10100}
 DEV5_FIRST_SEED = {"hopper": 10200, "cheetah_anon": 10300, "acrobot": 10400}
 DEV6_FIRST_SEED = {"hopper": 10500, "cheetah_anon": 10600, "acrobot": 10700}
-UNTOUCHED_FIRST_SEED = {"hopper": 10800, "cheetah_anon": 10900, "acrobot": 11000}
+DEV7_FIRST_SEED = {"hopper": 10800, "cheetah_anon": 10900, "acrobot": 11000}
+UNTOUCHED_FIRST_SEED = {"hopper": 11100, "cheetah_anon": 11200, "acrobot": 11300}
 
 
 @dataclasses.dataclass
