@@ -52,9 +52,12 @@ def at_edge(row: dict, over_s: float) -> bool:
 
 
 def refuted_terms(row: dict, over_s: float = 0.0) -> bool:
-    """Whether ``row``'s verdict came from terms over the bar that all ended refuted or weak."""
+    """Whether ``row``'s verdict came from terms over the bar that all ended refuted or weak:
+    ``unexplained`` at the worst DoF, or ``no_mismatch`` within the floor's margin."""
+    if row["effects"] or not row.get("weak_terms"):
+        return False
     cells = row.get("unexplained") or []
-    return row["verdict"] == "unexplained" and bool(cells) and bool(cells[0].get("terms"))
+    return row["verdict"] == "no_mismatch" or (bool(cells) and bool(cells[0].get("terms")))
 
 
 def window_tested(row: dict, over_s: float = 0.0) -> bool:

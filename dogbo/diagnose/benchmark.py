@@ -49,26 +49,30 @@ GROUND_CYCLE = (
 NO_GROUND_CYCLE = ("frictionloss", "damping", "armature", "mass", "actuator_gain", "clean", "clean", "backlash")
 #: development seeds of the widened benchmark (6000 + 3 cycles)
 DEV_FIRST_SEED = 6000
-#: the untouched split, fixed before it ran: one cycle per model, hopper 11100-11110 and cheetah_anon
-#: 11200-11210 (GROUND_CYCLE), acrobot 11300-11307 (NO_GROUND_CYCLE), each run once with
-#: --budget-s 60 and the final code. Earlier untouched splits were read after their runs and are
-#: development rows now: 10800-10810 / 10900-10910 / 11000-11007 (``DEV7_FIRST_SEED``; its cheetah
-#: backlash 10900 ended at 63 s and gave the refit's price per native fit), 10500-10510 / 10600-10610 / 10700-10707 (``DEV6_FIRST_SEED``; its
-#: cheetah ground damping 10610 was read for the contact-softness misses that gave the window
-#: test's nested start), 10200-10210 / 10300-10310 / 10400-10407 (``DEV5_FIRST_SEED``; its clean
-#: cheetah 10304 gave the floor-level margin of ``pipeline.FLOOR_Z``), 9900-9910 / 10000-10010 /
-#: 10100-10107 (``DEV4_FIRST_SEED``; its misses gave no rule), 9600-9610 / 9700-9710 / 9800-9807
-#: (``DEV3_FIRST_SEED``; acrobot 9801 gave the window test's group-member rule), 9300-9310 /
-#: 9400-9410 / 9500-9507 (``DEV2_FIRST_SEED``; their misses gave the group-term parsimony, the
-#: floor recalibrated at ground terms and the verdict for weak terms), and before them 9000-9009
-#: and 9100-9110 (hopper 9001's trace gave ``fit.structure_left``).
+#: the untouched split, fixed before it ran: one cycle per model, hopper 11400-11410 and
+#: cheetah_anon 11500-11510 (GROUND_CYCLE), acrobot 11600-11607 (NO_GROUND_CYCLE), each run once
+#: with --budget-s 60 and the final code. Earlier untouched splits were read after their runs and
+#: are development rows now: 11100-11110 / 11200-11210 / 11300-11307 (``DEV8_FIRST_SEED``; its clean
+#: hopper 11107, unexplained at the waist, gave the held-out replication of ``pipeline.FLOOR_Z``),
+#: 10800-10810 / 10900-10910 / 11000-11007 (``DEV7_FIRST_SEED``; its cheetah backlash 10900 ended at
+#: 63 s and gave the refit's price per native fit), 10500-10510 / 10600-10610 / 10700-10707
+#: (``DEV6_FIRST_SEED``; its cheetah ground damping 10610 was read for the contact-softness misses
+#: that gave the window test's nested start), 10200-10210 / 10300-10310 / 10400-10407
+#: (``DEV5_FIRST_SEED``; its clean cheetah 10304 gave the floor-level margin of
+#: ``pipeline.FLOOR_Z``), 9900-9910 / 10000-10010 / 10100-10107 (``DEV4_FIRST_SEED``; its misses
+#: gave no rule), 9600-9610 / 9700-9710 / 9800-9807 (``DEV3_FIRST_SEED``; acrobot 9801 gave the
+#: window test's group-member rule), 9300-9310 / 9400-9410 / 9500-9507 (``DEV2_FIRST_SEED``; their
+#: misses gave the group-term parsimony, the floor recalibrated at ground terms and the verdict for
+#: weak terms), and before them 9000-9009 and 9100-9110 (hopper 9001's trace gave
+#: ``fit.structure_left``).
 DEV2_FIRST_SEED = {"hopper": 9300, "cheetah_anon": 9400, "acrobot": 9500}
 DEV3_FIRST_SEED = {"hopper": 9600, "cheetah_anon": 9700, "acrobot": 9800}
 DEV4_FIRST_SEED = {"hopper": 9900, "cheetah_anon": 10000, "acrobot": 10100}
 DEV5_FIRST_SEED = {"hopper": 10200, "cheetah_anon": 10300, "acrobot": 10400}
 DEV6_FIRST_SEED = {"hopper": 10500, "cheetah_anon": 10600, "acrobot": 10700}
 DEV7_FIRST_SEED = {"hopper": 10800, "cheetah_anon": 10900, "acrobot": 11000}
-UNTOUCHED_FIRST_SEED = {"hopper": 11100, "cheetah_anon": 11200, "acrobot": 11300}
+DEV8_FIRST_SEED = {"hopper": 11100, "cheetah_anon": 11200, "acrobot": 11300}
+UNTOUCHED_FIRST_SEED = {"hopper": 11400, "cheetah_anon": 11500, "acrobot": 11600}
 
 
 @dataclasses.dataclass
@@ -307,6 +311,7 @@ def run(
             "noise": dg["noise"],
             "trace": dg["selection"]["trace"],
             "weak_terms": dg["weak_terms"],
+            "worst_dof": dg["selection"]["worst_dof"],
             "completeness": {
                 "value": dg["selection"]["completeness"],
                 "train_nrmse": dg["selection"]["train_nrmse_after_all_terms"],

@@ -67,7 +67,11 @@ HELD_WINDOW_S = 0.1
 UNEXPLAINED_CAP = 0.75
 #: terms over the bar that all end refuted or weak report a mismatch only where the worst DoF's
 #: pooled excess stands this many standard errors above the floor, counting the floor's own
-#: level (an estimated noise is known to a few per cent; a floor 3 % low makes every DoF 3 % "excess")
+#: level (an estimated noise is known to a few per cent; a floor 3 % low makes every DoF 3 % "excess"),
+#: on the training recordings and again, at the same DoF, on the held-out ones over their own floor
+#: (the floor around smoothed states can be biased on one trajectory's contacts: 7 of 20 clean hopper
+#: twins reach 12-58 % at a joint, 4-18 standard errors, and 0.7 standard errors or less at that
+#: joint held out on all but one, at 3.2)
 FLOOR_Z = 3.0
 ROLLOUT_HORIZON_S = 0.1
 REFITS = ("one_step", "multistep")
@@ -188,6 +192,7 @@ def decide(
     weak: bool,
     worst: tuple[str, float, float],
     floor_se: float = 0.0,
+    held_worst: tuple[float, float] | None = None,
 ) -> tuple[str, list[dict]]:
     """The verdict and the unexplained cells; caps ``effects``' confidences beside unexplained ones.
 
@@ -199,7 +204,10 @@ def decide(
     mismatch is reported; ``floor_se``: the relative standard error of the floor's power (0 for
     declared noise). Such terms with the worst excess within :data:`FLOOR_Z` standard errors of
     the floor (its replicates' spread and ``floor_se`` together) mean a floor estimated a little
-    low, not a mismatch: ``no_mismatch``.
+    low, not a mismatch: ``no_mismatch``. ``held_worst``: the same DoF's pooled excess and z-score
+    on the held-out recordings over their own floor (None: not measured); an excess there within
+    :data:`FLOOR_Z` standard errors means the training excess did not replicate (a floor biased on
+    the training trajectories): ``no_mismatch`` too.
     """
     if effects and not unexplained:
         return "named", unexplained
@@ -212,7 +220,8 @@ def decide(
     cells = [{k: c[k] for k in ("dof", "phase", "excess")} for c in located if c["significant"]]
     if cells:  # located before, nothing named, nothing left: report where it was
         return "unexplained", cells
-    if (refuted or weak) and not within_floor(worst[1], worst[2], floor_se):
+    replicated = held_worst is None or not within_floor(held_worst[0], held_worst[1], floor_se)
+    if (refuted or weak) and not within_floor(worst[1], worst[2], floor_se) and replicated:
         # the search found structure far above the noise (terms over the bar) that no library term
         # describes confidently (refuted on the held-out windows, or weak): a mismatch, reported
         # where the excess is largest, never "no mismatch"
@@ -234,6 +243,21 @@ def within_floor(excess: float, z: float, floor_se: float) -> bool:
     if not math.isfinite(floor_se):
         return False
     return excess <= FLOOR_Z * floor_sd(excess, z, floor_se)
+
+
+def replicated_worst(
+    excess: np.ndarray, z: np.ndarray, held_excess: np.ndarray, held_z: np.ndarray, dofs: list[int], floor_se: float
+) -> int:
+    """The DoF (of ``dofs``) with the largest training ``excess`` among those over the floor's
+    margin (:func:`within_floor`) on the training and on the held-out recordings alike; of all
+    ``dofs`` if none is. Arrays: pooled excess and z-score per DoF, ``(nv,)``."""
+    both = [
+        d
+        for d in dofs
+        if not within_floor(float(excess[d]), float(z[d]), floor_se)
+        and not within_floor(float(held_excess[d]), float(held_z[d]), floor_se)
+    ]
+    return max(both or dofs, key=lambda d: float(excess[d]))
 
 
 def _nrmse(engine: OneStep, floor, phase: np.ndarray, model, timing) -> float:
@@ -481,11 +505,19 @@ def diagnose_recordings(
         if c.kind in cand_mod.OPTIONAL:
             effects[-1]["physics"] = c.kind
     movable = [d for d in range(m.nv) if not cand_mod.root_joint(m, int(m.dof_jntid[d]))] or list(range(m.nv))
-    worst = max(movable, key=lambda i: ex0[-1, i])
+    # the held-out recordings over their own floor: a mismatch stands above the floor at the same
+    # DoF there too; the worst DoF is the one with the largest training excess among those that do
+    # (of all of them if none does: the verdict then says no mismatch)
+    r_held = held.residual()
+    exh, zh = cell_excess(r_held, hfloor, hphase, len(phases))
+    worst = replicated_worst(ex0[-1], z0[-1], exh[-1], zh[-1], movable, floor_se)
     worst_cell = (names[worst], float(ex0[-1, worst]), float(z0[-1, worst]))
-    verdict, unexplained = decide(effects, located, unexplained, bool(refuted), bool(weak), worst_cell, floor_se)
+    held_worst = (float(exh[-1, worst]), float(zh[-1, worst]))
+    verdict, unexplained = decide(
+        effects, located, unexplained, bool(refuted), bool(weak), worst_cell, floor_se, held_worst
+    )
     say("held-out evidence")
-    before = _nrmse(held, hfloor, hphase, held.model, None)
+    before = float(math.sqrt(np.mean(r_held * r_held / np.maximum(hfloor.power[hphase], 1e-300))))
     if floor_after is not floor:  # contacts changed: the corrected model's own floor is 1.0
         after_h = _nrmse(
             held, calibrate_floor(held, hphase, len(phases), sq, sv, seed=1, model=after), hphase, after, timing
@@ -543,6 +575,9 @@ def diagnose_recordings(
                 "z": worst_cell[2],
                 "floor_se": floor_se if math.isfinite(floor_se) else None,
                 "sd": floor_sd(*worst_cell[1:], floor_se) if math.isfinite(floor_se) else None,
+                "heldout_excess": held_worst[0],
+                "heldout_z": held_worst[1],
+                "heldout_sd": floor_sd(*held_worst, floor_se) if math.isfinite(floor_se) else None,
             },
         },
         "multistep": multistep,

@@ -1,5 +1,6 @@
 """The scorer's rules on stored rows: the cap beside unexplained structure, and inert twins."""
 
+import numpy as np
 import pytest
 
 from dogbo.diagnose import pipeline as D
@@ -104,6 +105,43 @@ def test_refuted_terms_within_the_floors_own_error_are_no_mismatch():
     # a floor of unknown level (the noise could not be estimated) vouches for nothing
     assert not within_floor(0.0, 0.0, float("inf"))
     assert decide([], [], [], True, False, ("bfoot", 0.037, 40.0), float("inf"))[0] == "unexplained"
+
+
+def test_refuted_terms_need_the_excess_to_replicate_on_the_heldout_recordings():
+    """A clean hopper twin's waist stands 20 % (6 standard errors) over a floor biased on its
+    training trajectories, and 4 % below its floor held out: the excess does not replicate, so
+    ``no_mismatch``; a cheetah ground stiffness's 37 % replicates held out (105 %, z 22): a
+    mismatch. Not measured held out (None): the training excess decides alone."""
+    from dogbo.diagnose.pipeline import decide
+
+    clean = ("waist", 0.203, 9.24)
+    assert decide([], [], [], True, False, clean, 0.024)[0] == "unexplained"
+    assert decide([], [], [], True, False, clean, 0.024, None)[0] == "unexplained"
+    assert decide([], [], [], True, False, clean, 0.024, (-0.041, -0.9)) == ("no_mismatch", [])
+    assert decide([], [], [], False, True, clean, 0.024, (0.05, 1.5)) == ("no_mismatch", [])
+    verdict, cells = decide([], [], [], True, False, ("fshin", 0.372, 9.0), 0.02, (1.049, 40.0))
+    assert verdict == "unexplained" and cells[0]["dof"] == "fshin"
+    # the held-out excess alone never makes a mismatch: the training excess must stand first
+    assert decide([], [], [], True, False, ("bfoot", 0.03, 1.0), 0.02, (1.0, 40.0)) == ("no_mismatch", [])
+    # a floor of unknown level vouches for nothing, held out either
+    assert decide([], [], [], True, False, clean, float("inf"), (-0.041, -0.9))[0] == "unexplained"
+
+
+def test_the_reported_dof_is_the_worst_one_that_replicates_held_out():
+    """Walker twin 5032 (a left-knee friction): the training excess is largest at the left hip
+    (125 %), which the held-out recording does not share; the right hip (81 %, z 21) stands there
+    too (78 %, z 16): it is the DoF reported. With none that replicates, the training worst."""
+    from dogbo.diagnose.pipeline import replicated_worst
+
+    # DoFs: 0 root, 1 left_hip, 2 right_hip, 3 left_knee
+    ex = np.array([9.0, 1.246, 0.812, 0.30])
+    z = np.array([90.0, 40.0, 30.0, 20.0])
+    hex_ = np.array([9.0, 0.001, 0.779, 0.20])
+    hz = np.array([90.0, 0.05, 20.0, 12.0])
+    assert replicated_worst(ex, z, hex_, hz, [1, 2, 3], 0.02) == 2
+    assert replicated_worst(ex, z, np.zeros(4), np.zeros(4), [1, 2, 3], 0.02) == 1
+    # an unknown floor level vouches for nothing: every DoF counts, the training worst is reported
+    assert replicated_worst(ex, z, np.zeros(4), np.zeros(4), [1, 2, 3], float("inf")) == 1
 
 
 def test_rescoring_keeps_a_mismatch_left_by_accepted_terms():
