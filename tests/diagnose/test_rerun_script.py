@@ -32,12 +32,28 @@ def test_rows_at_the_edge_are_budget_hits_or_slow_ones():
 
 
 def test_rows_of_refuted_terms_are_those_whose_verdict_they_gave():
-    terms = {**_row(1, 20.0, verdict="unexplained"), "unexplained": [{"dof": "knee", "terms": True}]}
-    located = {**_row(2, 20.0, verdict="unexplained"), "unexplained": [{"dof": "knee", "phase": "all"}]}
+    """Terms over the bar that all ended weak or refuted, nothing named: ``unexplained`` at the
+    worst DoF, or ``no_mismatch`` within the floor's margin; not a located cell, not a clean search."""
+    weak = [{"kind": "armature", "target": "all", "value": 0.1, "share": 0.0}]
+    terms = {
+        **_row(1, 20.0, verdict="unexplained"),
+        "unexplained": [{"dof": "knee", "terms": True}],
+        "weak_terms": weak,
+    }
+    located = {
+        **_row(2, 20.0, verdict="unexplained"),
+        "unexplained": [{"dof": "knee", "phase": "all"}],
+        "weak_terms": weak,
+    }
+    margin = {**_row(4, 20.0, verdict="no_mismatch"), "unexplained": [], "weak_terms": weak}
+    named = {**margin, "verdict": "named", "effects": [{"kind": "mass", "target": "torso", "confidence": 0.9}]}
     assert rerun.refuted_terms(terms)
+    assert rerun.refuted_terms(margin)
     assert not rerun.refuted_terms(located)
-    assert not rerun.refuted_terms(_row(3, 20.0, verdict="no_mismatch"))
-    assert set(rerun.SELECT) == {"edge", "refuted_terms"}
+    assert not rerun.refuted_terms(named)
+    assert not rerun.refuted_terms({**terms, "weak_terms": []})
+    assert not rerun.refuted_terms(_row(3, 20.0, verdict="no_mismatch"))  # nothing accepted at all
+    assert set(rerun.SELECT) == {"edge", "refuted_terms", "window_tests"}
 
 
 def test_merge_replaces_only_the_rerun_rows(tmp_path, monkeypatch, capsys):
