@@ -2,15 +2,16 @@
 
 A change to the budget rule reaches the rows at a budget's edge (``--select edge``, the default);
 a change to the verdict of searches whose terms all ended refuted or weak reaches the rows that
-ended there (``--select refuted_terms``); a change to the window test reaches the rows whose search
+ended there, ``unexplained`` at the worst DoF or ``no_mismatch`` within the floor's margin
+(``--select refuted_terms``); a change to the window test reaches the rows whose search
 ran one (``--select window_tests``).
 
     # the rows whose search hit the budget or took over 45 s, in two shards (one per core)
-    python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev2,/dev3,/dev4,/dev5}/*_classes.jsonl \\
+    python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev?,/untouched}/*_classes.jsonl \\
         --shard 0/2 --scratch /tmp/rerun &
     python scripts/diagnose_rerun.py ... --shard 1/2 --scratch /tmp/rerun &
     # then: replace those rows in place (atomically) and print old against new
-    python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev2,/dev3,/dev4,/dev5}/*_classes.jsonl \\
+    python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev?,/untouched}/*_classes.jsonl \\
         --scratch /tmp/rerun --merge
 
 A change to how the benchmark measures the oracle reaches only the ``fit.heldout_one_step_nrmse.oracle``

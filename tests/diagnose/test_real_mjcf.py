@@ -254,10 +254,21 @@ def test_unnamed_actuator_gain_diagnosed_end_to_end(anon, tmp_path):
     np.testing.assert_allclose(corrected.jnt_stiffness, nominal.jnt_stiffness)
 
 
-def test_damping_many_times_the_default_is_named(anon, tmp_path):
+def test_damping_many_times_the_default_is_named(anon, tmp_path, monkeypatch):
     """Knee damping 3 N m s/rad where the default class sets 0.1 (and armature 0.01): named, not
     left unexplained (with the noise estimated near 0 the floor was too low, every fit looked
-    incomplete and nothing was named)."""
+    incomplete and nothing was named). The verdict is given the held-out excess of the DoF it
+    reports (``selection.worst_dof``), measured over the held-out recordings' own floor."""
+    import dogbo.diagnose.pipeline as P
+
+    seen = []
+    real = P.decide
+
+    def spy(*args):
+        seen.append(args)
+        return real(*args)
+
+    monkeypatch.setattr(P, "decide", spy)
     path, nominal = anon
     # 3 s: on 2 s recordings the root pitch's floor in flight is off (see docs/diagnosis.md)
     dg = _diagnose(path, nominal, twins.Hidden("damping", "right_knee", 0.1, 3.0), tmp_path, duration=3.0)
@@ -265,6 +276,12 @@ def test_damping_many_times_the_default_is_named(anon, tmp_path):
     top = dg["effects"][0]
     assert (top["kind"], top["target"]) == ("damping", "right_knee")
     assert top["nominal"] == pytest.approx(0.1) and top["value"] == pytest.approx(3.0, rel=0.1)
+    worst = dg["selection"]["worst_dof"]
+    [args] = seen
+    assert args[5] == (worst["dof"], worst["excess"], worst["z"])
+    assert args[7] == (worst["heldout_excess"], worst["heldout_z"])
+    # the knee's damping stands far above the floor held out too
+    assert worst["dof"] == "right_knee" and worst["heldout_excess"] > P.FLOOR_Z * worst["heldout_sd"]
 
 
 class Ticks:
