@@ -4,7 +4,8 @@ A change to the budget rule reaches the rows at a budget's edge (``--select edge
 a change to the verdict of searches whose terms all ended refuted or weak reaches the rows that
 ended there, ``unexplained`` at the worst DoF or ``no_mismatch`` within the floor's margin
 (``--select refuted_terms``); a change to the window test reaches the rows whose search
-ran one (``--select window_tests``).
+ran one (``--select window_tests``); a change to the survivors of the held-out need reaches the
+rows with two or more terms, one of them weak (``--select held_drops``).
 
     # the rows whose search hit the budget or took over 45 s, in two shards (one per core)
     python scripts/diagnose_rerun.py docs/results/diagnosis{,/dev?,/untouched}/*_classes.jsonl \\
@@ -66,7 +67,14 @@ def window_tested(row: dict, over_s: float = 0.0) -> bool:
     return any(step.get("window_tests") for step in row.get("trace") or [])
 
 
-SELECT = {"edge": at_edge, "refuted_terms": refuted_terms, "window_tests": window_tested}
+def held_drops(row: dict, over_s: float = 0.0) -> bool:
+    """Whether the held-out need can have dropped one of ``row``'s terms and kept another (the
+    survivors' refit): two or more terms ended named or weak, one of them weak."""
+    weak = row.get("weak_terms") or []
+    return bool(weak) and len(weak) + len(row["effects"]) >= 2
+
+
+SELECT = {"edge": at_edge, "refuted_terms": refuted_terms, "window_tests": window_tested, "held_drops": held_drops}
 
 
 def _scratch(scratch: Path, path: Path) -> Path:

@@ -4,7 +4,7 @@
     python scripts/diagnosis_tables.py --write    # replace them in docs/diagnosis.md
 
 Every number is recomputed from the JSONL rows in docs/results/diagnosis (development split),
-docs/results/diagnosis/dev2 to dev8 (splits read after their runs, pooled) and
+docs/results/diagnosis/dev2 to dev9 (splits read after their runs, pooled) and
 docs/results/diagnosis/untouched (the split fixed in ``benchmark.UNTOUCHED_FIRST_SEED``), with
 ``dogbo.diagnose.scoring.score``.
 A twin without a row is a crash (the benchmark writes a row for every diagnosis that ends).
@@ -24,11 +24,11 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results" / "diagnosis"
 DOC = ROOT / "docs" / "diagnosis.md"
 MODELS = {"hopper": B.GROUND_CYCLE, "cheetah_anon": B.GROUND_CYCLE, "acrobot": B.NO_GROUND_CYCLE}
-# split: its folders (rows pooled) and each folder's cycles per model; dev2 to dev8 were each scored
+# split: its folders (rows pooled) and each folder's cycles per model; dev2 to dev9 were each scored
 # once as the untouched split, then read
 SPLITS = {
     "dev": (("",), 3),
-    "dev2–dev8": (("dev2", "dev3", "dev4", "dev5", "dev6", "dev7", "dev8"), 1),
+    "dev2–dev9": (("dev2", "dev3", "dev4", "dev5", "dev6", "dev7", "dev8", "dev9"), 1),
     "untouched": (("untouched",), 1),
 }
 CLASSES = [k for k in B.twins.CLASSES if k not in ("clean", "backlash")]

@@ -49,10 +49,12 @@ GROUND_CYCLE = (
 NO_GROUND_CYCLE = ("frictionloss", "damping", "armature", "mass", "actuator_gain", "clean", "clean", "backlash")
 #: development seeds of the widened benchmark (6000 + 3 cycles)
 DEV_FIRST_SEED = 6000
-#: the untouched split, fixed before it ran: one cycle per model, hopper 11400-11410 and
-#: cheetah_anon 11500-11510 (GROUND_CYCLE), acrobot 11600-11607 (NO_GROUND_CYCLE), each run once
+#: the untouched split, fixed before it ran: one cycle per model, hopper 11700-11710 and
+#: cheetah_anon 11800-11810 (GROUND_CYCLE), acrobot 11900-11907 (NO_GROUND_CYCLE), each run once
 #: with --budget-s 60 and the final code. Earlier untouched splits were read after their runs and
-#: are development rows now: 11100-11110 / 11200-11210 / 11300-11307 (``DEV8_FIRST_SEED``; its clean
+#: are development rows now: 11400-11410 / 11500-11510 / 11600-11607 (``DEV9_FIRST_SEED``; its
+#: cheetah ground stiffness 11500, named ground damping beside a compensating stiffness, gave the
+#: survivors' refit after the held-out need), 11100-11110 / 11200-11210 / 11300-11307 (``DEV8_FIRST_SEED``; its clean
 #: hopper 11107, unexplained at the waist, gave the held-out replication of ``pipeline.FLOOR_Z``),
 #: 10800-10810 / 10900-10910 / 11000-11007 (``DEV7_FIRST_SEED``; its cheetah backlash 10900 ended at
 #: 63 s and gave the refit's price per native fit), 10500-10510 / 10600-10610 / 10700-10707
@@ -72,7 +74,8 @@ DEV5_FIRST_SEED = {"hopper": 10200, "cheetah_anon": 10300, "acrobot": 10400}
 DEV6_FIRST_SEED = {"hopper": 10500, "cheetah_anon": 10600, "acrobot": 10700}
 DEV7_FIRST_SEED = {"hopper": 10800, "cheetah_anon": 10900, "acrobot": 11000}
 DEV8_FIRST_SEED = {"hopper": 11100, "cheetah_anon": 11200, "acrobot": 11300}
-UNTOUCHED_FIRST_SEED = {"hopper": 11400, "cheetah_anon": 11500, "acrobot": 11600}
+DEV9_FIRST_SEED = {"hopper": 11400, "cheetah_anon": 11500, "acrobot": 11600}
+UNTOUCHED_FIRST_SEED = {"hopper": 11700, "cheetah_anon": 11800, "acrobot": 11900}
 
 
 @dataclasses.dataclass

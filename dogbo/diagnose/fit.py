@@ -491,6 +491,7 @@ class Fitter:
         self.budget.closed = closed
         self.budget.search_end = self.budget.clock()
         terms, _ = self.joint_refit(accepted)
+        self.budget.record("joint_refit", self.budget.clock() - self.budget.search_end)
         # the completeness sums (nominal, final, floor) compare raw residuals with raw replicates,
         # weighted by the floor in force (the one recalibrated at accepted ground terms). With the
         # floor's mean subtracted (it is the mean around the smoothed states, not the true ones) a

@@ -11,7 +11,9 @@ Pipeline (each step in its own module):
    runners below the one-step bar, and the best of the library on a window screen, get a window
    test on open-loop windows (:mod:`.multistep`, ``mujoco.sysid``), which can also refit all
    named terms (``refit="multistep"``);
-6. what is left above the floor is reported as unexplained, located;
+6. the held-out recordings judge the named terms: a secondary term they do not need is dropped
+   (the terms kept are refit without it), and a term their open-loop windows do not need is refuted;
+   what is left above the floor is reported as unexplained, located;
 7. held-out evidence: one-step NRMSE (1.0 = the noise floor) and open-loop rollout error, before
    and after; the corrected MJCF (:mod:`.model_modifier`) and a report.
 """
@@ -87,6 +89,12 @@ FINISH_REPLAYS_PER_TERM = 12.0
 # accepted (the floor at the jointly refit values, and the held-out floor on the corrected model):
 # a cheetah twin on ground stiffness spent 9.0 s finishing against 6.5 s reserved without it
 FINISH_REFLOORS = 1.5
+# the survivors' refit (terms the held-out need kept, refit without the ones it dropped) is priced
+# at the search's joint refit (this many replays if none was measured) and started only if it and
+# the rest of the finish end within the budget: their held-out windows (the per-term reserve) and
+# this many replays (the corrected model's residuals, held-out evidence and rollouts)
+SURVIVOR_PRIOR = 12.0
+SURVIVOR_REST = 10.0
 
 
 def check_budget(budget_s: float | None) -> None:
@@ -429,6 +437,29 @@ def diagnose_recordings(
     ]
     named = [t for t in sel.terms if t.share >= MIN_SHARE]
     weak = [t for t in sel.terms if t.share < MIN_SHARE]
+    held = OneStep(nominal, heldout, nthread=nthread)
+    hphase, hphases = contact_phases_like(held, phases)
+    hfloor = calibrate_floor(held, hphase, len(phases), sq, sv, seed=1)
+    need = {}
+    survivors = None
+    if len(named) > 1:
+        # secondary terms the held-out data do not need are not confident (HELD_SHARE)
+        ts = [(t.cand, t.theta) for t in named]
+        for i, t in enumerate(named):
+            need[f"{t.cand.kind}:{t.cand.target}"] = heldout_need(held, hfloor, ts, i)
+        ref = max(need.values())
+        if ref > 0:
+            for t in named:
+                k = f"{t.cand.kind}:{t.cand.target}"
+                t.share *= float(np.clip(need[k] / (HELD_SHARE * ref), 0.0, 1.0))
+                conf_detail[[c["term"] for c in conf_detail].index(k)]["confidence"] = t.share
+        dropped = [t for t in named if t.share < MIN_SHARE]
+        weak += dropped
+        named = [t for t in named if t.share >= MIN_SHARE]
+        if dropped and named:
+            # the survivors were fitted beside the dropped terms (a compensating pair: a contact
+            # stiffness beside a damping that offsets it); alone they are refit before they are judged
+            survivors = _refit_survivors(fitter, named, budget, t0, budget_s, t_replay, say)
     multistep = None
     if refit == "multistep" and named and not (sq > 0 and sv > 0):
         multistep = {"skipped": f"the windows are whitened by both noises; qpos {sq:.3g}, qvel {sv:.3g}"}
@@ -448,23 +479,6 @@ def diagnose_recordings(
             t.hi = max(hi, th + (t.hi - t.theta))
             t.theta = th
         multistep = {**ms.as_dict(), "one_step": one_step}
-    held = OneStep(nominal, heldout, nthread=nthread)
-    hphase, hphases = contact_phases_like(held, phases)
-    hfloor = calibrate_floor(held, hphase, len(phases), sq, sv, seed=1)
-    need = {}
-    if len(named) > 1:
-        # secondary terms the held-out data do not need are not confident (HELD_SHARE)
-        ts = [(t.cand, t.theta) for t in named]
-        for i, t in enumerate(named):
-            need[f"{t.cand.kind}:{t.cand.target}"] = heldout_need(held, hfloor, ts, i)
-        ref = max(need.values())
-        if ref > 0:
-            for t in named:
-                k = f"{t.cand.kind}:{t.cand.target}"
-                t.share *= float(np.clip(need[k] / (HELD_SHARE * ref), 0.0, 1.0))
-                conf_detail[[c["term"] for c in conf_detail].index(k)]["confidence"] = t.share
-        weak += [t for t in named if t.share < MIN_SHARE]
-        named = [t for t in named if t.share >= MIN_SHARE]
     held_window: dict[str, float] = {}
     refuted: list = []
     if named and sq > 0 and sv > 0:
@@ -565,6 +579,7 @@ def diagnose_recordings(
             "completeness_detail": complete_detail,
             "heldout_need": need,
             "heldout_window_need": held_window,
+            "survivors_refit": survivors,
             "refuted_on_heldout_windows": [f"{t.cand.kind}:{t.cand.target}" for t in refuted],
             "sse_nominal": sel.sse_nominal,
             "sse_final": sel.sse_final,
@@ -607,6 +622,24 @@ def diagnose_recordings(
         "effects": effects,
     }
     return diagnosis, extras
+
+
+def _refit_survivors(fitter: Fitter, named: list, budget: Budget, t0: float, budget_s, t_replay: float, say):
+    """Jointly refit the named terms that the held-out need kept (in place); their one-step values
+    before and after, or a reason the refit was skipped. Priced at the search's own joint refit
+    (of more terms), and started only if it and the rest of the finish (:data:`SURVIVOR_REST`) end
+    within ``budget_s``."""
+    cost = budget.expect("joint_refit", SURVIVOR_PRIOR * t_replay)
+    rest = budget.per_term * len(named) + budget.refloor_s * budget.refloored + SURVIVOR_REST * t_replay
+    if budget_s is not None and time.perf_counter() - t0 + cost + rest > budget_s:
+        budget.skip("the refit of the terms the held-out data need (their values beside the dropped ones stand)")
+        return {"skipped": "the budget ran out before it"}
+    say("refit of the terms the held-out data need")
+    before = {f"{t.cand.kind}:{t.cand.target}": t.theta for t in named}
+    refit, _ = fitter.joint_refit([(t.cand, t.theta) for t in named])
+    for t, r in zip(named, refit):
+        t.theta, t.lo, t.hi, t.dsse = r.theta, r.lo, r.hi, r.dsse
+    return {k: [before[k], t.theta] for k, t in zip(before, named)}
 
 
 def heldout_need(held: OneStep, hfloor, terms: list, i: int, warmup_s: float = WARMUP_S) -> float:

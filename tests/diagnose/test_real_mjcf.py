@@ -9,6 +9,7 @@ the 2 ms recording step.
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import mujoco
@@ -17,7 +18,7 @@ import pytest
 
 from dogbo.diagnose import candidates as C
 from dogbo.diagnose import diagnose, diagnose_recordings, twins, write_recording
-from dogbo.diagnose.fit import Budget, Fitter
+from dogbo.diagnose.fit import Budget, Fitter, Term
 from dogbo.diagnose.model_modifier import apply_effect
 from dogbo.diagnose.names import index, label
 from dogbo.diagnose.noise import calibrate_floor, estimate_noise, estimate_qvel_noise, qvel_noise
@@ -689,3 +690,32 @@ def test_a_window_accepted_group_yields_to_its_member_unless_it_gains_a_window_b
 def test_qvel_noise_refuses_an_empty_bootstrap(block, boots):
     with pytest.raises(ValueError, match="block >= 1 samples and boots >= 2"):
         qvel_noise(None, 1e-4, block=block, boots=boots)
+
+
+def test_a_survivor_of_the_heldout_need_is_refit_alone_within_the_budget(anon):
+    """The terms the held-out need keeps were fitted beside the ones it dropped (a compensating
+    pair); alone they are refit (``pipeline._refit_survivors``): a knee damping left at half its
+    value moves to the truth, and where the refit and the rest of the finish would outlast the
+    budget it is skipped, said, and the value stands."""
+    import dogbo.diagnose.pipeline as P
+
+    engine, cands, floor = _knee_damping_search(anon)
+    try:
+        knee = next(c for c in cands if (c.kind, c.target) == ("damping", "right_knee"))
+        half = 1.5 - knee.nominal  # 1.5 N m s/rad where the twin has 3.0
+        fitter = Fitter(engine, cands, floor)
+        t0 = time.perf_counter()
+        term = Term(knee, half, evidence=1e4, share=1.0)
+        refit = P._refit_survivors(fitter, [term], Budget(None), t0, None, 0.01, lambda _m: None)
+        assert refit == {"damping:right_knee": [half, term.theta]}
+        assert knee.value(term.theta, REC_DT) == pytest.approx(3.0, rel=0.1)
+        assert term.lo < term.theta < term.hi
+        # 0.5 s for the whole diagnosis, 1 s measured for the search's joint refit: skipped
+        budget = Budget(None)
+        budget.record("joint_refit", 1.0)
+        late = Term(knee, half, evidence=1e4, share=1.0)
+        skipped = P._refit_survivors(fitter, [late], budget, t0, time.perf_counter() - t0 + 0.5, 0.01, lambda _m: None)
+    finally:
+        engine.close()
+    assert "skipped" in skipped and late.theta == half
+    assert budget.skipped and "held-out data need" in budget.skipped[0]
