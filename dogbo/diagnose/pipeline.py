@@ -625,21 +625,22 @@ def diagnose_recordings(
 
 
 def _refit_survivors(fitter: Fitter, named: list, budget: Budget, t0: float, budget_s, t_replay: float, say):
-    """Jointly refit the named terms that the held-out need kept (in place); their one-step values
-    before and after, or a reason the refit was skipped. Priced at the search's own joint refit
-    (of more terms), and started only if it and the rest of the finish (:data:`SURVIVOR_REST`) end
-    within ``budget_s``."""
+    """Jointly refit the named terms that the held-out need kept (in place). Returns their reported
+    values before and after (``{"kind:target": [before, after]}``), or why the refit was skipped:
+    it is priced at the search's own joint refit (of more terms) and started only if it and the
+    rest of the finish (:data:`SURVIVOR_REST`) end within ``budget_s``."""
     cost = budget.expect("joint_refit", SURVIVOR_PRIOR * t_replay)
     rest = budget.per_term * len(named) + budget.refloor_s * budget.refloored + SURVIVOR_REST * t_replay
     if budget_s is not None and time.perf_counter() - t0 + cost + rest > budget_s:
         budget.skip("the refit of the terms the held-out data need (their values beside the dropped ones stand)")
         return {"skipped": "the budget ran out before it"}
     say("refit of the terms the held-out data need")
-    before = {f"{t.cand.kind}:{t.cand.target}": t.theta for t in named}
+    h = fitter.h
+    before = [t.cand.value(t.theta, h) for t in named]
     refit, _ = fitter.joint_refit([(t.cand, t.theta) for t in named])
     for t, r in zip(named, refit):
         t.theta, t.lo, t.hi, t.dsse = r.theta, r.lo, r.hi, r.dsse
-    return {k: [before[k], t.theta] for k, t in zip(before, named)}
+    return {f"{t.cand.kind}:{t.cand.target}": [b, t.cand.value(t.theta, h)] for b, t in zip(before, named)}
 
 
 def heldout_need(held: OneStep, hfloor, terms: list, i: int, warmup_s: float = WARMUP_S) -> float:

@@ -122,6 +122,14 @@ def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
                 else ""
             ),
         ]
+    refit = diagnosis["selection"].get("survivors_refit")
+    if refit and "skipped" not in refit:
+        lines += [
+            "",
+            "Refit without the terms the held-out data did not need (value before and after): "
+            + ", ".join(f"{k} {a:.4g} -> {b:.4g}" for k, (a, b) in refit.items())
+            + ".",
+        ]
     lines += ["", "## Located and unexplained", ""]
     sig = [c for c in diagnosis["located"] if c["significant"]]
     lines.append(

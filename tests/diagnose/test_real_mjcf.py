@@ -707,8 +707,9 @@ def test_a_survivor_of_the_heldout_need_is_refit_alone_within_the_budget(anon):
         t0 = time.perf_counter()
         term = Term(knee, half, evidence=1e4, share=1.0)
         refit = P._refit_survivors(fitter, [term], Budget(None), t0, None, 0.01, lambda _m: None)
-        assert refit == {"damping:right_knee": [half, term.theta]}
-        assert knee.value(term.theta, REC_DT) == pytest.approx(3.0, rel=0.1)
+        h = float(engine.model.opt.timestep)
+        assert refit == {"damping:right_knee": [1.5, knee.value(term.theta, h)]}
+        assert knee.value(term.theta, h) == pytest.approx(3.0, rel=0.1)
         assert term.lo < term.theta < term.hi
         # 0.5 s for the whole diagnosis, 1 s measured for the search's joint refit: skipped
         budget = Budget(None)
