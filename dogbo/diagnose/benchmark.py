@@ -315,6 +315,7 @@ def run(
             "trace": dg["selection"]["trace"],
             "weak_terms": dg["weak_terms"],
             "worst_dof": dg["selection"]["worst_dof"],
+            "survivors_refit": dg["selection"]["survivors_refit"],
             "completeness": {
                 "value": dg["selection"]["completeness"],
                 "train_nrmse": dg["selection"]["train_nrmse_after_all_terms"],

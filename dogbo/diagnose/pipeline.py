@@ -90,11 +90,12 @@ FINISH_REPLAYS_PER_TERM = 12.0
 # a cheetah twin on ground stiffness spent 9.0 s finishing against 6.5 s reserved without it
 FINISH_REFLOORS = 1.5
 # the survivors' refit (terms the held-out need kept, refit without the ones it dropped) is priced
-# at the search's joint refit (this many replays if none was measured) and started only if it and
-# the rest of the finish end within the budget: their held-out windows (the per-term reserve) and
-# this many replays (the corrected model's residuals, held-out evidence and rollouts)
+# at the search's joint refit (this many replays if none was measured) per prediction, and started
+# only if it and the rest of the finish end within the budget: this many replays (their held-out
+# windows, the corrected model's residuals and rollouts: 0.4-1.0 s on cheetah twins, about 6-14
+# replays) and the held-out floor again where contacts changed
 SURVIVOR_PRIOR = 12.0
-SURVIVOR_REST = 10.0
+SURVIVOR_REST = 16.0
 
 
 def check_budget(budget_s: float | None) -> None:
@@ -418,6 +419,7 @@ def diagnose_recordings(
     finally:
         if windows is not None:
             windows.close()
+    lap = _Laps()  # what each stage after the search costs (``budget.finish_stages_s``)
     # completeness: does the fitted model bring the training residual down to the noise floor?
     # An effect outside the library (backlash) is fitted by several nearest names and leaves the
     # residual far above it; then no name is confident.
@@ -437,9 +439,11 @@ def diagnose_recordings(
     ]
     named = [t for t in sel.terms if t.share >= MIN_SHARE]
     weak = [t for t in sel.terms if t.share < MIN_SHARE]
+    lap("completeness")
     held = OneStep(nominal, heldout, nthread=nthread)
     hphase, hphases = contact_phases_like(held, phases)
     hfloor = calibrate_floor(held, hphase, len(phases), sq, sv, seed=1)
+    lap("heldout_floor")
     need = {}
     survivors = None
     if len(named) > 1:
@@ -456,10 +460,18 @@ def diagnose_recordings(
         dropped = [t for t in named if t.share < MIN_SHARE]
         weak += dropped
         named = [t for t in named if t.share >= MIN_SHARE]
+        lap("heldout_need")
         if dropped and named:
             # the survivors were fitted beside the dropped terms (a compensating pair: a contact
             # stiffness beside a damping that offsets it); alone they are refit before they are judged
-            survivors = _refit_survivors(fitter, named, budget, t0, budget_s, t_replay, say)
+            left = math.inf if budget_s is None else budget_s - (time.perf_counter() - t0)
+            # after it: the held-out windows of the kept terms, the corrected model's residuals and
+            # rollouts, and (contacts changed) the held-out floor again
+            rest = SURVIVOR_REST * t_replay + (lap.seconds["heldout_floor"] if floor_after is not floor else 0.0)
+            survivors = _refit_survivors(
+                fitter, named, len(sel.terms), budget, left, rest, SURVIVOR_PRIOR * t_replay, say
+            )
+            lap("survivors_refit")
     multistep = None
     if refit == "multistep" and named and not (sq > 0 and sv > 0):
         multistep = {"skipped": f"the windows are whitened by both noises; qpos {sq:.3g}, qvel {sv:.3g}"}
@@ -479,6 +491,7 @@ def diagnose_recordings(
             t.hi = max(hi, th + (t.hi - t.theta))
             t.theta = th
         multistep = {**ms.as_dict(), "one_step": one_step}
+        lap("multistep_refit")
     held_window: dict[str, float] = {}
     refuted: list = []
     if named and sq > 0 and sv > 0:
@@ -492,6 +505,7 @@ def diagnose_recordings(
                 refuted.append(t)
         weak += refuted
         named = [t for t in named if t not in refuted]
+        lap("heldout_windows")
     terms = [(t.cand, t.theta) for t in named]
     after, timing = cand_mod.apply(m, terms)
     r1 = engine.residual(after, timing)
@@ -530,6 +544,7 @@ def diagnose_recordings(
     verdict, unexplained = decide(
         effects, located, unexplained, bool(refuted), bool(weak), worst_cell, floor_se, held_worst
     )
+    lap("corrected_residual")
     say("held-out evidence")
     before = float(math.sqrt(np.mean(r_held * r_held / np.maximum(hfloor.power[hphase], 1e-300))))
     if floor_after is not floor:  # contacts changed: the corrected model's own floor is 1.0
@@ -538,9 +553,12 @@ def diagnose_recordings(
         )
     else:
         after_h = _nrmse(held, hfloor, hphase, after, timing)
+    lap("heldout_nrmse")
     oracle_v = None if oracle is None else _oracle_nrmse(m, cands, held, hphase, len(phases), hfloor, sq, sv, oracle)
+    lap("oracle")
     rb = rollout_error(held, held.model, None, ROLLOUT_HORIZON_S)
     ra = rollout_error(held, after, timing, ROLLOUT_HORIZON_S)
+    lap("rollouts")
     engine.close()
     held.close()
     diagnosis = {
@@ -605,6 +623,7 @@ def diagnose_recordings(
             "finish_s": None if budget.search_end is None else time.perf_counter() - budget.search_end,
             "search_slack_s": None if budget.slack is None or math.isinf(budget.slack) else budget.slack,
             "step_costs_s": dict(budget.costs),
+            "finish_stages_s": lap.seconds,
             "hit": budget.hit,
             "skipped": budget.skipped,
         },
@@ -624,16 +643,41 @@ def diagnose_recordings(
     return diagnosis, extras
 
 
-def _refit_survivors(fitter: Fitter, named: list, budget: Budget, t0: float, budget_s, t_replay: float, say):
-    """Jointly refit the named terms that the held-out need kept (in place). Returns their reported
-    values before and after (``{"kind:target": [before, after]}``), or why the refit was skipped:
-    it is priced at the search's own joint refit (of more terms) and started only if it and the
-    rest of the finish (:data:`SURVIVOR_REST`) end within ``budget_s``."""
-    cost = budget.expect("joint_refit", SURVIVOR_PRIOR * t_replay)
-    rest = budget.per_term * len(named) + budget.refloor_s * budget.refloored + SURVIVOR_REST * t_replay
-    if budget_s is not None and time.perf_counter() - t0 + cost + rest > budget_s:
+class _Laps:
+    """Seconds per named stage: each call charges the time since the previous one to ``name``."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def __call__(self, name: str) -> None:
+        now = time.perf_counter()
+        self.seconds[name] = self.seconds.get(name, 0.0) + now - self._last
+        self._last = now
+
+
+def _refit_survivors(
+    fitter: Fitter,
+    named: list,
+    n_accepted: int,
+    budget: Budget,
+    left_s: float,
+    rest_s: float,
+    prior_s: float,
+    say: Callable[[str], None],
+) -> dict:
+    """Jointly refit the named terms the held-out need kept (in place), without the ones it dropped.
+
+    Returns their reported values before and after (``{"kind:target": [before, after]}``), or why
+    the refit was skipped. It is priced at the search's own joint refit of ``n_accepted`` terms
+    (``prior_s`` if none was measured), scaled by the predictions per Gauss-Newton step (two plus
+    one per term), and started only if it and ``rest_s`` (the finish after it) end within
+    ``left_s`` seconds.
+    """
+    cost = budget.expect("joint_refit", prior_s) * (len(named) + 2) / (n_accepted + 2)
+    if cost + rest_s > left_s:
         budget.skip("the refit of the terms the held-out data need (their values beside the dropped ones stand)")
-        return {"skipped": "the budget ran out before it"}
+        return {"skipped": f"expected {cost:.1f} s and {rest_s:.1f} s after it, {max(left_s, 0.0):.1f} s left"}
     say("refit of the terms the held-out data need")
     h = fitter.h
     before = [t.cand.value(t.theta, h) for t in named]

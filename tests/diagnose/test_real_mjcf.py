@@ -9,7 +9,6 @@ the 2 ms recording step.
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import mujoco
@@ -704,19 +703,21 @@ def test_a_survivor_of_the_heldout_need_is_refit_alone_within_the_budget(anon):
         knee = next(c for c in cands if (c.kind, c.target) == ("damping", "right_knee"))
         half = 1.5 - knee.nominal  # 1.5 N m s/rad where the twin has 3.0
         fitter = Fitter(engine, cands, floor)
-        t0 = time.perf_counter()
         term = Term(knee, half, evidence=1e4, share=1.0)
-        refit = P._refit_survivors(fitter, [term], Budget(None), t0, None, 0.01, lambda _m: None)
+        refit = P._refit_survivors(fitter, [term], 2, Budget(None), math.inf, 0.0, 0.1, lambda _m: None)
         h = float(engine.model.opt.timestep)
         assert refit == {"damping:right_knee": [1.5, knee.value(term.theta, h)]}
         assert knee.value(term.theta, h) == pytest.approx(3.0, rel=0.1)
         assert term.lo < term.theta < term.hi
-        # 0.5 s for the whole diagnosis, 1 s measured for the search's joint refit: skipped
+        # the search's joint refit of 4 terms took 2 s: one term's, 1 s, and 0.5 s after it do not
+        # fit in 1.4 s (they would in 1.6 s)
         budget = Budget(None)
-        budget.record("joint_refit", 1.0)
+        budget.record("joint_refit", 2.0)
         late = Term(knee, half, evidence=1e4, share=1.0)
-        skipped = P._refit_survivors(fitter, [late], budget, t0, time.perf_counter() - t0 + 0.5, 0.01, lambda _m: None)
+        skipped = P._refit_survivors(fitter, [late], 4, budget, 1.4, 0.5, 0.1, lambda _m: None)
+        assert late.theta == half and "1.0 s and 0.5 s after it, 1.4 s left" in skipped["skipped"]
+        kept = P._refit_survivors(fitter, [late], 4, budget, 1.6, 0.5, 0.1, lambda _m: None)
+        assert kept["damping:right_knee"][1] == pytest.approx(3.0, rel=0.1)
     finally:
         engine.close()
-    assert "skipped" in skipped and late.theta == half
     assert budget.skipped and "held-out data need" in budget.skipped[0]
