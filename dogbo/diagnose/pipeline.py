@@ -83,8 +83,9 @@ VERDICTS = ("no_mismatch", "named", "named_and_unexplained", "unexplained")
 FINISH_REPLAYS = 30.0
 FINISH_FLOORS = 0.5  # ... plus this many training-set floor calibrations (the held-out floor)
 # ... plus this many replays per accepted term (the joint refit's sensitivities, the held-out need
-# and windows of each term; cheetah twins with 3-8 terms spent 9-15 replays per term there)
-FINISH_REPLAYS_PER_TERM = 12.0
+# and windows of each term; cheetah twins with 3-8 terms spent 9-16 replays per term there, and at
+# 12 a cheetah backlash twin's joint refit of 8 terms, 8.8 s, ended it at 61.3 s of its 60)
+FINISH_REPLAYS_PER_TERM = 16.0
 # ... plus this many training-set floor calibrations once a ground term or contact offset has been
 # accepted (the floor at the jointly refit values, and the held-out floor on the corrected model):
 # a cheetah twin on ground stiffness spent 9.0 s finishing against 6.5 s reserved without it
