@@ -80,7 +80,9 @@ REFITS = ("one_step", "multistep")
 VERDICTS = ("no_mismatch", "named", "named_and_unexplained", "unexplained")
 # what the stages after the search cost, in units of one one-step replay of the training set
 # (joint refit, completeness, held-out floor and evidence): the budget's search ends this early
-FINISH_REPLAYS = 30.0
+# (the joint refit alone took 72 replays at 3 terms and 123 at 8 on cheetah twins: at 30, dev3
+# 9709 finished 1.7 s past its reserve and ended at 61.5 s)
+FINISH_REPLAYS = 50.0
 FINISH_FLOORS = 0.5  # ... plus this many training-set floor calibrations (the held-out floor)
 # ... plus this many replays per accepted term (the joint refit's sensitivities, the held-out need
 # and windows of each term; cheetah twins with 3-8 terms spent 9-16 replays per term there, and at
