@@ -53,7 +53,20 @@ def test_rows_of_refuted_terms_are_those_whose_verdict_they_gave():
     assert not rerun.refuted_terms(named)
     assert not rerun.refuted_terms({**terms, "weak_terms": []})
     assert not rerun.refuted_terms(_row(3, 20.0, verdict="no_mismatch"))  # nothing accepted at all
-    assert set(rerun.SELECT) == {"edge", "refuted_terms", "window_tests"}
+    assert set(rerun.SELECT) == {"edge", "refuted_terms", "window_tests", "held_drops"}
+
+
+def test_rows_the_heldout_need_can_reach_have_two_terms_one_weak():
+    """The survivors' refit runs when the held-out need drops a term and keeps another: rows with
+    two or more terms (named or weak), one of them weak, are picked; one term, or none weak, not."""
+    mass = {"kind": "mass", "target": "torso", "confidence": 0.9}
+    weak = {"kind": "ground_stiffness", "target": "floor", "value": 0.01, "share": 0.2}
+    pair = {**_row(1, 20.0, verdict="named"), "effects": [mass], "weak_terms": [weak]}
+    both_weak = {**_row(2, 20.0, verdict="unexplained"), "weak_terms": [weak, {**weak, "kind": "ground_damping"}]}
+    assert rerun.held_drops(pair) and rerun.held_drops(both_weak)
+    assert not rerun.held_drops({**pair, "effects": []})  # one term only
+    assert not rerun.held_drops({**pair, "effects": [mass, mass], "weak_terms": []})  # none dropped
+    assert rerun.SELECT["held_drops"] is rerun.held_drops
 
 
 def test_merge_replaces_only_the_rerun_rows(tmp_path, monkeypatch, capsys):
