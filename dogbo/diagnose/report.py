@@ -21,6 +21,20 @@ def _heatmap(ax, excess: np.ndarray, dofs: list[str], phases: list[str], title: 
     return im
 
 
+def survivors_line(refit: dict | None) -> str:
+    """The report's sentence on the survivors' refit (``selection.survivors_refit``): the kept
+    terms' values before and after, or why it was skipped; empty if it did not run."""
+    if not refit:
+        return ""
+    if "skipped" in refit:
+        return f"The refit of the terms the held-out data need was skipped: {refit['skipped']}."
+    return (
+        "Refit without the terms the held-out data did not need (value before and after): "
+        + ", ".join(f"{k} {a:.4g} -> {b:.4g}" for k, (a, b) in refit.items())
+        + "."
+    )
+
+
 def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
     """``out/residuals.png``, ``out/overlay.png`` and ``out/report.md``."""
     dofs, phases = extras["dof_names"], extras["phases"]
@@ -122,14 +136,9 @@ def write_report(out: Path, diagnosis: dict, extras: dict) -> None:
                 else ""
             ),
         ]
-    refit = diagnosis["selection"].get("survivors_refit")
-    if refit and "skipped" not in refit:
-        lines += [
-            "",
-            "Refit without the terms the held-out data did not need (value before and after): "
-            + ", ".join(f"{k} {a:.4g} -> {b:.4g}" for k, (a, b) in refit.items())
-            + ".",
-        ]
+    refit_line = survivors_line(diagnosis["selection"].get("survivors_refit"))
+    if refit_line:
+        lines += ["", refit_line]
     lines += ["", "## Located and unexplained", ""]
     sig = [c for c in diagnosis["located"] if c["significant"]]
     lines.append(

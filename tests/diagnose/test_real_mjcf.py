@@ -721,3 +721,13 @@ def test_a_survivor_of_the_heldout_need_is_refit_alone_within_the_budget(anon):
     finally:
         engine.close()
     assert budget.skipped and "held-out data need" in budget.skipped[0]
+
+
+def test_the_report_states_the_survivors_refit_or_why_it_was_skipped():
+    from dogbo.diagnose.report import survivors_line
+
+    assert survivors_line(None) == ""
+    ran = survivors_line({"ground_damping:geom #0 (on world)": [1.7139, 0.34568]})
+    assert ran.endswith("ground_damping:geom #0 (on world) 1.714 -> 0.3457.")
+    skipped = survivors_line({"skipped": "expected 1.0 s and 0.5 s after it, 1.4 s left"})
+    assert "skipped" in skipped and "1.4 s left" in skipped
